@@ -1,0 +1,89 @@
+"""Observables derived from kernel output: regimes, the transition omega_T, periods.
+
+Pure numpy: small functions a study driver composes (find the bracket, solve for the root).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+REGIME_FLAGS = {"avalanching": 0, "continuous": 1}
+
+
+def rigid_rotation_time(phi_s, phi_r, omega):
+    """T_rpr = (phi_s - phi_r)/omega: the pile rotates rigidly from phi_r back to phi_s."""
+    return (phi_s - phi_r) / omega
+
+
+def sign_change_brackets(x, y):
+    """Consecutive pairs (x[i], x[i+1]) where y changes sign (zeros included at the left end)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(y)
+    x, y = x[ok], y[ok]
+    idx = np.nonzero(np.sign(y[:-1]) * np.sign(y[1:]) <= 0)[0]
+    return [(x[i], x[i + 1]) for i in idx]
+
+
+def find_root(fun, a, b, fa=None, fb=None, xtol=1e-12, maxiter=200):
+    """Root of fun in [a, b] (fun(a) fun(b) <= 0) by the Illinois method.
+
+    Returns (root, iterations). Bracketing, so it converges whatever fun's curvature;
+    superlinear near a simple root.
+    """
+    fa = fun(a) if fa is None else fa
+    fb = fun(b) if fb is None else fb
+    if fa == 0.0:
+        return a, 0
+    if fb == 0.0:
+        return b, 0
+    if fa * fb > 0:
+        raise ValueError(f"root not bracketed: f({a})={fa}, f({b})={fb}")
+    for it in range(1, maxiter + 1):
+        c = b - fb * (b - a) / (fb - fa)
+        if not (min(a, b) < c < max(a, b)):  # round-off at the end of a converged bracket
+            c = 0.5 * (a + b)
+        fc = fun(c)
+        if fc == 0.0:
+            return c, it
+        if fc * fb < 0:
+            a, fa = b, fb
+        else:
+            fa *= 0.5
+        b, fb = c, fc
+        if abs(b - a) <= xtol:
+            return b, it
+    raise RuntimeError(f"no convergence in {maxiter} iterations, bracket [{a}, {b}]")
+
+
+def transition_point(criterion, omega, values, omega_max=1e3, xtol=1e-12):
+    """omega_T: the root of the smooth criterion v_min(omega) (v_min < 0: avalanches stop).
+
+    `values` are the criterion on the sweep grid `omega`; the bracket comes from their sign
+    change, or, if the sweep does not contain the transition, from doubling the upper end
+    towards omega_max. Returns NaN when there is none (e.g. delta = 0: the avalanche always stops).
+    """
+    brackets = sign_change_brackets(omega, values)
+    if brackets:
+        a, b = brackets[0]
+        return find_root(criterion, a, b, xtol=xtol)[0]
+    finite = np.isfinite(values)
+    if not finite.any():
+        return math.nan
+    if np.all(np.asarray(values)[finite] > 0):
+        a = float(np.min(np.asarray(omega)[finite]))
+        fa = criterion(a)
+        while fa > 0 and a > 1e-6:
+            b, a = a, a / 2
+            fa = criterion(a)
+        if fa > 0:
+            return math.nan
+        return find_root(criterion, a, 2 * a, fa=fa, xtol=xtol)[0]
+    b = float(np.max(np.asarray(omega)[finite]))
+    fb = criterion(b)
+    while fb < 0 and b < omega_max:
+        a, b = b, 2 * b
+        fb = criterion(b)
+    if fb < 0:
+        return math.nan
+    return find_root(criterion, b / 2, b, fb=fb, xtol=xtol)[0]

@@ -1,0 +1,266 @@
+"""Experiment specs (experiments/*.toml): parsing, validation, canonical form and hash.
+
+Every refusal is a SpecError naming the file, the key and the constraint; the CLI prints it
+on one line and exits with code 2 before anything runs or is written.
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .model import ParameterError, Params
+
+MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
+STUDIES = ("deterministic", "noisy", "ramp")
+
+
+class SpecError(ValueError):
+    def __init__(self, path, key: str, constraint: str):
+        self.path, self.key, self.constraint = str(path), key, constraint
+        super().__init__(f"{self.path}: {key}: {constraint}")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated experiment: what to compute, with every default filled in."""
+
+    path: str
+    text: str
+    name: str
+    study: str
+    model: dict                      # scalar model parameters (Omega0sq may be None: default)
+    sweep: dict                      # name -> 1-D float array (omega, model parameters, Delta)
+    integrator: dict
+    extra: dict = field(default_factory=dict)   # study-specific sections (seeds, ramp, output)
+
+    @property
+    def param_dims(self) -> list[str]:
+        """Model parameters swept as dataset dimensions, in spec order."""
+        return [k for k in self.sweep if k in MODEL_KEYS]
+
+    def param_grid(self):
+        """Every combination of swept model parameters: [(index tuple, Params)]."""
+        dims = self.param_dims
+        axes = [range(len(self.sweep[d])) for d in dims]
+        out = []
+        for idx in itertools.product(*axes):
+            values = dict(self.model)
+            values.update({d: float(self.sweep[d][i]) for d, i in zip(dims, idx)})
+            out.append((idx, Params(**values)))
+        return out
+
+    def canonical(self) -> dict:
+        """Everything that determines the numbers, as plain JSON types."""
+        return {
+            "study": self.study,
+            "model": self.model,
+            "sweep": {k: [float(x) for x in v] for k, v in self.sweep.items()},
+            "integrator": self.integrator,
+            "extra": self.extra,
+        }
+
+    def hash(self, numerics_version: str) -> str:
+        blob = json.dumps([self.canonical(), numerics_version], sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- small typed readers
+
+def _number(path, key, value, *, positive=False, nonneg=False, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(path, key, f"must be a number, got {type(value).__name__} {value!r}")
+    if integer and not isinstance(value, int):
+        raise SpecError(path, key, f"must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise SpecError(path, key, f"must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise SpecError(path, key, f"must be > 0, got {value!r}")
+    if nonneg and value < 0:
+        raise SpecError(path, key, f"must be >= 0, got {value!r}")
+    return value
+
+
+def _table(path, key, value):
+    if not isinstance(value, dict):
+        raise SpecError(path, key, f"must be a table, got {type(value).__name__}")
+    return value
+
+
+def _no_unknown(path, prefix, table, allowed):
+    for k in table:
+        if k not in allowed:
+            raise SpecError(path, f"{prefix}{k}", f"unknown key (allowed: {', '.join(allowed)})")
+
+
+def _axis(path, key, value, *, positive=False, nonneg=False, integer=False):
+    """A swept axis: a non-empty list, or a range table {start, stop, num}."""
+    if isinstance(value, dict):
+        _no_unknown(path, f"{key}.", value, ("start", "stop", "num"))
+        for k in ("start", "stop", "num"):
+            if k not in value:
+                raise SpecError(path, f"{key}.{k}", "missing (a range needs start, stop, num)")
+        start = _number(path, f"{key}.start", value["start"], positive=positive, nonneg=nonneg)
+        stop = _number(path, f"{key}.stop", value["stop"], positive=positive, nonneg=nonneg)
+        num = _number(path, f"{key}.num", value["num"], integer=True, positive=True)
+        if num > 1 and stop <= start:
+            raise SpecError(path, f"{key}.stop", f"must be > start ({start}), got {stop}")
+        values = np.linspace(start, stop, num)
+    elif isinstance(value, list):
+        if not value:
+            raise SpecError(path, key, "must not be an empty list")
+        values = np.array([_number(path, f"{key}[{i}]", x, positive=positive, nonneg=nonneg,
+                                   integer=integer) for i, x in enumerate(value)], dtype=float)
+    else:
+        raise SpecError(path, key, "must be a list or a table {start, stop, num}")
+    if len(np.unique(values)) != len(values):
+        raise SpecError(path, key, "values must be distinct")
+    return values
+
+
+def _section(path, doc, name, keys, required=True):
+    """Read table `name` whose keys map to (reader, default); default REQUIRED means must be given."""
+    if name not in doc:
+        if required:
+            raise SpecError(path, name, "missing section")
+        doc = {name: {}}
+    table = _table(path, name, doc[name])
+    _no_unknown(path, f"{name}.", table, tuple(keys))
+    out = {}
+    for k, (reader, default) in keys.items():
+        if k in table:
+            out[k] = reader(path, f"{name}.{k}", table[k])
+        elif default is REQUIRED:
+            raise SpecError(path, f"{name}.{k}", "missing")
+        else:
+            out[k] = default
+    return out
+
+
+REQUIRED = object()
+
+
+def _pos(path, key, value):
+    return float(_number(path, key, value, positive=True))
+
+
+def _nonneg(path, key, value):
+    return float(_number(path, key, value, nonneg=True))
+
+
+def _real(path, key, value):
+    return float(_number(path, key, value))
+
+
+def _count(path, key, value):
+    return int(_number(path, key, value, integer=True, positive=True))
+
+
+def _seed(path, key, value):
+    return int(_number(path, key, value, integer=True, nonneg=True))
+
+
+def _bool(path, key, value):
+    if not isinstance(value, bool):
+        raise SpecError(path, key, f"must be true or false, got {value!r}")
+    return value
+
+
+# ---------------------------------------------------------------- the schema, per study
+
+def _study_schema(study):
+    """What a study accepts.
+
+    Returns (axes, scalars, integrator, sections): swept axes name -> (reader kwargs, required);
+    scalar [sweep] keys name -> (reader, default); [integrator] keys name -> (reader, default);
+    extra sections name -> ({key: (reader, default)}, required).
+    """
+    if study == "deterministic":
+        axes = {"omega": (dict(positive=True), True)}
+        integrator = {"dt": (_pos, 5e-3), "t_max": (_pos, 1e4)}
+        return axes, {}, integrator, {}
+    raise AssertionError(study)
+
+
+def load(path) -> Spec:
+    """Parse and validate a spec file; raises SpecError."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise SpecError(path, "file", f"cannot be read ({e.strerror})") from None
+    return parse(text, path)
+
+
+def parse(text: str, path="<spec>") -> Spec:
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(path, "toml", f"syntax error: {e}") from None
+    for k in ("name", "study"):
+        if k not in doc:
+            raise SpecError(path, k, "missing")
+        if not isinstance(doc[k], str):
+            raise SpecError(path, k, f"must be a string, got {doc[k]!r}")
+    name, study = doc["name"], doc["study"]
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        raise SpecError(path, "name", "must be letters, digits, '_', '-', '.' (it names results/<name>.nc)")
+    if study not in STUDIES:
+        raise SpecError(path, "study", f"must be one of {', '.join(STUDIES)}, got {study!r}")
+    axes, scalars, integrator_keys, extra_sections = _study_schema(study)
+    _no_unknown(path, "", doc, ("name", "study", "model", "sweep", "integrator", *extra_sections))
+
+    model = _section(path, doc, "model", {"phi_s": (_real, None), "phi_d": (_real, None),
+                                          "delta": (_real, None), "Omega0sq": (_real, None)})
+    sweep_doc = _table(path, "sweep", doc.get("sweep", {})) if "sweep" in doc else {}
+    _no_unknown(path, "sweep.", sweep_doc, (*axes, *MODEL_KEYS, *scalars))
+    sweep, sweep_scalars = {}, {}
+    for k, v in sweep_doc.items():
+        if k in MODEL_KEYS:
+            if model[k] is not None:
+                raise SpecError(path, f"sweep.{k}", f"also given in [model]; give it in one place")
+            sweep[k] = _axis(path, f"sweep.{k}", v)
+    for k, (kwargs, required) in axes.items():
+        if k in sweep_doc:
+            sweep[k] = _axis(path, f"sweep.{k}", sweep_doc[k], **kwargs)
+        elif required:
+            raise SpecError(path, f"sweep.{k}", "missing")
+    for k, (reader, default) in scalars.items():
+        if k in sweep_doc:
+            sweep_scalars[k] = reader(path, f"sweep.{k}", sweep_doc[k])
+        elif default is REQUIRED:
+            raise SpecError(path, f"sweep.{k}", "missing")
+        else:
+            sweep_scalars[k] = default
+    for k in ("phi_s", "phi_d", "delta"):
+        if model[k] is None and k not in sweep:
+            raise SpecError(path, f"model.{k}", "missing")
+    # Order the sweep: model parameters first (outer dimensions), then the study's axes.
+    sweep = {k: sweep[k] for k in (*MODEL_KEYS, *axes) if k in sweep}
+
+    integrator = _section(path, doc, "integrator", integrator_keys, required=False)
+    extra = {"sweep": sweep_scalars} if sweep_scalars else {}
+    for sec, (keys, required) in extra_sections.items():
+        extra[sec] = _section(path, doc, sec, keys, required=required)
+    spec = Spec(str(path), text, name, study, model, sweep, integrator, extra)
+    _check_physics(spec)
+    return spec
+
+
+def _check_physics(spec: Spec) -> None:
+    """Impossible parameter combinations, refused before anything runs."""
+    path = spec.path
+    try:
+        grid = spec.param_grid()
+    except ParameterError as e:
+        key = e.key if e.key not in spec.sweep else f"sweep.{e.key}"
+        key = key if "." in key else f"model.{key}"
+        raise SpecError(path, key, e.constraint) from None
+    del grid

@@ -1,0 +1,121 @@
+"""Deterministic study (Delta = 0, paper section 3): Figs. 1 and 2 and omega_T.
+
+Per (model parameters, omega) cell one avalanche from (0, phi_s) is integrated (kernels.avalanche);
+the stick-slip cycle is periodic, so one avalanche and the analytic rigid rotation
+T_rpr = (phi_s - phi_r)/omega describe it entirely. No seed or Delta dimension: nothing is random.
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from .. import kernels as K
+from ..model import Params, phi_CF
+from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
+from ..spec import SpecError
+from ..store import cf
+
+NUMERICS_VERSION = "deterministic-rk4-1"
+FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped approach
+OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step error)
+PHI_BOUND = np.pi       # beyond it the pile would be upside down; pi/2 is passed by fast start-ups
+
+
+def avalanche_cell(cell, dt, t_max):
+    """Kernel outputs for one (Params fields, omega) cell."""
+    (phi_s, phi_d, delta, Omega0sq), omega = cell
+    return K.avalanche(phi_s, phi_d, delta, Omega0sq, omega, dt, t_max, FP_TOL, PHI_BOUND)
+
+
+def omega_T_cell(cell, dt, t_max):
+    """omega_T for one parameter set, from the sweep's criterion values (cell = params, omega, v_min)."""
+    params, omega, v_min = cell
+
+    def criterion(w):
+        status, *_, vm, _, _ = avalanche_cell((params, w), dt, t_max)
+        return vm if status in (K.AVALANCHE, K.CONTINUOUS) else np.nan
+
+    return transition_point(criterion, omega, v_min, xtol=OMEGA_T_XTOL)
+
+
+def _fields(p: Params):
+    return (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+
+
+def check_status(spec, cell, out):
+    """Turn a kernel failure into a refusal naming the key to change."""
+    status, rho_max = out[0], out[-1]
+    (phi_s, phi_d, delta, Omega0sq), omega = cell
+    where = f"at omega={omega:g}, delta={delta:g}"
+    dt = spec.integrator["dt"]
+    if status == K.UNSTABLE:
+        raise SpecError(spec.path, "integrator.dt",
+                        f"dt={dt:g} is beyond the RK4 stability limit {where}: "
+                        f"largest stable step is {K.RK4_STABLE / rho_max:.3g}")
+    if status == K.DOMAIN:
+        raise SpecError(spec.path, "sweep.omega",
+                        f"phi reaches {PHI_BOUND:.4g} {where} on the start-up from rest: outside the model's domain")
+    if status == K.T_MAX:
+        raise SpecError(spec.path, "integrator.t_max",
+                        f"t_max={spec.integrator['t_max']:g} reached {where} before the flow "
+                        f"stopped or settled; raise t_max")
+
+
+def build(spec, executor) -> xr.Dataset:
+    grid = spec.param_grid()
+    omega = spec.sweep["omega"]
+    dt, t_max = spec.integrator["dt"], spec.integrator["t_max"]
+    cells = [(_fields(p), float(w)) for _, p in grid for w in omega]
+    outs = executor.map(avalanche_cell, cells, dt, t_max, label="avalanches")
+    for cell, out in zip(cells, outs):
+        check_status(spec, cell, out)
+
+    shape = tuple(len(spec.sweep[d]) for d in spec.param_dims) + (len(omega),)
+    arr = np.array([o[:7] for o in outs], dtype=float).reshape(shape + (7,))
+    status = arr[..., 0].astype(np.int8)
+    T_av, phi_r, phi_max, phi_min, v_min, phi_peak = (arr[..., i] for i in range(1, 7))
+    avalanching = status == K.AVALANCHE
+    for a in (T_av, phi_r, phi_max, phi_min):
+        a[~avalanching] = np.nan
+
+    phi_s = np.array([p.phi_s for _, p in grid]).reshape(shape[:-1] + (1,))
+    T_rpr = rigid_rotation_time(phi_s, phi_r, omega)
+    phi_cf = np.array([phi_CF(omega, p) for _, p in grid]).reshape(shape)
+
+    omega_T = np.array(executor.map(
+        omega_T_cell, [(_fields(p), omega, v_min.reshape(-1, len(omega))[k])
+                       for k, (_, p) in enumerate(grid)], dt, t_max, label="omega_T roots"))
+
+    dims = (*spec.param_dims, "omega")
+    ds = xr.Dataset(
+        {
+            "T_av": cf(T_av, dims, "1", "avalanche duration", comment="time in units of 1/sqrt(g a)"),
+            "T_rpr": cf(T_rpr, dims, "1", "duration of the rigid pile rotation"),
+            "T": cf(T_av + T_rpr, dims, "1", "period of the stick-slip cycle, T_av + T_rpr"),
+            "phi_r": cf(phi_r, dims, "rad", "minimum angle of repose (angle where the avalanche stops)"),
+            "phi_max": cf(phi_max, dims, "rad", "maximum inclination during an avalanche"),
+            "phi_min": cf(phi_min, dims, "rad", "minimum inclination during an avalanche"),
+            "phi_CF": cf(phi_cf, dims, "rad", "continuous-flow inclination, Eq. (6)"),
+            "regime": cf(np.where(avalanching, REGIME_FLAGS["avalanching"], REGIME_FLAGS["continuous"])
+                         .astype(np.int8), dims, "1", "flow regime from rest at phi_s",
+                         flag_values=np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
+                         flag_meanings=" ".join(REGIME_FLAGS)),
+            "v_min": cf(v_min, dims, "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
+                        comment="velocity in units of sqrt(g/a)"),
+            "phi_peak": cf(phi_peak, dims, "rad", "largest inclination on the path from rest at phi_s",
+                           comment="above pi/2 the start-up transient of a fast drum leaves the physical "
+                                   "domain; regime, phi_CF and the stick-slip observables are unaffected"),
+        },
+        coords={"omega": cf(omega, ("omega",), "1", "dimensionless rotation rate of the drum")},
+    )
+    for d in spec.param_dims:
+        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+    omega_T_attrs = dict(units="1", long_name="transition rotation rate to continuous flow",
+                         comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
+    if spec.param_dims:
+        ds["omega_T"] = xr.DataArray(omega_T.reshape(shape[:-1]), dims=spec.param_dims, attrs=omega_T_attrs)
+    else:
+        ds.attrs["omega_T"] = float(omega_T[0])
+    ds.attrs["Omega0sq_resolved"] = float(grid[0][1].Omega0sq) if len(grid) == 1 else "per parameter set"
+    ds.attrs["integrator"] = f"RK4 (order {K.RK4_ORDER}), dt={dt:g}, events located on the step length"
+    return ds
