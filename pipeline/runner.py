@@ -56,9 +56,11 @@ class Executor:
         if self._client is not None:
             futures = self._client.compute(tasks)
             if self.progress:
-                from distributed import progress
+                from distributed import as_completed
 
-                progress(futures)
+                for done, _ in enumerate(as_completed(futures, loop=self._client.loop), 1):
+                    print(f"\r  [{done}/{len(futures)} tasks]", end="", file=sys.stderr, flush=True)
+                print(file=sys.stderr)
             results = self._client.gather(futures)
         else:
             from dask.diagnostics import ProgressBar

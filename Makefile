@@ -1,0 +1,19 @@
+# make-style front end to the drumflow CLI: only stale datasets are recomputed.
+PY ?= python
+
+.PHONY: all install test figures status bench
+
+all:
+	$(PY) -m pipeline make
+
+install:
+	$(PY) -m pip install -e .
+
+test:
+	$(PY) -m pytest -q
+
+figures:
+	$(PY) -m pipeline figures
+
+status:
+	$(PY) -m pipeline status

@@ -1,0 +1,156 @@
+"""The CLI and the store: reuse, staleness, atomic writes, parallel determinism, figures from stored data."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from conftest import SMALL_DETERMINISTIC, write_spec
+from pipeline import store
+from pipeline.cli import main
+
+PROVENANCE = ("created", "wall_time_s", "git_commit")
+
+
+@pytest.fixture
+def small(project):
+    return write_spec(project / "experiments", SMALL_DETERMINISTIC, "det_small.toml")
+
+
+def strip_provenance(ds):
+    ds = ds.copy()
+    for k in PROVENANCE:
+        ds.attrs.pop(k, None)
+    return ds
+
+
+def test_run_then_reuse_then_force(small, project, capsys):
+    out = project / "results" / "det_small.nc"
+    assert main(["run", str(small), "--workers", "1"]) == 0
+    mtime = out.stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["run", str(small)]) == 0
+    assert "up to date" in capsys.readouterr().out
+    assert out.stat().st_mtime_ns == mtime
+    assert main(["run", str(small), "--force", "--workers", "1"]) == 0
+    assert out.stat().st_mtime_ns != mtime
+
+
+def test_status_missing_up_to_date_stale(small, project, capsys):
+    main(["status"])
+    assert "missing" in capsys.readouterr().out
+    main(["run", str(small)])
+    capsys.readouterr()
+    main(["status"])
+    assert "up to date" in capsys.readouterr().out
+    small.write_text(SMALL_DETERMINISTIC.replace("num = 12", "num = 13"))
+    main(["status"])
+    assert "stale" in capsys.readouterr().out
+
+
+def test_comments_do_not_make_a_dataset_stale(small, project, capsys):
+    main(["run", str(small)])
+    small.write_text("# a comment\n" + SMALL_DETERMINISTIC)
+    capsys.readouterr()
+    main(["status"])
+    assert "up to date" in capsys.readouterr().out
+
+
+def test_make_runs_what_is_stale_then_nothing(small, project, capsys):
+    assert main(["make", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "written" in out
+    assert main(["make"]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+
+
+def test_dataset_schema_and_cf_attributes(small, project):
+    main(["run", str(small)])
+    ds = store.read(project / "results" / "det_small.nc")
+    assert set(ds.dims) == {"omega"}  # no seed, no Delta: nothing is random here
+    for name in ("T_av", "T_rpr", "T", "phi_r", "phi_max", "phi_min", "phi_CF", "regime"):
+        assert ds[name].dims == ("omega",)
+    for name, var in {**ds.data_vars, **ds.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+    assert ds.regime.attrs["flag_meanings"] == "avalanching continuous"
+    for key in ("phi_s", "phi_d", "delta", "spec_text", "spec_hash", "drumflow_version", "git_commit",
+                "created", "wall_time_s", "omega_T"):
+        assert key in ds.attrs, key
+    aval = ds.regime == 0
+    assert bool(aval.any()) and bool((~aval).any())
+    assert np.all(np.isnan(ds.phi_max.where(~aval, drop=True)))
+    assert np.all(np.isfinite(ds.phi_max.where(aval, drop=True)))
+    # invariants of the stick-slip cycle
+    np.testing.assert_allclose(ds.T, ds.T_av + ds.T_rpr)
+    np.testing.assert_allclose(ds.T_rpr.where(aval, drop=True),
+                               ((ds.attrs["phi_s"] - ds.phi_r) / ds.omega).where(aval, drop=True))
+    assert float(ds.omega.where(aval, drop=True).max()) < ds.attrs["omega_T"]
+    assert float(ds.omega.where(~aval, drop=True).min()) > ds.attrs["omega_T"]
+
+
+def test_swept_model_parameter_becomes_a_dimension(project):
+    text = SMALL_DETERMINISTIC.replace("delta = 0.1\n", "").replace(
+        "[integrator]", "delta = [0.05, 0.1, 0.2]\n[integrator]")
+    path = write_spec(project / "experiments", text)
+    main(["run", str(path)])
+    ds = store.read(project / "results" / "det_small.nc")
+    assert ds.phi_r.dims == ("delta", "omega")
+    assert ds.omega_T.dims == ("delta",)
+    assert np.all(np.diff(ds.omega_T.values) < 0)  # more friction nonlinearity, earlier transition
+    assert float(ds.omega_T.sel(delta=0.1)) == pytest.approx(0.2271484, abs=1e-6)
+
+
+def test_one_and_two_workers_give_identical_datasets(small, project):
+    a, b = project / "results" / "a.nc", project / "results" / "b.nc"
+    main(["run", str(small), "--workers", "1", "--out", str(a)])
+    main(["run", str(small), "--workers", "2", "--out", str(b)])
+    xr.testing.assert_identical(strip_provenance(store.read(a)), strip_provenance(store.read(b)))
+
+
+def test_existing_dask_scheduler(small, project):
+    from distributed import LocalCluster
+
+    a, b = project / "results" / "a.nc", project / "results" / "b.nc"
+    main(["run", str(small), "--workers", "1", "--out", str(a)])
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        assert main(["run", str(small), "--scheduler", cluster.scheduler_address, "--out", str(b)]) == 0
+    xr.testing.assert_identical(strip_provenance(store.read(a)), strip_provenance(store.read(b)))
+
+
+def test_interrupted_write_leaves_nothing(small, project, monkeypatch):
+    def boom(self, path, *a, **k):
+        with open(path, "wb") as f:
+            f.write(b"CDF half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", boom)
+    assert main(["run", str(small)]) == 130
+    assert list((project / "results").iterdir()) == []
+
+
+def test_netcdf_round_trip(small, project):
+    main(["run", str(small)])
+    path = project / "results" / "det_small.nc"
+    ds = store.read(path)
+    again = project / "results" / "again.nc"
+    store.write(ds, again)
+    xr.testing.assert_identical(ds, store.read(again))
+
+
+def test_figures_from_stored_dataset_without_numba(small, project):
+    main(["run", str(small).replace("det_small", "det_small")])
+    os.rename(project / "results" / "det_small.nc", project / "results" / "deterministic.nc")
+    code = ("import sys; from pipeline.cli import main; rc = main(['figures', 'fig1', 'fig2']); "
+            "assert rc == 0, rc; assert 'numba' not in sys.modules, 'numba imported'; print('ok')")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=project)
+    assert p.returncode == 0, p.stderr
+    for name in ("fig1", "fig2"):
+        png = project / "results" / "figures" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_figure_without_its_dataset_is_refused(project, capsys):
+    assert main(["figures", "fig1"]) == 2
+    assert "deterministic.nc" in capsys.readouterr().err
