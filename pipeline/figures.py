@@ -157,3 +157,188 @@ def make(results: Path, names=None, only_stale=True) -> list[Path]:
         fn({d: store.read(p) for d, p in zip(inputs, paths)}, out)
         written.append(out)
     return written
+
+
+# ------------------------------------------------------------------------ stochastic studies
+
+def seed_mean(da):
+    """Mean over seeds and its standard error (NaN-aware: a seed without extremes is left out)."""
+    n = da.notnull().sum("seed")
+    mean = da.mean("seed")
+    se = da.std("seed", ddof=1) / np.sqrt(n.where(n > 1))
+    return mean, se
+
+
+def _band(ax, x, mean, se, style, label, **kw):
+    line, = ax.plot(x, mean, style, label=label, **kw)
+    ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.25, lw=0)
+
+
+@figure("fig3", "fig3", "deterministic")
+def fig3(data, path):
+    """Paper Fig. 3: <phi_max>, <phi_min>, <phi> against omega with noise; deterministic curves beside."""
+    ds, det = data["fig3"], data["deterministic"]
+    Deltas = [D for D in ds.Delta.values if D > 0] or list(ds.Delta.values)
+    fig, ax = plt.subplots(figsize=(7, 4.8), constrained_layout=True)
+    for k, D in enumerate(Deltas[:1]):
+        cell = ds.sel(Delta=D)
+        for name, style, label in (("phi_max_mean", "C3.-", "$\\langle\\varphi_{max}\\rangle$"),
+                                   ("phi_min_mean", "C0.-", "$\\langle\\varphi_{min}\\rangle$"),
+                                   ("phi_mean", "k.-", "$\\langle\\varphi\\rangle$")):
+            mean, se = seed_mean(cell[name])
+            _band(ax, ds.omega, mean, se, style, f"{label}, $\\Delta$ = {D:g}", ms=3, lw=1)
+    ax.plot(det.omega, det.phi_max, "C3--", lw=0.9, label="$\\varphi_{max}$, $\\Delta$ = 0")
+    ax.plot(det.omega, det.phi_min, "C0--", lw=0.9, label="$\\varphi_{min}$, $\\Delta$ = 0")
+    ax.plot(det.omega, det.phi_CF, "k--", lw=0.9, label="$\\varphi_{CF}$, Eq. (6)")
+    _mark_omega_T(ax, det.attrs["omega_T"])
+    ax.set_ylabel("inclination $\\varphi$ [rad]")
+    _omega_axis(ax, ds)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(f"Noisy minimal model: mean $\\pm$ s.e. over {ds.sizes['seed']} seeds, "
+                 f"{ds.attrs['measured_time']:g} time units each; extrema band $\\pm${ds.attrs['extrema_band']:g}",
+                 fontsize=8)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def avalanching(ds, criterion):
+    """Per path: at least `criterion` successive avalanches (the paper's classification)."""
+    return ds.longest_streak >= criterion
+
+
+def transition_by_criterion(ds, criterion):
+    """Largest omega at which at least half of the seeds are avalanching, per Delta."""
+    frac = avalanching(ds, criterion).mean("seed")
+    ok = frac >= 0.5
+    return ds.omega.where(ok).max("omega")
+
+
+@figure("criterion", "fig3")
+def fig_criterion(data, path):
+    """How the noisy transition point moves with the avalanching criterion."""
+    ds = data["fig3"]
+    D = [x for x in ds.Delta.values if x > 0][0] if (ds.Delta > 0).any() else ds.Delta.values[0]
+    cell = ds.sel(Delta=D)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    crits = sorted({25, 50, 100, int(ds.attrs["avalanche_criterion"])})
+    points = []
+    for N in crits:
+        frac = avalanching(cell, N).mean("seed")
+        a.plot(ds.omega, frac, ".-", ms=3, label=f"N = {N}")
+        points.append(float(transition_by_criterion(cell, N)))
+    a.axhline(0.5, color="0.6", lw=0.8)
+    a.set_ylabel("fraction of seeds with $\\geq N$ successive avalanches")
+    _omega_axis(a, ds)
+    a.legend(fontsize=8)
+    a.set_title(f"$\\Delta$ = {D:g}; 'successive': no flowing phase longer than {ds.attrs['cf_duration']:g}",
+                fontsize=8)
+    b.plot(crits, points, "ko-")
+    b.set_xscale("log")
+    b.set_xlabel("criterion N (successive avalanches)")
+    b.set_ylabel("transition: largest $\\omega$ with half the seeds avalanching")
+    b.set_title(f"measured time {ds.attrs['measured_time']:g} per path", fontsize=8)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+@figure("trajectories", "fig3")
+def fig_trajectories(data, path):
+    """The trajectories a spec asked for: phi(t) and v(t)."""
+    ds = data["fig3"]
+    if "traj_t" not in ds:
+        return
+    n = ds.sizes["trajectory"]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n), constrained_layout=True, squeeze=False)
+    for k, ax in enumerate(axes[:, 0]):
+        tr = ds.isel(trajectory=k)
+        ax.plot(tr.traj_t, tr.traj_phi, "k-", lw=0.8, label="$\\varphi$ [rad]")
+        ax.axhline(ds.attrs["phi_s"], color="0.6", ls="--", lw=0.7)
+        ax2 = ax.twinx()
+        ax2.plot(tr.traj_t, tr.traj_v, "C1-", lw=0.6, label="v")
+        ax2.set_ylabel("v [units of $\\sqrt{g/a}$]", color="C1")
+        ax.set_ylabel("$\\varphi$ [rad]")
+        ax.set_title(f"$\\omega$ = {float(tr.traj_omega):g}, $\\Delta$ = {float(tr.traj_Delta):g}, "
+                     f"seed {int(tr.traj_seed)}", fontsize=8)
+    axes[-1, 0].set_xlabel("time [units of $1/\\sqrt{ga}$]")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def switch_points(ramp, min_avalanches=2):
+    """Per path and direction: the largest omega of a step with >= min_avalanches stops (NaN: none)."""
+    aval = ramp.n_avalanches >= min_avalanches
+    return ramp.omega.where(aval).max("omega")
+
+
+def hysteresis_width(ramp, min_avalanches=2):
+    """Width omega_up - omega_down per path; mean and standard error over seeds, per Delta.
+
+    NaN where the down ramp never avalanches (then the width exceeds omega_up - min(omega)).
+    """
+    sw = switch_points(ramp, min_avalanches)
+    width = sw.sel(direction="up") - sw.sel(direction="down")
+    n = width.notnull().sum("seed")
+    return width.mean("seed"), width.std("seed", ddof=1) / np.sqrt(n.where(n > 1)), sw
+
+
+@figure("fig4", "ramp", "deterministic")
+def fig4(data, path):
+    """Hysteresis ramps: omega up then down, with and without noise; measured width."""
+    ramp, det = data["ramp"], data["deterministic"]
+    omega_T = det.attrs["omega_T"]
+    Deltas = list(ramp.Delta.values)
+    width, width_se, sw = hysteresis_width(ramp)
+    tau = ramp.attrs["time_per_step"]
+    fig, axes = plt.subplots(2, len(Deltas), figsize=(5 * len(Deltas), 6.5), constrained_layout=True,
+                             squeeze=False, sharex=True)
+    for j, D in enumerate(Deltas):
+        cell = ramp.sel(Delta=D)
+        top, bottom = axes[0, j], axes[1, j]
+        for direction, style in (("up", "C3-"), ("down", "C0-")):
+            c = cell.sel(direction=direction)
+            m, se = seed_mean(c.phi_mean)
+            _band(top, ramp.omega, m, se, style, f"$\\langle\\varphi\\rangle$ {direction}", lw=1)
+            m, se = seed_mean(c.n_avalanches / float(tau))
+            _band(bottom, ramp.omega, m, se, style, f"avalanches per unit time, {direction}", lw=1)
+        shown = det.omega <= float(ramp.omega.max())
+        top.plot(det.omega.where(shown), det.phi_CF.where(shown), "k:", lw=0.8, label="$\\varphi_{CF}$")
+        w, e = float(width.sel(Delta=D)), float(width_se.sel(Delta=D))
+        up = sw.sel(Delta=D, direction="up")
+        if np.isfinite(w):
+            text = f"width {w:.4f} $\\pm$ {e if np.isfinite(e) else 0:.4f}"
+        else:
+            text = (f"down ramp never avalanches: width > {float(up.mean()) - float(ramp.omega.min()):.3f}")
+        top.set_title(f"$\\Delta$ = {D:g}: {text}", fontsize=9)
+        for ax in (top, bottom):
+            _mark_omega_T(ax, omega_T, label=ax is top)
+            ax.legend(fontsize=7)
+        top.set_xlim(float(ramp.omega.min()) - 0.01, float(ramp.omega.max()) + 0.01)
+        top.set_ylabel("$\\langle\\varphi\\rangle$ per step [rad]")
+        bottom.set_ylabel("stops per unit time")
+        _omega_axis(bottom, ramp)
+    fig.suptitle(f"Ramps: {tau:g} time units per step of {ramp.attrs['omega_step']:.4g}, "
+                 f"{ramp.sizes['seed']} seeds; mean $\\pm$ s.e.", fontsize=9)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+@figure("ramp_rate", "ramp_rate", "deterministic")
+def fig_ramp_rate(data, path):
+    """The deterministic up-ramp switching point against the ramp's slowness."""
+    rr, det = data["ramp_rate"], data["deterministic"]
+    omega_T = det.attrs["omega_T"]
+    up = switch_points(rr.sel(Delta=0.0).isel(seed=0).sel(direction="up"), min_avalanches=1)
+    dw = float(rr.attrs["omega_step"])
+    step = dw  # the switch is resolved to one ramp step
+    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    ax.errorbar(rr.time_per_step, up + step / 2, yerr=step / 2, fmt="ko-", ms=4, capsize=2,
+                label="last up-ramp step with a stop (+ half a step)")
+    ax.axhline(omega_T, color="C3", ls="--", label=f"$\\omega_T$ = {omega_T:.6f}")
+    ax.set_xscale("log")
+    ax.set_xlabel(f"time per step of $\\Delta\\omega$ = {dw:g}  (ramp rate = $\\Delta\\omega$ / time)")
+    ax.set_ylabel("up-ramp switching point $\\omega$")
+    ax.legend(fontsize=8)
+    ax.set_title("$\\Delta$ = 0: up-ramp switching point against the time per ramp step\n"
+                 "(limited by the step height and by the O(dt) error of the first-order kernel)", fontsize=8)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

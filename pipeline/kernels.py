@@ -182,3 +182,193 @@ def avalanche(phi_s, phi_d, delta, Omega0sq, omega, dt, t_max, fp_tol, phi_bound
             # Inside a small ball around the stable fixed point (overdamped approach).
             return CONTINUOUS, T_av, phi_r, phi_max, phi_min, v_low, phi_peak, rho_max
     return T_MAX, T_av, phi_r, phi_max, phi_min, nan, phi_peak, rho_max
+
+
+# ---------------------------------------------------------------------------------------------
+# Noisy kernel (Delta >= 0): one path of Eqs. (4)-(5) advanced in place, with running statistics.
+#
+# State st (float64[ST_SIZE]) and accumulators acc (float64[ACC_SIZE]) live in small arrays owned by
+# the caller, so a path can be continued across calls (transient, then measurement; ramp steps).
+
+ST_T, ST_V, ST_PHI, ST_FLOWING, ST_FLOW_START, ST_MODE, ST_EXT, ST_STREAK, ST_NTRAJ, ST_NEXT_SAMPLE = range(10)
+ST_SIZE = 10
+(ACC_TIME, ACC_PHI, ACC_PHI2, ACC_V, ACC_REST, ACC_STOPS, ACC_NMAX, ACC_SUMMAX, ACC_NMIN, ACC_SUMMIN,
+ ACC_STREAK_MAX, ACC_FLOW_MAX, ACC_PHI_PEAK) = range(13)
+ACC_SIZE = 13
+
+OK = 0
+NOISY_ORDER = 1        # strong order 1 (additive noise while flowing), weak order 1
+EM_STABLE = 2.0        # explicit update of v: dt * 2 dOm |v| cos(phi) must stay below 2
+BRIDGE_CUTOFF = 40.0   # exp(-40) ~ 4e-18: no uniform is drawn for crossing chances below it
+
+
+@njit(**JIT)
+def new_state(phi0, t0):
+    """A pile at rest at phi0 at time t0."""
+    st = np.zeros(ST_SIZE)
+    st[ST_T] = t0
+    st[ST_PHI] = phi0
+    st[ST_NEXT_SAMPLE] = t0
+    return st
+
+
+@njit(**JIT)
+def schmitt(mode, ext, phi, upper, lower):
+    """Extremes of phi between crossings of the band [lower, upper] (a Schmitt trigger).
+
+    Mode +1 tracks a maximum since phi rose above `upper`; it is recorded when phi falls below
+    `lower`, and vice versa. Sub-band wiggles (from the rough v) never count, so the mean
+    extremes converge as dt -> 0; in stick-slip each avalanche gives exactly one max and one min.
+    Returns (mode, ext, recorded): recorded is +1 (a maximum ext_old), -1 (a minimum) or 0.
+    """
+    if mode > 0.0:
+        if phi > ext:
+            return mode, phi, 0, 0.0
+        if phi < lower:
+            return -1.0, phi, 1, ext
+    elif mode < 0.0:
+        if phi < ext:
+            return mode, phi, 0, 0.0
+        if phi > upper:
+            return 1.0, phi, -1, ext
+    elif phi > upper:
+        return 1.0, phi, 0, 0.0
+    elif phi < lower:
+        return -1.0, phi, 0, 0.0
+    return mode, ext, 0, 0.0
+
+
+@njit(**JIT)
+def _sample(st, traj, t, v, phi):
+    n = int(st[ST_NTRAJ])
+    if n < traj.shape[0]:
+        traj[n, 0], traj[n, 1], traj[n, 2] = t, v, phi
+        st[ST_NTRAJ] = n + 1
+
+
+@njit(**JIT)
+def _end_flow(st, acc, t, tau_cf):
+    """Bookkeeping when a flowing phase ends at t (or is still running at the end of a segment).
+
+    A flowing phase longer than tau_cf is a continuous-flow episode, not an avalanche: it breaks
+    the run of successive avalanches. Returns True for an avalanche.
+    """
+    duration = t - st[ST_FLOW_START]
+    acc[ACC_FLOW_MAX] = max(acc[ACC_FLOW_MAX], duration)
+    if duration > tau_cf:
+        st[ST_STREAK] = 0.0
+        return False
+    return True
+
+
+@njit(**JIT)
+def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub, t_stop,
+           level, band, tau_cf, phi_bound, traj, sample_dt):
+    """Advance one path of Eqs. (4)-(5) with Langevin force to t_stop; returns OK, UNSTABLE or DOMAIN.
+
+    Flowing (chi = 1): semi-implicit Euler-Maruyama, v first, then phi with the new v,
+        v'   = v + drift(v, phi) dt + Delta sqrt(dt) xi,     xi ~ N(0, 1) from `gauss`
+        phi' = phi + (omega - v') dt
+    Strong order 1 (the noise is additive while flowing). Updating phi with the new v keeps the
+    weakly damped oscillation about (omega, phi_CF) damped; explicit Euler anti-damps it
+    whenever dt > gamma/k. xi is the sum of m_sub standard normals over sqrt(m_sub), so coarse
+    steps can share one Brownian path with a finer ladder.
+    Sticking: a path with phi <= phi_s sticks when v' <= 0, or, with probability
+    exp(-2 v v' / (Delta^2 dt)) (the Brownian bridge between two positive values touches 0),
+    by a uniform from `unif`. At rest (chi = 0) phi rises rigidly at rate omega up to phi_s,
+    integrated exactly. Delta = 0 draws nothing.
+    Statistics of t in [start, t_stop] go into acc: time integrals of phi, phi^2, v (trapezoid),
+    rest time, stops, Schmitt extremes about `level` +- `band`, the longest run of avalanches
+    whose flowing phase lasts at most tau_cf.
+    """
+    t, v, phi = st[ST_T], st[ST_V], st[ST_PHI]
+    mode, ext = st[ST_MODE], st[ST_EXT]
+    # Hot accumulators in locals (arrays may alias, so numba would store them every step).
+    a_time, a_phi, a_phi2, a_v, a_peak = 0.0, 0.0, 0.0, 0.0, acc[ACC_PHI_PEAK]
+    n_max, sum_max, n_min, sum_min = 0.0, 0.0, 0.0, 0.0
+    noise = Delta * math.sqrt(dt / m_sub)
+    bridge = 2.0 / (Delta * Delta * dt) if Delta > 0.0 else 0.0
+    upper, lower = level + band, level - band
+    record = traj.shape[0] > 0
+    status = OK
+    while t < t_stop:
+        if st[ST_FLOWING] == 0.0:
+            # Rigid rotation at rest: phi(t) = phi + omega (t - t0), exactly.
+            tau = min(max(phi_s - phi, 0.0) / omega, t_stop - t)
+            phi1 = phi + omega * tau
+            a_time += tau
+            acc[ACC_REST] += tau
+            a_phi += 0.5 * (phi + phi1) * tau
+            a_phi2 += (phi * phi + phi * phi1 + phi1 * phi1) * tau / 3.0
+            mode, ext, kind, value = schmitt(mode, ext, phi1, upper, lower)
+            if kind < 0:
+                n_min += 1.0
+                sum_min += value
+            if record:
+                _sample(st, traj, t + tau, 0.0, phi1)
+                st[ST_NEXT_SAMPLE] = t + tau + sample_dt
+            t, phi = t + tau, phi1
+            if phi >= phi_s:
+                phi = phi_s
+                st[ST_FLOWING], st[ST_FLOW_START] = 1.0, t
+            continue
+        s, c = math.sin(phi), math.cos(phi)
+        if dt * 2.0 * dOm * abs(v) * c > EM_STABLE:
+            status = UNSTABLE
+            break
+        v1 = v + (s - c * (tan_phi_d + dOm * v * v)) * dt
+        if Delta > 0.0:
+            xi = gauss.standard_normal()
+            for _ in range(m_sub - 1):
+                xi += gauss.standard_normal()
+            v1 += noise * xi
+        phi1 = phi + (omega - v1) * dt
+        if not (phi1 < phi_bound):
+            status = DOMAIN
+            break
+        stop = False
+        if phi1 <= phi_s:
+            if v1 <= 0.0:
+                stop = True
+            elif Delta > 0.0 and v > 0.0:
+                a = bridge * v * v1
+                if a < BRIDGE_CUTOFF and unif.random() < math.exp(-a):
+                    stop = True
+        if stop:
+            v1 = 0.0
+        a_time += dt
+        a_phi += 0.5 * (phi + phi1) * dt
+        a_phi2 += 0.5 * (phi * phi + phi1 * phi1) * dt
+        a_v += 0.5 * (v + v1) * dt
+        a_peak = max(a_peak, phi1)
+        mode, ext, kind, value = schmitt(mode, ext, phi1, upper, lower)
+        if kind != 0:
+            if kind > 0:
+                n_max += 1.0
+                sum_max += value
+            else:
+                n_min += 1.0
+                sum_min += value
+        t, v, phi = t + dt, v1, phi1
+        if stop:
+            acc[ACC_STOPS] += 1.0
+            if _end_flow(st, acc, t, tau_cf):
+                st[ST_STREAK] += 1.0
+                acc[ACC_STREAK_MAX] = max(acc[ACC_STREAK_MAX], st[ST_STREAK])
+            st[ST_FLOWING] = 0.0
+        if record and t >= st[ST_NEXT_SAMPLE]:
+            _sample(st, traj, t, v, phi)
+            st[ST_NEXT_SAMPLE] += sample_dt
+    if st[ST_FLOWING] != 0.0 and t - st[ST_FLOW_START] > tau_cf:
+        _end_flow(st, acc, t, tau_cf)
+    st[ST_T], st[ST_V], st[ST_PHI], st[ST_MODE], st[ST_EXT] = t, v, phi, mode, ext
+    acc[ACC_TIME] += a_time
+    acc[ACC_PHI] += a_phi
+    acc[ACC_PHI2] += a_phi2
+    acc[ACC_V] += a_v
+    acc[ACC_PHI_PEAK] = a_peak
+    acc[ACC_NMAX] += n_max
+    acc[ACC_SUMMAX] += sum_max
+    acc[ACC_NMIN] += n_min
+    acc[ACC_SUMMIN] += sum_min
+    return status

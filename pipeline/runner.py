@@ -9,19 +9,42 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 import dask
+import dask.callbacks
 
 
 def _run_chunk(func, chunk, const):
     return [func(cell, *const) for cell in chunk]
 
 
+class _Progress(dask.callbacks.Callback):
+    """Task progress on stderr: a live line on a terminal, a line per 10% otherwise (logs, CI)."""
+
+    def __init__(self, label, total):
+        super().__init__()
+        self.label, self.total, self.done, self.shown = label, total, 0, -1
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def _posttask(self, key, result, dsk, state, worker_id):
+        if not str(key).startswith("_run_chunk"):
+            return
+        self.done += 1
+        pct = 100 * self.done // self.total
+        if self.tty or pct // 10 > self.shown // 10 or self.done == self.total:
+            self.shown = pct
+            end = "\n" if not self.tty or self.done == self.total else ""
+            print(f"\r  {self.label}: {pct:3d}% of {self.total} tasks, {time.perf_counter() - self.t0:.1f} s",
+                  end=end, file=sys.stderr, flush=True)
+
+
 class Executor:
     """Where cells run: `workers` local threads, or the dask scheduler at `scheduler`."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, tasks_per_worker: int = 4):
+                 progress: bool = True, tasks_per_worker: int = 16):
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
         self.progress = progress
@@ -63,10 +86,8 @@ class Executor:
                 print(file=sys.stderr)
             results = self._client.gather(futures)
         else:
-            from dask.diagnostics import ProgressBar
-
             if self.progress:
-                with ProgressBar(minimum=2.0, out=sys.stderr):
+                with _Progress(label, len(tasks)):
                     results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
             else:
                 results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)

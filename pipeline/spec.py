@@ -20,6 +20,7 @@ from .model import ParameterError, Params
 
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 STUDIES = ("deterministic", "noisy", "ramp")
+AXES = ("omega", "Delta")
 
 
 class SpecError(ValueError):
@@ -59,17 +60,27 @@ class Spec:
 
     def canonical(self) -> dict:
         """Everything that determines the numbers, as plain JSON types."""
-        return {
+        return _plain({
             "study": self.study,
             "model": self.model,
-            "sweep": {k: [float(x) for x in v] for k, v in self.sweep.items()},
+            "sweep": self.sweep,
             "integrator": self.integrator,
             "extra": self.extra,
-        }
+        })
 
     def hash(self, numerics_version: str) -> str:
         blob = json.dumps([self.canonical(), numerics_version], sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
 
 
 # ---------------------------------------------------------------- small typed readers
@@ -167,10 +178,33 @@ def _seed(path, key, value):
     return int(_number(path, key, value, integer=True, nonneg=True))
 
 
-def _bool(path, key, value):
-    if not isinstance(value, bool):
-        raise SpecError(path, key, f"must be true or false, got {value!r}")
-    return value
+def _pos_axis(path, key, value):
+    return _axis(path, key, value, positive=True)
+
+
+def _pos_or_axis(path, key, value):
+    """A positive number, or a list of them (then a dimension)."""
+    if isinstance(value, (list, dict)):
+        return _axis(path, key, value, positive=True)
+    return _pos(path, key, value)
+
+
+def _trajectories(path, key, value):
+    """[[output]] cells to record: a list of tables {omega, Delta, seed}."""
+    if not isinstance(value, list):
+        raise SpecError(path, key, "must be a list of tables {omega, Delta, seed}")
+    cells = []
+    for i, cell in enumerate(value):
+        k = f"{key}[{i}]"
+        _table(path, k, cell)
+        _no_unknown(path, f"{k}.", cell, ("omega", "Delta", "seed"))
+        for need in ("omega", "Delta", "seed"):
+            if need not in cell:
+                raise SpecError(path, f"{k}.{need}", "missing")
+        cells.append({"omega": _pos(path, f"{k}.omega", cell["omega"]),
+                      "Delta": _nonneg(path, f"{k}.Delta", cell["Delta"]),
+                      "seed": _seed(path, f"{k}.seed", cell["seed"])})
+    return cells
 
 
 # ---------------------------------------------------------------- the schema, per study
@@ -186,6 +220,20 @@ def _study_schema(study):
         axes = {"omega": (dict(positive=True), True)}
         integrator = {"dt": (_pos, 5e-3), "t_max": (_pos, 1e4)}
         return axes, {}, integrator, {}
+    seeds = {"seeds": (_count, REQUIRED), "base_seed": (_seed, REQUIRED)}
+    observables = {"extrema_band": (_pos, 0.01), "cf_duration": (_pos, 50.0),
+                   "avalanche_criterion": (_count, 200)}
+    if study == "noisy":
+        axes = {"omega": (dict(positive=True), True), "Delta": (dict(nonneg=True), True)}
+        integrator = {"dt": (_pos, 1e-3), "t_end": (_pos, 2200.0), "transient": (_nonneg, 200.0)}
+        output = {"trajectories": (_trajectories, []), "trajectory_dt": (_pos, 0.05),
+                  "trajectory_t": (_pos, 200.0)}
+        return axes, seeds, integrator, {"observables": (observables, False), "output": (output, False)}
+    if study == "ramp":
+        axes = {"Delta": (dict(nonneg=True), True)}
+        integrator = {"dt": (_pos, 1e-3)}
+        ramp = {"omega": (_pos_axis, REQUIRED), "time_per_step": (_pos_or_axis, REQUIRED)}
+        return axes, seeds, integrator, {"ramp": (ramp, True), "observables": (observables, False)}
     raise AssertionError(study)
 
 
@@ -258,9 +306,49 @@ def _check_physics(spec: Spec) -> None:
     """Impossible parameter combinations, refused before anything runs."""
     path = spec.path
     try:
-        grid = spec.param_grid()
+        spec.param_grid()
     except ParameterError as e:
         key = e.key if e.key not in spec.sweep else f"sweep.{e.key}"
         key = key if "." in key else f"model.{key}"
         raise SpecError(path, key, e.constraint) from None
-    del grid
+    integ = spec.integrator
+    if "t_end" in integ:
+        if integ["transient"] >= integ["t_end"]:
+            raise SpecError(path, "integrator.transient",
+                            f"must be < t_end ({integ['t_end']:g}), got {integ['transient']:g}")
+        if integ["dt"] >= integ["t_end"] - integ["transient"]:
+            raise SpecError(path, "integrator.dt", "must be smaller than the measured time t_end - transient")
+    if spec.study in ("noisy", "ramp"):
+        stable = max_stable_dt(spec)
+        if integ["dt"] > stable:
+            raise SpecError(path, "integrator.dt",
+                            f"dt={integ['dt']:g} cannot be stable: the explicit velocity update needs "
+                            f"dt <= {stable:.3g} here (2 / (2 delta Omega0sq v cos phi) at the largest "
+                            f"expected velocity)")
+    for i, cell in enumerate(spec.extra.get("output", {}).get("trajectories", [])):
+        for k in ("omega", "Delta"):
+            if not np.any(np.isclose(spec.sweep[k], cell[k], rtol=0, atol=1e-12)):
+                raise SpecError(path, f"output.trajectories[{i}].{k}", f"{cell[k]:g} is not in sweep.{k}")
+        if cell["seed"] >= spec.extra["sweep"]["seeds"]:
+            raise SpecError(path, f"output.trajectories[{i}].seed",
+                            f"must be < seeds ({spec.extra['sweep']['seeds']})")
+
+
+def max_stable_dt(spec: Spec) -> float:
+    """A priori bound on a stable step of the explicit velocity update, over the whole spec.
+
+    The relaxation rate of v is 2 delta Omega0sq |v| cos(phi). While flowing, v stays near its
+    drift-balanced value: omega in continuous flow, and in an avalanche at most the terminal
+    velocity sqrt((tan phi - tan phi_d)/(delta Omega0sq)), so that
+    rate <= 2 sqrt(delta Omega0sq cos(phi) sin(phi - phi_d) / cos(phi_d)) <= 2 sqrt(delta Omega0sq).
+    The largest of omega's and that bound, with a factor 1.5 for overshoot and noise, sets the step.
+    """
+    omega = spec.sweep.get("omega", spec.extra.get("ramp", {}).get("omega"))
+    worst = 0.0
+    for _, p in spec.param_grid():
+        w = float(np.max(omega))
+        cf = 2 * p.dOm * w * math.cos(float(np.arctan(p.delta * w * w / (p.Omega0sq + p.delta * w * w
+                                                                           * p.tan_phi_d))) + p.phi_d)
+        aval = 2 * math.sqrt(p.dOm)
+        worst = max(worst, 1.5 * max(cf, aval))
+    return math.inf if worst == 0 else 2.0 / worst
