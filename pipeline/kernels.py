@@ -291,7 +291,8 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
     upper, lower = level + band, level - band
     record = traj.shape[0] > 0
     status = OK
-    while t < t_stop:
+    t_last = t_stop - 0.5 * dt   # end within half a step of t_stop: no extra step from round-off in t
+    while t < t_last:
         if st[ST_FLOWING] == 0.0:
             # Rigid rotation at rest: phi(t) = phi + omega (t - t0), exactly.
             tau = min(max(phi_s - phi, 0.0) / omega, t_stop - t)

@@ -13,7 +13,7 @@ from ..model import Params, phi_CF
 from ..store import cf
 from ._paths import STAT_ATTRS, Path, check_status, streams
 
-NUMERICS_VERSION = "noisy-siem-bridge-2"
+NUMERICS_VERSION = "noisy-siem-bridge-3"
 STATS = tuple(STAT_ATTRS)
 
 

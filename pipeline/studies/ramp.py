@@ -14,7 +14,7 @@ from ..model import Params, phi_CF
 from ..store import cf
 from ._paths import STAT_ATTRS, Path, check_status, streams
 
-NUMERICS_VERSION = "ramp-siem-bridge-1"
+NUMERICS_VERSION = "ramp-siem-bridge-2"
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
          "longest_flow")
 DIRECTIONS = ("up", "down")

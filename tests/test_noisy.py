@@ -1,0 +1,210 @@
+"""The noisy and ramp studies: limits, the OU prediction, coupled-path convergence, reproducibility."""
+import math
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from conftest import write_spec
+from pipeline import kernels as K
+from pipeline import store
+from pipeline.cli import main
+from pipeline.model import Params, phi_CF
+from pipeline.studies import deterministic as D
+from pipeline.studies._paths import Path, streams
+
+P = Params(0.87, 0.77, 0.1)
+OBS = dict(extrema_band=0.01, cf_duration=50.0, avalanche_criterion=200)
+
+NOISY = """\
+name = "noisy_small"
+study = "noisy"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[sweep]
+omega = {omega}
+Delta = [0.0, 0.05]
+seeds = {seeds}
+base_seed = 42
+[integrator]
+dt = 2e-3
+t_end = 150
+transient = 50
+"""
+
+
+def path(omega, Delta, seed, dt, m_sub=1, base_seed=1):
+    g, u = streams(base_seed, omega, Delta, seed)
+    return Path(P, Delta, dt, OBS, g, u, m_sub=m_sub), g, u
+
+
+def test_delta_zero_draws_no_noise_and_recovers_the_deterministic_cycle():
+    omega = 0.1
+    det = K.avalanche(P.phi_s, P.phi_d, P.delta, P.Omega0sq, omega, 1e-3, 1e4, D.FP_TOL, D.PHI_BOUND)
+    T_det = det[1] + (P.phi_s - det[2]) / omega
+    errors = []
+    for dt in (2e-3, 1e-3):
+        pth, g, u = path(omega, 0.0, 0, dt)
+        before = repr((g.bit_generator.state, u.bit_generator.state))
+        pth.run(omega, 50.0, float(phi_CF(omega, P)))
+        pth.reset_statistics()
+        pth.run(omega, 450.0, float(phi_CF(omega, P)))
+        assert repr((g.bit_generator.state, u.bit_generator.state)) == before  # nothing drawn
+        s = pth.statistics()
+        assert abs(s["n_avalanches"] - 400.0 / T_det) <= 1.0
+        errors.append((abs(s["phi_max_mean"] - det[3]), abs(s["phi_min_mean"] - det[4])))
+    errors = np.array(errors)
+    assert np.all(errors[1] < 2e-4)
+    ratio = errors[0] / errors[1]
+    assert np.all((ratio > 1.5) & (ratio < 2.7)), ratio  # first order in dt
+
+
+def ou_prediction(omega, Delta, p=P):
+    """Linearisation about (v, phi) = (omega, phi_CF): y'' + gamma y' + k y = -Delta xi for y = phi - phi_CF.
+
+    gamma = -d(drift)/dv = 2 delta Omega0sq omega cos(phi_CF),
+    k = d(drift)/dphi = cos(phi_CF) + sin(phi_CF) (tan(phi_d) + delta Omega0sq omega^2),
+    stationary Var(phi) = Delta^2 / (2 gamma k) and Var(v) = Delta^2 / (2 gamma).
+    """
+    c = float(phi_CF(omega, p))
+    gamma = 2 * p.dOm * omega * math.cos(c)
+    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega**2)
+    return c, Delta**2 / (2 * gamma * k)
+
+
+def test_small_noise_continuous_flow_matches_the_ornstein_uhlenbeck_prediction():
+    omega, Delta, seeds = 0.8, 0.01, 8
+    mean_ref, var_ref = ou_prediction(omega, Delta)
+    means, variances = [], []
+    for seed in range(seeds):
+        pth, _, _ = path(omega, Delta, seed, 2e-3)
+        pth.run(omega, 300.0, mean_ref)
+        pth.reset_statistics()
+        pth.run(omega, 2300.0, mean_ref)
+        s = pth.statistics()
+        assert s["n_avalanches"] == 0
+        means.append(s["phi_mean"])
+        variances.append(s["phi_std"] ** 2)
+    assert np.mean(variances) == pytest.approx(var_ref, rel=0.1)
+    se = math.sqrt(var_ref) * math.sqrt(2 * 30 / 2000 / seeds)  # correlation time ~ 2/gamma ~ 30
+    assert abs(np.mean(means) - mean_ref) < 4 * se + 1e-4
+
+
+def coupled_ladder(omega, Delta, levels, fine_dt, seeds, t_end):
+    """Final phi and phi_mean on one shared Brownian path per seed: coarse steps sum fine normals."""
+    out = np.zeros((seeds, len(levels), 3))
+    for seed in range(seeds):
+        for j, m in enumerate(levels):
+            pth, _, _ = path(omega, Delta, seed, fine_dt * m, m_sub=m, base_seed=9)
+            pth.st[K.ST_FLOWING], pth.st[K.ST_V], pth.st[K.ST_PHI] = 1.0, omega, float(phi_CF(omega, P))
+            pth.run(omega, t_end, float(phi_CF(omega, P)))
+            assert pth.statistics()["n_avalanches"] == 0
+            out[seed, j] = pth.st[K.ST_PHI], pth.st[K.ST_V], pth.statistics()["phi_mean"]
+    return out
+
+
+def test_strong_and_weak_order_one_on_a_shared_brownian_path():
+    levels, fine = [16, 8, 4, 2, 1], 5e-4
+    dts = fine * np.array(levels[:-1])
+    out = coupled_ladder(0.8, 0.05, levels, fine, seeds=32, t_end=20.0)
+    for c in (0, 1):  # phi and v at t = 20: strong error against the finest level
+        strong = np.sqrt(np.mean((out[:, :-1, c] - out[:, -1:, c]) ** 2, axis=0))
+        order = np.polyfit(np.log(dts), np.log(strong), 1)[0]
+        assert 0.8 < order < 1.5, (c, strong, order)
+    weak = np.abs(np.mean(out[:, :-1, 2] - out[:, -1:, 2], axis=0))  # phi_mean, weak error
+    order = np.polyfit(np.log(dts), np.log(weak), 1)[0]
+    assert 0.6 < order < 1.6, (weak, order)
+
+
+def test_cells_do_not_depend_on_the_grid_or_the_workers(project):
+    a = write_spec(project / "experiments", NOISY.format(omega="[0.1, 0.3]", seeds=2), "a.toml")
+    b = write_spec(project / "experiments", NOISY.format(omega="[0.3, 0.5]", seeds=3), "b.toml")
+    ra, rb, rc = (project / "results" / f"{x}.nc" for x in "abc")
+    assert main(["run", str(a), "--out", str(ra), "--workers", "1"]) == 0
+    assert main(["run", str(b), "--out", str(rb), "--workers", "2"]) == 0
+    assert main(["run", str(b), "--out", str(rc), "--workers", "1"]) == 0
+    da, db, dc = store.read(ra), store.read(rb), store.read(rc)
+    shared = dict(omega=0.3, seed=[0, 1])
+    for name in ("phi_mean", "phi_std", "n_avalanches", "phi_max_mean", "longest_streak"):
+        np.testing.assert_array_equal(da[name].sel(**shared).values, db[name].sel(**shared).values)
+        np.testing.assert_array_equal(db[name].values, dc[name].values)
+    assert da.seed.values.tolist() == [0, 1] and db.seed.values.tolist() == [0, 1, 2]
+    assert set(da.phi_mean.dims) == {"omega", "Delta", "seed"}
+    assert "traj_t" not in da  # no trajectory unless a spec asks
+    for name, var in {**da.data_vars, **da.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+    # seeds are independent realisations
+    assert da.phi_mean.sel(omega=0.3, Delta=0.05, seed=0) != da.phi_mean.sel(omega=0.3, Delta=0.05, seed=1)
+
+
+def test_trajectories_are_stored_when_asked(project):
+    text = NOISY.format(omega="[0.3]", seeds=1) + (
+        "[output]\ntrajectories = [{ omega = 0.3, Delta = 0.05, seed = 0 }]\ntrajectory_dt = 0.1\n"
+        "trajectory_t = 20\n")
+    spec = write_spec(project / "experiments", text)
+    main(["run", str(spec)])
+    ds = store.read(project / "results" / "noisy_small.nc")
+    assert ds.sizes["trajectory"] == 1
+    t = ds.traj_t.isel(trajectory=0).dropna("sample").values
+    v = ds.traj_v.isel(trajectory=0).dropna("sample").values
+    assert t[0] >= 50.0 - 1e-9 and t[-1] == pytest.approx(70.0, abs=0.2)
+    gaps = np.diff(t)
+    assert np.all(gaps > 0)
+    # samples every trajectory_dt while flowing; a longer gap only spans a rest phase (exact corners)
+    assert np.all((gaps <= 0.1 + 2e-3) | (v[1:] == 0.0))
+
+
+RAMP = """\
+name = "ramp_small"
+study = "ramp"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[sweep]
+Delta = [0.0]
+seeds = 1
+base_seed = 7
+[ramp]
+omega = { start = 0.1, stop = 0.4, num = 31 }
+time_per_step = 30
+[integrator]
+dt = 2e-3
+"""
+
+
+def test_deterministic_ramp_is_bistable_below_omega_T(project):
+    spec = write_spec(project / "experiments", RAMP)
+    assert main(["run", str(spec)]) == 0
+    ds = store.read(project / "results" / "ramp_small.nc")
+    assert ds.n_avalanches.dims == ("direction", "omega", "Delta", "seed")
+    n = ds.n_avalanches.isel(Delta=0, seed=0)
+    up, down = n.sel(direction="up"), n.sel(direction="down")
+    assert int(up.sel(omega=0.1)) > 0 and int(down.sel(omega=0.1)) == 0  # the two branches coexist
+    assert int(up.where(ds.omega > 0.2271484).sum()) == 0  # no stick-slip above omega_T
+    assert int(down.sum()) == 0  # continuous flow is stable all the way down without noise
+
+
+@pytest.mark.parametrize("edit, key", [
+    (("transient = 50", "transient = 150"), "integrator.transient"),
+    (("seeds = {seeds}", "seeds = 0"), "sweep.seeds"),
+    (("Delta = [0.0, 0.05]", "Delta = [-0.05]"), "sweep.Delta[0]"),
+    (("base_seed = 42", ""), "sweep.base_seed"),
+    (("dt = 2e-3", "dt = 5.0"), "integrator.dt"),
+])
+def test_bad_noisy_specs(project, capsys, edit, key):
+    text = NOISY.replace(*edit).format(omega="[0.3]", seeds=1)
+    spec = write_spec(project / "experiments", text)
+    assert main(["run", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert key in err and str(spec) in err
+    assert list((project / "results").iterdir()) == []
+
+
+def test_trajectory_cell_must_be_in_the_sweep(project, capsys):
+    text = NOISY.format(omega="[0.3]", seeds=1) + "[output]\ntrajectories = [{ omega = 0.35, Delta = 0.05, seed = 0 }]\n"
+    spec = write_spec(project / "experiments", text)
+    assert main(["run", str(spec)]) == 2
+    assert "output.trajectories[0].omega" in capsys.readouterr().err
