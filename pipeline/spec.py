@@ -73,6 +73,14 @@ class Spec:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def round_down(x: float, digits: int = 3) -> float:
+    """x rounded down to `digits` significant digits: a printed step bound that is safe to copy."""
+    if not math.isfinite(x) or x <= 0:
+        return x
+    scale = 10.0 ** (digits - 1 - math.floor(math.log10(x)))
+    return math.floor(x * scale * (1 - 1e-12)) / scale
+
+
 def _plain(x):
     if isinstance(x, dict):
         return {k: _plain(v) for k, v in x.items()}
@@ -323,7 +331,7 @@ def _check_physics(spec: Spec) -> None:
         if integ["dt"] > stable:
             raise SpecError(path, "integrator.dt",
                             f"dt={integ['dt']:g} cannot be stable: the explicit velocity update needs "
-                            f"dt <= {stable:.3g} here (2 / (2 delta Omega0sq v cos phi) at the largest "
+                            f"dt <= {round_down(stable):g} here (2 / (2 delta Omega0sq v cos phi) at the largest "
                             f"expected velocity)")
     for i, cell in enumerate(spec.extra.get("output", {}).get("trajectories", [])):
         for k in ("omega", "Delta"):

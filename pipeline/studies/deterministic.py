@@ -12,7 +12,7 @@ import xarray as xr
 from .. import kernels as K
 from ..model import Params, phi_CF
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
-from ..spec import SpecError
+from ..spec import SpecError, round_down
 from ..store import cf
 
 NUMERICS_VERSION = "deterministic-rk4-1"
@@ -51,7 +51,7 @@ def check_status(spec, cell, out):
     if status == K.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",
                         f"dt={dt:g} is beyond the RK4 stability limit {where}: "
-                        f"largest stable step is {K.RK4_STABLE / rho_max:.3g}")
+                        f"largest stable step is {round_down(K.RK4_STABLE / rho_max):g}")
     if status == K.DOMAIN:
         raise SpecError(spec.path, "sweep.omega",
                         f"phi reaches {PHI_BOUND:.4g} {where} on the start-up from rest: outside the model's domain")

@@ -1,0 +1,117 @@
+"""Stiff and extreme cases: a correct finite result checked against a reference, or a clear refusal."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import SMALL_DETERMINISTIC, reference_avalanche, write_spec
+from pipeline import kernels as K
+from pipeline import store
+from pipeline.cli import main
+from pipeline.model import Params, phi_CF
+from pipeline.studies import deterministic as D
+from pipeline.studies._paths import Path, streams
+
+
+def det(omega, dt, phi_s=0.87, phi_d=0.77, delta=0.1):
+    p = Params(phi_s, phi_d, delta)
+    return K.avalanche(phi_s, phi_d, delta, p.Omega0sq, omega, dt, 1e4, D.FP_TOL, D.PHI_BOUND)
+
+
+def test_stiff_friction_refuses_with_the_largest_stable_step_which_then_works(project, capsys):
+    """delta = 1e3: v relaxes at ~2 delta Omega0sq v cos(phi), far beyond 1/dt at dt = 0.1."""
+    text = SMALL_DETERMINISTIC.replace("delta = 0.1", "delta = 1000.0").replace("dt = 0.01", "dt = 0.1").replace(
+        "omega = { start = 0.02, stop = 0.6, num = 12 }", "omega = [0.3]")
+    path = write_spec(project / "experiments", text)
+    assert main(["run", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "integrator.dt" in err and "largest stable step" in err
+    largest = float(err.rsplit("largest stable step is ", 1)[1].split()[0])
+    # stable is not accurate: at half the limit v_min is off by ~5e-6, at a twentieth by ~1e-9
+    out = det(0.3, 0.05 * largest, delta=1000.0)
+    assert out[0] == K.CONTINUOUS
+    ref = reference_avalanche(0.3, delta=1000.0)
+    assert out[5] == pytest.approx(ref["v_min"], abs=1e-8)
+
+
+def test_omega_to_zero_long_rest_phases():
+    omega = 1e-4
+    out = det(omega, 0.005)
+    ref = reference_avalanche(omega)
+    assert out[0] == K.AVALANCHE
+    assert out[1] == pytest.approx(ref["T_av"], abs=1e-9) and out[2] == pytest.approx(ref["phi_r"], abs=1e-10)
+    T_rpr = (0.87 - out[2]) / omega
+    assert 1900 < T_rpr < 2100 and math.isfinite(T_rpr)
+
+
+def test_phi_s_close_to_phi_d_small_avalanches():
+    phi_s, phi_d = 0.7701, 0.77
+    out = det(1e-3, 0.005, phi_s=phi_s, phi_d=phi_d)  # omega_T is tiny here: 0.01 already flows
+    assert out[0] == K.AVALANCHE
+    ref = reference_avalanche(1e-3, phi_s=phi_s, phi_d=phi_d)
+    for i, key in ((1, "T_av"), (2, "phi_r"), (3, "phi_max")):
+        assert out[i] == pytest.approx(ref[key], abs=1e-9), key
+
+
+def test_large_omega_phi_CF_approaches_but_never_reaches_pi_half():
+    p = Params(0.87, 0.77, 0.1)
+    for omega in (1.0, 3.0, 10.0):
+        out = det(omega, 0.005)
+        assert out[0] in (K.CONTINUOUS, K.DOMAIN)
+        assert phi_CF(omega, p) < math.pi / 2
+    # omega = 10: the start-up from rest would turn the pile past pi: refused, not silently continued
+    assert det(10.0, 0.005)[0] == K.DOMAIN
+
+
+def test_large_omega_deterministic_spec_is_refused_with_the_key(project, capsys):
+    text = SMALL_DETERMINISTIC.replace("omega = { start = 0.02, stop = 0.6, num = 12 }", "omega = [0.5, 10.0]")
+    path = write_spec(project / "experiments", text)
+    assert main(["run", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "sweep.omega" in err and "omega=10" in err
+    assert list((project / "results").iterdir()) == []
+
+
+@pytest.mark.parametrize("Delta", [1.0, 3.0])
+def test_large_noise_gives_finite_statistics_or_a_refusal(Delta):
+    p = Params(0.87, 0.77, 0.1)
+    obs = dict(extrema_band=0.01, cf_duration=50.0)
+    g, u = streams(3, 0.3, Delta, 0)
+    path = Path(p, Delta, 1e-3, obs, g, u)
+    status = path.run(0.3, 200.0, float(phi_CF(0.3, p)))
+    if status == K.OK:
+        stats = path.statistics()
+        assert all(math.isfinite(v) for k, v in stats.items() if k not in ("phi_max_mean", "phi_min_mean"))
+        assert 0.0 <= stats["stuck_fraction"] <= 1.0
+    else:
+        assert status == K.DOMAIN and path.st[K.ST_PHI] < math.pi + 1.0  # stopped where it left
+
+
+def test_noisy_dt_beyond_the_explicit_limit_is_refused_before_running(project, capsys):
+    text = f"""name = "stiff"
+study = "noisy"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 1000.0
+[sweep]
+omega = [0.3]
+Delta = [0.05]
+seeds = 1
+base_seed = 1
+[integrator]
+dt = 0.05
+t_end = 10
+transient = 1
+"""
+    path = write_spec(project / "experiments", text)
+    assert main(["run", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "integrator.dt" in err and "dt <=" in err
+    bound = float(err.split("dt <= ")[1].split()[0])
+    path.write_text(text.replace("dt = 0.05", f"dt = {bound}"))
+    assert main(["run", str(path)]) == 0
+    ds = store.read(project / "results" / "stiff.nc")
+    assert np.isfinite(ds.phi_mean).all() and np.isfinite(ds.phi_std).all()
+    # stiff friction holds v near omega, so phi climbs from phi_s towards phi_CF (~1.563) and stays below it
+    assert 0.87 < ds.phi_mean.item() < ds.phi_CF.item() < math.pi / 2
