@@ -152,12 +152,17 @@ def _section(path, doc, name, keys, required=True):
         doc = {name: {}}
     table = _table(path, name, doc[name])
     _no_unknown(path, f"{name}.", table, tuple(keys))
+    return _read_keys(path, name, table, keys)
+
+
+def _read_keys(path, prefix, table, keys):
+    """{key: reader(value)} for `keys` (name -> (reader, default)); a REQUIRED default must be given."""
     out = {}
     for k, (reader, default) in keys.items():
         if k in table:
-            out[k] = reader(path, f"{name}.{k}", table[k])
+            out[k] = reader(path, f"{prefix}.{k}", table[k])
         elif default is REQUIRED:
-            raise SpecError(path, f"{name}.{k}", "missing")
+            raise SpecError(path, f"{prefix}.{k}", "missing")
         else:
             out[k] = default
     return out
@@ -277,7 +282,7 @@ def parse(text: str, path="<spec>") -> Spec:
                                           "delta": (_real, None), "Omega0sq": (_real, None)})
     sweep_doc = _table(path, "sweep", doc.get("sweep", {})) if "sweep" in doc else {}
     _no_unknown(path, "sweep.", sweep_doc, (*axes, *MODEL_KEYS, *scalars))
-    sweep, sweep_scalars = {}, {}
+    sweep = {}
     for k, v in sweep_doc.items():
         if k in MODEL_KEYS:
             if model[k] is not None:
@@ -288,13 +293,7 @@ def parse(text: str, path="<spec>") -> Spec:
             sweep[k] = _axis(path, f"sweep.{k}", sweep_doc[k], **kwargs)
         elif required:
             raise SpecError(path, f"sweep.{k}", "missing")
-    for k, (reader, default) in scalars.items():
-        if k in sweep_doc:
-            sweep_scalars[k] = reader(path, f"sweep.{k}", sweep_doc[k])
-        elif default is REQUIRED:
-            raise SpecError(path, f"sweep.{k}", "missing")
-        else:
-            sweep_scalars[k] = default
+    sweep_scalars = _read_keys(path, "sweep", sweep_doc, scalars)
     for k in ("phi_s", "phi_d", "delta"):
         if model[k] is None and k not in sweep:
             raise SpecError(path, f"model.{k}", "missing")

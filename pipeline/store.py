@@ -102,3 +102,10 @@ def state(path, spec_hash: str) -> str:
 def cf(da: xr.DataArray | np.ndarray, dims, units: str, long_name: str, **attrs):
     """A DataArray with CF attributes (units, long_name) attached."""
     return xr.DataArray(da, dims=dims, attrs={"units": units, "long_name": long_name, **attrs})
+
+
+def label_params(ds: xr.Dataset, spec) -> xr.Dataset:
+    """Coordinates for the model parameters a spec sweeps (dimensions of the dataset)."""
+    for d in spec.param_dims:
+        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+    return ds

@@ -76,6 +76,11 @@ class Path:
         }
 
 
+def integrator_note(dt) -> str:
+    return (f"semi-implicit Euler-Maruyama (strong order {K.NOISY_ORDER}) with Brownian-bridge stop "
+            f"detection, dt={dt:g}")
+
+
 def check_status(spec, status, where):
     if status == K.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",

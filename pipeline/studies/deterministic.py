@@ -13,7 +13,7 @@ from .. import kernels as K
 from ..model import Params, phi_CF
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
 from ..spec import SpecError, round_down
-from ..store import cf
+from ..store import cf, label_params
 
 NUMERICS_VERSION = "deterministic-rk4-1"
 FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped approach
@@ -108,8 +108,7 @@ def build(spec, executor) -> xr.Dataset:
         },
         coords={"omega": cf(omega, ("omega",), "1", "dimensionless rotation rate of the drum")},
     )
-    for d in spec.param_dims:
-        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+    label_params(ds, spec)
     omega_T_attrs = dict(units="1", long_name="transition rotation rate to continuous flow",
                          comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
     if spec.param_dims:

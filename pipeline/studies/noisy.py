@@ -10,8 +10,8 @@ import xarray as xr
 
 from .. import kernels as K
 from ..model import Params, phi_CF
-from ..store import cf
-from ._paths import STAT_ATTRS, Path, check_status, streams
+from ..store import cf, label_params
+from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
 NUMERICS_VERSION = "noisy-siem-bridge-3"
 STATS = tuple(STAT_ATTRS)
@@ -65,8 +65,7 @@ def build(spec, executor) -> xr.Dataset:
         "Delta": cf(Delta, ("Delta",), "1", "strength of the Langevin force"),
         "seed": cf(np.arange(seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
     })
-    for d in spec.param_dims:
-        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+    label_params(ds, spec)
     ds["phi_CF"] = cf(np.array([phi_CF(omega, p) for _, p in grid]).reshape(shape[:-2]),
                       (*spec.param_dims, "omega"), "rad", "continuous-flow inclination, Eq. (6)")
     recorded = [(c, o[3]) for c, o in zip(cells, outs) if o[3] is not None]
@@ -82,8 +81,7 @@ def build(spec, executor) -> xr.Dataset:
         ds.coords["traj_seed"] = cf([c[3] for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
     obs = spec.extra["observables"]
     ds.attrs.update({
-        "integrator": f"semi-implicit Euler-Maruyama (strong order {K.NOISY_ORDER}) with Brownian-bridge "
-                      f"stop detection, dt={spec.integrator['dt']:g}",
+        "integrator": integrator_note(spec.integrator["dt"]),
         "extrema_band": obs["extrema_band"],
         "cf_duration": obs["cf_duration"],
         "avalanche_criterion": obs["avalanche_criterion"],

@@ -11,8 +11,8 @@ import xarray as xr
 
 from .. import kernels as K
 from ..model import Params, phi_CF
-from ..store import cf
-from ._paths import STAT_ATTRS, Path, check_status, streams
+from ..store import cf, label_params
+from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
 NUMERICS_VERSION = "ramp-siem-bridge-2"
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
@@ -76,12 +76,10 @@ def build(spec, executor) -> xr.Dataset:
     })
     if swept_tps:
         ds.coords["time_per_step"] = cf(tps, ("time_per_step",), "1", "time spent at each ramp step")
-    for d in spec.param_dims:
-        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+    label_params(ds, spec)
     obs = spec.extra["observables"]
     ds.attrs.update({
-        "integrator": f"semi-implicit Euler-Maruyama (strong order {K.NOISY_ORDER}) with Brownian-bridge "
-                      f"stop detection, dt={spec.integrator['dt']:g}",
+        "integrator": integrator_note(spec.integrator["dt"]),
         "extrema_band": obs["extrema_band"], "cf_duration": obs["cf_duration"],
         "base_seed": base_seed,
         "time_per_step": float(tps[0]) if not swept_tps else "see coordinate",
