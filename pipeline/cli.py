@@ -147,6 +147,9 @@ def main(argv=None) -> int:
     except (SpecError, UsageError) as e:
         print(f"drumflow: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("drumflow: interrupted; no partial dataset was left", file=sys.stderr)
         return 130
