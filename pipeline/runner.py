@@ -70,8 +70,9 @@ class Executor:
         if not cells:
             return []
         n_tasks = min(len(cells), self.workers * self.tasks_per_worker)
-        size = -(-len(cells) // n_tasks)
-        chunks = [cells[i:i + size] for i in range(0, len(cells), size)]
+        # Interleaved chunks: neighbouring cells (similar omega, similar cost) go to different tasks,
+        # which balances the load; results do not depend on the chunking.
+        chunks = [cells[k::n_tasks] for k in range(n_tasks)]
         tasks = [dask.delayed(_run_chunk, pure=False)(func, c, const) for c in chunks]
         if self.progress:
             print(f"  {label}: {len(cells)} in {len(tasks)} tasks on {self.workers} "
@@ -91,4 +92,7 @@ class Executor:
                     results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
             else:
                 results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
-        return [r for chunk in results for r in chunk]
+        ordered = [None] * len(cells)
+        for k, chunk in enumerate(results):
+            ordered[k::n_tasks] = chunk
+        return ordered
