@@ -27,11 +27,6 @@ def figure(name, *inputs):
     return register
 
 
-def _label(da):
-    units = da.attrs.get("units", "")
-    return da.attrs.get("long_name", da.name) + ("" if units in ("", "1") else f" [{units}]")
-
-
 def _omega_axis(ax, ds):
     ax.set_xlabel(f"rotation rate $\\omega$ [{ds.omega.attrs.get('units', '1')}, units of $\\sqrt{{ga}}$]")
 

@@ -17,7 +17,6 @@ CONTINUOUS = 1     # v stays > 0: continuous flow
 T_MAX = 2          # neither decided before t_max
 UNSTABLE = 3       # dt beyond the RK4 stability limit somewhere on the path
 DOMAIN = 4         # phi reached phi_bound: outside the model's domain
-STATUS_MEANINGS = ("avalanching", "continuous", "t_max reached", "unstable step", "phi out of domain")
 
 RK4_ORDER = 4
 # |dt * lambda| bound inside RK4's stability region for real and imaginary eigenvalues alike

@@ -92,7 +92,3 @@ def phi_CF(omega, p: Params):
     dw2 = p.delta * np.asarray(omega, dtype=float) ** 2
     return p.phi_d + np.arctan(dw2 / (p.Omega0sq + dw2 * p.tan_phi_d))
 
-
-def start_force(p: Params) -> float:
-    """dv/dt at the start of an avalanche, (v, phi) = (0, phi_s); > 0 since phi_s > phi_d."""
-    return math.sin(p.phi_s) - math.cos(p.phi_s) * p.tan_phi_d

@@ -17,7 +17,6 @@ import xarray as xr
 
 from . import __version__
 
-PROVENANCE_KEYS = ("created", "wall_time_s", "git_commit", "drumflow_version")
 
 
 def git_commit() -> str:
