@@ -337,3 +337,49 @@ def fig_ramp_rate(data, path):
                  "(limited by the step height and by the O(dt) error of the first-order kernel)", fontsize=8)
     fig.savefig(path, dpi=130)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------------ accuracy study
+
+def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
+    """Error against kernel time for one method, one line per observable, with the fitted order."""
+    i = list(ds.method.values).index(method)
+    for k, name in enumerate(names):
+        err = ds[f"error_{name}"].values[i]
+        ok = np.isfinite(err) & (err > 0)
+        if not ok.any():
+            continue
+        order = ds[f"error_{name}"].attrs.get(f"observed_order_{method}")
+        label = f"{name}{label_suffix}" + (f" (order {order:.2f})" if order is not None else " (unresolved)")
+        se = ds[f"stderr_{name}"].values[i] if f"stderr_{name}" in ds else None
+        ax.errorbar(ds[wall].values[i][ok], err[ok], yerr=None if se is None else se[ok], fmt=style,
+                    color=f"C{k}", ms=4, capsize=2, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("kernel time [s]")
+    ax.set_ylabel("error")
+    ax.grid(True, which="major", lw=0.3)
+
+
+@figure("accuracy", "accuracy")
+def fig_accuracy(data, path):
+    """Work-precision diagrams: error against run time for every integrator, with observed orders."""
+    ds = data["accuracy"]
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
+    _work_precision(a, ds, "rk4", ("T_av", "phi_r", "phi_max", "phi_min"), "wall_time", "o-")
+    a.set_xlabel("kernel time per avalanche [s]")
+    a.set_title(f"(a) deterministic RK4 + event location\n{ds.attrs['rk4']}", fontsize=8)
+    stops = ("stop_time", "stop_probability", "phi_mean")
+    _work_precision(b, ds, "siem", stops, "wall_time", "o-")
+    _work_precision(b, ds, "siem_nobridge", stops, "wall_time", "s--", " no bridge")
+    b.set_xlabel("kernel time of the stop ensemble [s]")
+    b.set_title("(b) noisy kernel, stop statistics: Brownian bridge (solid) and without it (dashed)\n"
+                "first stop from (v0, phi_d); weak errors against the finest level +- standard error", fontsize=8)
+    _work_precision(c, ds, "siem", ("phi_strong", "v_strong", "phi_var"), "wall_time_flow", "o-")
+    c.set_xlabel("kernel time of the continuous-flow ensemble [s]")
+    c.set_title(f"(c) noisy kernel in continuous flow: strong errors on a shared Brownian path,\n"
+                f"phi_var: relative error against the OU variance ({ds.attrs['phi_var_reference']})", fontsize=8)
+    for ax in (a, b, c):
+        ax.legend(fontsize=7)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)

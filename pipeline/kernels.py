@@ -261,7 +261,7 @@ def _end_flow(st, acc, t, tau_cf):
 
 
 @njit(**JIT)
-def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub, t_stop,
+def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub, bridge, t_stop,
            level, band, tau_cf, phi_bound, traj, sample_dt):
     """Advance one path of Eqs. (4)-(5) with Langevin force to t_stop; returns OK, UNSTABLE or DOMAIN.
 
@@ -274,7 +274,8 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
     steps can share one Brownian path with a finer ladder.
     Sticking: a path with phi <= phi_s sticks when v' <= 0, or, with probability
     exp(-2 v v' / (Delta^2 dt)) (the Brownian bridge between two positive values touches 0),
-    by a uniform from `unif`. At rest (chi = 0) phi rises rigidly at rate omega up to phi_s,
+    by a uniform from `unif`; bridge=False leaves that test out (only to measure what it buys:
+    without it stops are missed at O(sqrt(dt))). At rest (chi = 0) phi rises rigidly at rate omega up to phi_s,
     integrated exactly. Delta = 0 draws nothing.
     Statistics of t in [start, t_stop] go into acc: time integrals of phi, phi^2, v (trapezoid),
     rest time, stops, Schmitt extremes about `level` +- `band`, the longest run of avalanches
@@ -286,7 +287,7 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
     a_time, a_phi, a_phi2, a_v, a_peak = 0.0, 0.0, 0.0, 0.0, acc[ACC_PHI_PEAK]
     n_max, sum_max, n_min, sum_min = 0.0, 0.0, 0.0, 0.0
     noise = Delta * math.sqrt(dt / m_sub)
-    bridge = 2.0 / (Delta * Delta * dt) if Delta > 0.0 else 0.0
+    bridge_rate = 2.0 / (Delta * Delta * dt) if Delta > 0.0 else 0.0
     upper, lower = level + band, level - band
     record = traj.shape[0] > 0
     status = OK
@@ -330,8 +331,8 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
         if phi1 <= phi_s:
             if v1 <= 0.0:
                 stop = True
-            elif Delta > 0.0 and v > 0.0:
-                a = bridge * v * v1
+            elif bridge and Delta > 0.0 and v > 0.0:
+                a = bridge_rate * v * v1
                 if a < BRIDGE_CUTOFF and unif.random() < math.exp(-a):
                     stop = True
         if stop:
@@ -372,3 +373,37 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
     acc[ACC_NMIN] += n_min
     acc[ACC_SUMMIN] += sum_min
     return status
+
+
+@njit(**JIT)
+def first_stops(out, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub, bridge, v0, phi0,
+                t_stop, phi_bound, aligned):
+    """An ensemble of first stops, one row of out per trial; returns OK, UNSTABLE or DOMAIN.
+
+    Each trial flows from (v0, phi0) at t = 0 and is run to t_stop by evolve();
+    out[k] = (stopped, min(tau, t_stop), time average of phi over [0, t_stop]). tau is read off the
+    rest time, so omega * t_stop must stay below phi_s - phi0 (a stopped pile stays at rest).
+    With `aligned`, every trial consumes the normals of round(t_stop / dt) steps (those a stopped path
+    no longer needs are drawn and dropped), so trial k sees the same Brownian increments at every step
+    size of a shared-path ladder. One call for the whole ensemble: no per-trial dispatch.
+    """
+    st = np.zeros(ST_SIZE)
+    acc = np.zeros(ACC_SIZE)
+    no_traj = np.zeros((0, 3))
+    n_steps = int(round(t_stop / dt))
+    for k in range(out.shape[0]):
+        st[:] = 0.0
+        st[ST_FLOWING], st[ST_V], st[ST_PHI] = 1.0, v0, phi0
+        acc[:] = 0.0
+        status = evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub, bridge,
+                        t_stop, phi0, 0.01, math.inf, phi_bound, no_traj, 1.0)
+        if status != OK:
+            return status
+        flowed = acc[ACC_TIME] - acc[ACC_REST]
+        out[k, 0] = 1.0 if acc[ACC_STOPS] > 0.0 else 0.0
+        out[k, 1] = flowed
+        out[k, 2] = acc[ACC_PHI] / acc[ACC_TIME]
+        if aligned and Delta > 0.0:
+            for _ in range((n_steps - int(round(flowed / dt))) * m_sub):
+                gauss.standard_normal()
+    return OK

@@ -92,3 +92,17 @@ def phi_CF(omega, p: Params):
     dw2 = p.delta * np.asarray(omega, dtype=float) ** 2
     return p.phi_d + np.arctan(dw2 / (p.Omega0sq + dw2 * p.tan_phi_d))
 
+
+
+def ou_variance(omega, Delta, p: Params):
+    """Stationary variances of phi and v in small-noise continuous flow (README: the OU limit).
+
+    Linearised about (v, phi) = (omega, phi_CF), y = phi - phi_CF obeys y'' + gamma y' + k y = -zeta
+    with gamma = 2 delta Omega0sq omega cos(phi_CF) and
+    k = cos(phi_CF) + sin(phi_CF) (tan(phi_d) + delta Omega0sq omega^2), so that
+    Var(phi) = Delta^2 / (2 gamma k) and Var(v) = Delta^2 / (2 gamma).
+    """
+    c = float(phi_CF(omega, p))
+    gamma = 2.0 * p.dOm * omega * math.cos(c)
+    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega * omega)
+    return Delta * Delta / (2.0 * gamma * k), Delta * Delta / (2.0 * gamma)

@@ -19,7 +19,7 @@ import numpy as np
 from .model import ParameterError, Params
 
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
-STUDIES = ("deterministic", "noisy", "ramp")
+STUDIES = ("deterministic", "noisy", "ramp", "accuracy")
 AXES = ("omega", "Delta")
 
 
@@ -202,6 +202,16 @@ def _pos_or_axis(path, key, value):
     return _pos(path, key, value)
 
 
+def _levels(path, key, value):
+    """Step multiples of a ladder: distinct integers > 1, returned coarsest first."""
+    if not isinstance(value, list):
+        raise SpecError(path, key, "must be a list of integers > 1")
+    levels = _axis(path, key, value, positive=True, integer=True).astype(int)
+    if np.any(levels < 2):
+        raise SpecError(path, key, f"every level must be > 1 (level 1 is the reference), got {levels.min()}")
+    return sorted(levels.tolist(), reverse=True)
+
+
 def _trajectories(path, key, value):
     """[[output]] cells to record: a list of tables {omega, Delta, seed}."""
     if not isinstance(value, list):
@@ -247,6 +257,16 @@ def _study_schema(study):
         integrator = {"dt": (_pos, 1e-3)}
         ramp = {"omega": (_pos_axis, REQUIRED), "time_per_step": (_pos_or_axis, REQUIRED)}
         return axes, seeds, integrator, {"ramp": (ramp, True), "observables": (observables, False)}
+    if study == "accuracy":
+        rk4 = {"omega": (_pos, 0.15), "dt": (_pos_axis, REQUIRED), "reference_dt": (_pos, REQUIRED),
+               "repeats": (_count, 20)}
+        siem = {"Delta": (_pos, 0.05), "base_seed": (_seed, REQUIRED), "fine_dt": (_pos, REQUIRED),
+                "levels": (_levels, REQUIRED),
+                "flow_omega": (_pos, 0.8), "flow_seeds": (_count, 32), "flow_t": (_pos, 20.48),
+                "stop_omega": (_pos, 1e-3), "stop_v0": (_pos, 0.2), "stop_t": (_pos, 1.28),
+                "stop_trials": (_count, 4000),
+                "variance_Delta": (_pos, 0.005), "variance_seeds": (_count, 16), "variance_t": (_pos, 1024.0)}
+        return {}, {}, {}, {"rk4": (rk4, True), "siem": (siem, True)}
     raise AssertionError(study)
 
 
@@ -318,6 +338,9 @@ def _check_physics(spec: Spec) -> None:
         key = e.key if e.key not in spec.sweep else f"sweep.{e.key}"
         key = key if "." in key else f"model.{key}"
         raise SpecError(path, key, e.constraint) from None
+    if spec.study == "accuracy":
+        _check_accuracy(spec)
+        return
     integ = spec.integrator
     if "t_end" in integ:
         if integ["transient"] >= integ["t_end"]:
@@ -341,6 +364,42 @@ def _check_physics(spec: Spec) -> None:
                             f"must be < seeds ({spec.extra['sweep']['seeds']})")
 
 
+def _check_accuracy(spec: Spec) -> None:
+    path, rk4, siem = spec.path, spec.extra["rk4"], spec.extra["siem"]
+    if spec.sweep:
+        raise SpecError(path, f"sweep.{next(iter(spec.sweep))}",
+                        "the accuracy study takes one parameter set: give it in [model]")
+    if rk4["reference_dt"] >= np.min(rk4["dt"]):
+        raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4['dt']):g})")
+    p = spec.param_grid()[0][1]
+    if siem["stop_omega"] * siem["stop_t"] >= p.phi_s - p.phi_d:
+        raise SpecError(path, "siem.stop_omega",
+                        "stop_omega * stop_t must be < phi_s - phi_d: a stopped pile must stay at rest "
+                        "until stop_t, so that its rest time measures the first stop")
+    # Averaging windows that end between steps would add an O(dt) error of erratic size.
+    for key, span in (("flow_t", siem["flow_t"]), ("stop_t", siem["stop_t"]),
+                      ("variance_t", 0.1 * siem["variance_t"])):   # its transient is a tenth of it
+        for m in siem["levels"]:
+            n = span / (m * siem["fine_dt"])
+            if abs(n - round(n)) > 1e-9 * n:
+                raise SpecError(path, f"siem.{key}", f"{span:g} must be a whole number of every ladder step: "
+                                                     f"{span:g} / ({m} * fine_dt) = {n:g}")
+    coarse = max(siem["levels"]) * siem["fine_dt"]
+    stable = _stable_dt(p, max(siem["flow_omega"], siem["stop_omega"]))
+    if coarse > stable:
+        raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
+                                             f"stable: the explicit velocity update needs dt <= {round_down(stable):g}")
+
+
+def _stable_dt(p: Params, omega_max: float) -> float:
+    """Largest stable explicit velocity step for one parameter set up to omega_max (see max_stable_dt)."""
+    w = omega_max
+    cf = 2 * p.dOm * w * math.cos(float(np.arctan(p.delta * w * w / (p.Omega0sq + p.delta * w * w * p.tan_phi_d)))
+                                  + p.phi_d)
+    worst = 1.5 * max(cf, 2 * math.sqrt(p.dOm))
+    return math.inf if worst == 0 else 2.0 / worst
+
+
 def max_stable_dt(spec: Spec) -> float:
     """A priori bound on a stable step of the explicit velocity update, over the whole spec.
 
@@ -351,11 +410,4 @@ def max_stable_dt(spec: Spec) -> float:
     The largest of omega's and that bound, with a factor 1.5 for overshoot and noise, sets the step.
     """
     omega = spec.sweep.get("omega", spec.extra.get("ramp", {}).get("omega"))
-    worst = 0.0
-    for _, p in spec.param_grid():
-        w = float(np.max(omega))
-        cf = 2 * p.dOm * w * math.cos(float(np.arctan(p.delta * w * w / (p.Omega0sq + p.delta * w * w
-                                                                           * p.tan_phi_d))) + p.phi_d)
-        aval = 2 * math.sqrt(p.dOm)
-        worst = max(worst, 1.5 * max(cf, aval))
-    return math.inf if worst == 0 else 2.0 / worst
+    return min(_stable_dt(p, float(np.max(omega))) for _, p in spec.param_grid())

@@ -92,32 +92,6 @@ def test_small_noise_continuous_flow_matches_the_ornstein_uhlenbeck_prediction()
     assert abs(np.mean(means) - mean_ref) < 4 * se + 1e-4
 
 
-def coupled_ladder(omega, Delta, levels, fine_dt, seeds, t_end):
-    """Final phi and phi_mean on one shared Brownian path per seed: coarse steps sum fine normals."""
-    out = np.zeros((seeds, len(levels), 3))
-    for seed in range(seeds):
-        for j, m in enumerate(levels):
-            pth, _, _ = path(omega, Delta, seed, fine_dt * m, m_sub=m, base_seed=9)
-            pth.st[K.ST_FLOWING], pth.st[K.ST_V], pth.st[K.ST_PHI] = 1.0, omega, float(phi_CF(omega, P))
-            pth.run(omega, t_end, float(phi_CF(omega, P)))
-            assert pth.statistics()["n_avalanches"] == 0
-            out[seed, j] = pth.st[K.ST_PHI], pth.st[K.ST_V], pth.statistics()["phi_mean"]
-    return out
-
-
-def test_strong_and_weak_order_one_on_a_shared_brownian_path():
-    levels, fine = [16, 8, 4, 2, 1], 5e-4
-    dts = fine * np.array(levels[:-1])
-    out = coupled_ladder(0.8, 0.05, levels, fine, seeds=32, t_end=20.0)
-    for c in (0, 1):  # phi and v at t = 20: strong error against the finest level
-        strong = np.sqrt(np.mean((out[:, :-1, c] - out[:, -1:, c]) ** 2, axis=0))
-        order = np.polyfit(np.log(dts), np.log(strong), 1)[0]
-        assert 0.8 < order < 1.5, (c, strong, order)
-    weak = np.abs(np.mean(out[:, :-1, 2] - out[:, -1:, 2], axis=0))  # phi_mean, weak error
-    order = np.polyfit(np.log(dts), np.log(weak), 1)[0]
-    assert 0.6 < order < 1.6, (weak, order)
-
-
 def test_cells_do_not_depend_on_the_grid_or_the_workers(project):
     a = write_spec(project / "experiments", NOISY.format(omega="[0.1, 0.3]", seeds=2), "a.toml")
     b = write_spec(project / "experiments", NOISY.format(omega="[0.3, 0.5]", seeds=3), "b.toml")

@@ -35,9 +35,9 @@ def streams(base_seed: int, *values):
 class Path:
     """One path of the noisy model: state, accumulators and the constants evolve() needs."""
 
-    def __init__(self, params, Delta, dt, observables, gauss, unif, m_sub=1):
+    def __init__(self, params, Delta, dt, observables, gauss, unif, m_sub=1, bridge=True):
         self.p = params
-        self.Delta, self.dt, self.m_sub = Delta, dt, m_sub
+        self.Delta, self.dt, self.m_sub, self.bridge = Delta, dt, m_sub, bridge
         self.band, self.tau_cf = observables["extrema_band"], observables["cf_duration"]
         self.gauss, self.unif = gauss, unif
         self.st = K.new_state(params.phi_s, 0.0)
@@ -49,7 +49,7 @@ class Path:
         if traj is not None:
             self.st[K.ST_NEXT_SAMPLE] = self.st[K.ST_T]   # the sample clock starts with the recording
         status = K.evolve(self.st, self.acc, self.gauss, self.unif, p.phi_s, p.tan_phi_d, p.dOm, omega,
-                          self.Delta, self.dt, self.m_sub, t_stop, level, self.band, self.tau_cf,
+                          self.Delta, self.dt, self.m_sub, self.bridge, t_stop, level, self.band, self.tau_cf,
                           PHI_BOUND, self.no_traj if traj is None else traj, sample_dt)
         return status
 

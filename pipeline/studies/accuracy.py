@@ -1,0 +1,304 @@
+"""Accuracy study: error against run time for every integrator the pipeline uses (a work-precision diagram).
+
+Methods (the `method` dimension):
+  rk4            the deterministic kernel (kernels.avalanche) on a dt ladder; error of T_av, phi_r,
+                 phi_max, phi_min against the same kernel at reference_dt (its error there is below
+                 1e-12, and tests check it against scipy's DOP853).
+  siem           the noisy kernel (kernels.evolve: semi-implicit Euler-Maruyama, Brownian-bridge stops)
+                 on a ladder of steps level * fine_dt that share one Brownian path per seed (each coarse
+                 increment is the sum of `level` fine ones); the reference is level 1 (fine_dt).
+  siem_nobridge  the same kernel with the bridge test left out: what the bridge buys. Only its stop
+                 statistics are computed; without stops the two methods are the same numbers.
+
+Noisy observables:
+  phi_strong, v_strong  RMS over seeds of phi(flow_t) - phi_ref(flow_t) in continuous flow (strong error)
+  stop_time             weak error of E[min(tau, stop_t)], tau the first stop of a pile flowing from
+                        (v, phi) = (stop_v0, phi_d) in a slow drum (stop_omega): noise-induced and
+                        deterministic stops mixed, the statistic the bridge is for
+  stop_probability      weak error of P(tau < stop_t)
+  phi_mean              weak error of the time average of phi over [0, stop_t] on the same paths (in
+                        continuous flow its bias is far below the statistical error, so it is measured
+                        where the stops make it)
+  phi_var               relative error of the time variance of phi against the Ornstein-Uhlenbeck
+                        prediction at small noise (variance_Delta); not coupled to a reference
+Weak errors come with a standard error (stderr_<observable>); the observed order is fitted only over
+levels where the error exceeds twice its standard error.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import xarray as xr
+
+from .. import kernels as K
+from ..model import Params, ou_variance, phi_CF
+from ..spec import SpecError
+from ..store import cf
+from ._paths import PHI_BOUND, Path, streams
+
+NUMERICS_VERSION = "accuracy-1"
+METHODS = ("rk4", "siem", "siem_nobridge")
+RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
+OBS_ATTRS = {
+    "T_av": ("1", "error of the avalanche duration T_av"),
+    "phi_r": ("rad", "error of the angle of repose phi_r"),
+    "phi_max": ("rad", "error of phi_max"),
+    "phi_min": ("rad", "error of phi_min"),
+    "phi_strong": ("rad", "strong (RMS pathwise) error of phi at flow_t"),
+    "v_strong": ("1", "strong (RMS pathwise) error of v at flow_t"),
+    "phi_mean": ("rad", "weak error of the time average of phi over [0, stop_t], stops included"),
+    "phi_var": ("1", "relative error of the variance of phi against the Ornstein-Uhlenbeck prediction"),
+    "stop_time": ("1", "weak error of E[min(tau, stop_t)], tau the first stop"),
+    "stop_probability": ("1", "weak error of P(tau < stop_t)"),
+}
+WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability")
+ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
+OBSERVABLES = dict(extrema_band=0.01, cf_duration=math.inf, avalanche_criterion=1)
+FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
+NOT_CONTINUOUS = -1              # a continuous-flow ensemble stopped: the spec's flow_omega is wrong
+
+
+TIMING_ROUNDS = 3   # a timing is the best of this many rounds (the least disturbed by the machine)
+
+
+def _rk4_args(p, rk4, dt):
+    return (p.phi_s, p.phi_d, p.delta, p.Omega0sq, rk4["omega"], dt, 1e4, 1e-7, math.pi)
+
+
+def rk4_cell(dt, p: Params, rk4):
+    """Status and (T_av, phi_r, phi_max, phi_min) of one avalanche from rest at phi_s at step dt."""
+    out = K.avalanche(*_rk4_args(p, rk4, dt))
+    return out[0], np.array(out[1:5])
+
+
+def rk4_wall_time(p: Params, rk4, dt):
+    """Seconds per avalanche: best of TIMING_ROUNDS rounds of `repeats` runs, run serially."""
+    args, best = _rk4_args(p, rk4, dt), math.inf
+    for _ in range(TIMING_ROUNDS):
+        start = time.perf_counter()
+        for _ in range(rk4["repeats"]):
+            K.avalanche(*args)
+        best = min(best, (time.perf_counter() - start) / rk4["repeats"])
+    return best
+
+
+def _path(p, siem, Delta, dt, m_sub, bridge, tag, k):
+    gauss, unif = streams(siem["base_seed"], tag, k)
+    return Path(p, Delta, dt, OBSERVABLES, gauss, unif, m_sub=m_sub, bridge=bridge)
+
+
+def _flowing(path, v, phi):
+    path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, v, phi
+
+
+class Clock:
+    """Seconds spent inside the kernel calls (stream set-up and Python bookkeeping excluded)."""
+
+    def __init__(self):
+        self.seconds = 0.0
+
+    def run(self, path, *args):
+        start = time.perf_counter()
+        status = path.run(*args)
+        self.seconds += time.perf_counter() - start
+        return status
+
+
+def flow_ensemble(p, siem, dt, m_sub, clock):
+    """Per seed: phi and v at flow_t, from the fixed point in continuous flow."""
+    w = siem["flow_omega"]
+    level = float(phi_CF(w, p))
+    out = np.zeros((siem["flow_seeds"], 2))
+    for seed in range(siem["flow_seeds"]):
+        path = _path(p, siem, siem["Delta"], dt, m_sub, True, FLOW, seed)
+        _flowing(path, w, level)
+        status = clock.run(path, w, siem["flow_t"], level)
+        if status != K.OK or path.acc[K.ACC_STOPS]:
+            return status if status != K.OK else NOT_CONTINUOUS, out
+        out[seed] = path.st[K.ST_PHI], path.st[K.ST_V]
+    return K.OK, out
+
+
+def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
+    """Per trial: stopped before stop_t, min(tau, stop_t) and the time average of phi over [0, stop_t].
+
+    The pile flows from (v, phi) = (stop_v0, phi_d) in a drum turning at stop_omega (the spec checks
+    stop_omega * stop_t < phi_s - phi_d, so a stopped pile stays at rest). One kernel call for the
+    ensemble (kernels.first_stops); trial k draws the same increments at every level.
+    """
+    gauss, unif = streams(siem["base_seed"], STOP)
+    out = np.zeros((siem["stop_trials"], 3))
+    start = time.perf_counter()
+    status = K.first_stops(out, gauss, unif, p.phi_s, p.tan_phi_d, p.dOm, siem["stop_omega"], siem["Delta"],
+                           dt, m_sub, bridge, siem["stop_v0"], p.phi_d, siem["stop_t"], PHI_BOUND, aligned)
+    clock.seconds += time.perf_counter() - start
+    return status, out
+
+
+def variance_ensemble(p, siem, dt, m_sub, clock):
+    """Per seed: the time variance of phi over variance_t after a transient of a tenth of it."""
+    w, Delta = siem["flow_omega"], siem["variance_Delta"]
+    level = float(phi_CF(w, p))
+    transient = 0.1 * siem["variance_t"]
+    out = np.zeros(siem["variance_seeds"])
+    for seed in range(siem["variance_seeds"]):
+        path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed)
+        _flowing(path, w, level)
+        status = clock.run(path, w, transient, level)
+        path.reset_statistics()
+        if status == K.OK:
+            status = clock.run(path, w, transient + siem["variance_t"], level)
+        if status != K.OK or path.acc[K.ACC_STOPS]:
+            return status if status != K.OK else NOT_CONTINUOUS, out
+        out[seed] = path.statistics()["phi_std"] ** 2
+    return K.OK, out
+
+
+def siem_cell(cell, p: Params, siem):
+    """Raw ensembles of one ladder level (coupled to the others through the shared Brownian path)."""
+    m, bridge = cell
+    dt = m * siem["fine_dt"]
+    out, statuses, clock = {}, [], Clock()
+    if bridge:
+        s, out["flow"] = flow_ensemble(p, siem, dt, m, clock)
+        statuses.append(s)
+        s, out["variance"] = variance_ensemble(p, siem, dt, m, clock)
+        statuses.append(s)
+    s, out["stop"] = stop_ensemble(p, siem, dt, m, bridge, clock)
+    statuses.append(s)
+    return next((s for s in statuses if s != K.OK), K.OK), out
+
+
+def siem_wall_times(p: Params, siem, m, bridge):
+    """Kernel seconds of the stop and (with the bridge) flow ensembles at step m * fine_dt.
+
+    The coupled runs draw m normals per step; a production run draws one, so the diagram is timed on
+    uncoupled runs (m_sub = 1), serially, so that no other thread competes for the cores.
+    """
+    dt, best_stop, best_flow = m * siem["fine_dt"], math.inf, math.inf if bridge else math.nan
+    for _ in range(TIMING_ROUNDS):
+        stop, flow = Clock(), Clock()
+        stop_ensemble(p, siem, dt, 1, bridge, stop, aligned=False)
+        best_stop = min(best_stop, stop.seconds)
+        if bridge:
+            flow_ensemble(p, siem, dt, 1, flow)
+            best_flow = min(best_flow, flow.seconds)
+    return best_stop, best_flow
+
+
+def observed_order(dt, error, stderr=None):
+    """Slope of log(error) against log(dt) over the levels where the error is resolved (NaN if < 2)."""
+    dt, error = np.asarray(dt, float), np.asarray(error, float)
+    floor = ROUND_OFF if stderr is None else 2.0 * np.asarray(stderr, float)
+    ok = np.isfinite(error) & (error > floor)
+    if ok.sum() < 2:
+        return math.nan
+    return float(np.polyfit(np.log(dt[ok]), np.log(error[ok]), 1)[0])
+
+
+def _weak(x, ref):
+    """|mean(x - ref)| and its standard error (x and ref coupled per seed/trial)."""
+    d = x - ref
+    return abs(float(np.mean(d))), float(np.std(d, ddof=1) / math.sqrt(len(d)))
+
+
+def siem_errors(levels_out, ref, p, siem):
+    """Errors per observable for each level of one method, against the reference level."""
+    var_ou = ou_variance(siem["flow_omega"], siem["variance_Delta"], p)[0]
+    rows = []
+    for out in levels_out:
+        e = {}
+        if "flow" in out:
+            d = out["flow"] - ref["flow"]
+            e["phi_strong"] = (float(np.sqrt(np.mean(d[:, 0] ** 2))), math.nan)
+            e["v_strong"] = (float(np.sqrt(np.mean(d[:, 1] ** 2))), math.nan)
+            var = out["variance"] / var_ou
+            e["phi_var"] = (abs(float(np.mean(var)) - 1.0), float(np.std(var, ddof=1) / math.sqrt(len(var))))
+        e["stop_probability"] = _weak(out["stop"][:, 0], ref["stop"][:, 0])
+        e["stop_time"] = _weak(out["stop"][:, 1], ref["stop"][:, 1])
+        e["phi_mean"] = _weak(out["stop"][:, 2], ref["stop"][:, 2])
+        rows.append(e)
+    return rows
+
+
+def build(spec, executor) -> xr.Dataset:
+    p = spec.param_grid()[0][1]
+    rk4, siem = spec.extra["rk4"], spec.extra["siem"]
+    rk4_dts = sorted(map(float, rk4["dt"]), reverse=True)
+    rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4["reference_dt"]], p, rk4, label="rk4 ladder")
+    for (status, _), dt in zip(rk4_outs, [*rk4_dts, rk4["reference_dt"]]):
+        if status != K.AVALANCHE:
+            raise SpecError(spec.path, "rk4.omega", f"omega={rk4['omega']:g} must give an avalanche at "
+                                                    f"dt={dt:g} (kernel status {status}): choose one below omega_T")
+    levels = siem["levels"]
+    cells = [(m, True) for m in [*levels, 1]] + [(m, False) for m in levels]
+    siem_outs = executor.map(siem_cell, cells, p, siem, label="siem ladder")
+    for (m, bridge), (status, _) in zip(cells, siem_outs):
+        if status == NOT_CONTINUOUS:
+            raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem['flow_omega']:g} must be in "
+                                                          f"continuous flow: a path stopped at level {m}")
+        if status != K.OK:
+            what = "unstable" if status == K.UNSTABLE else "left the domain"
+            raise SpecError(spec.path, "siem.levels", f"the path {what} at level {m} "
+                                                      f"(dt={m * siem['fine_dt']:g}): use smaller levels")
+
+    n_level = max(len(rk4_dts), len(levels))
+    shape = (len(METHODS), n_level)
+    dt = np.full(shape, np.nan)
+    wall = np.full(shape, np.nan)
+    wall_flow = np.full(shape, np.nan)
+    err = {k: np.full(shape, np.nan) for k in OBS_ATTRS}
+    se = {k: np.full(shape, np.nan) for k in WEAK}
+
+    ref = rk4_outs[-1][1]
+    for j, (dt_j, (_, values)) in enumerate(zip(rk4_dts, rk4_outs)):
+        dt[0, j], wall[0, j] = dt_j, rk4_wall_time(p, rk4, dt_j)
+        for k, name in enumerate(RK4_OBS):
+            err[name][0, j] = abs(values[k] - ref[k])
+    ref_out = siem_outs[len(levels)][1]
+    for i, sl in ((1, slice(0, len(levels))), (2, slice(len(levels) + 1, None))):
+        outs = siem_outs[sl]
+        for j, row in enumerate(siem_errors([o[1] for o in outs], ref_out, p, siem)):
+            dt[i, j] = levels[j] * siem["fine_dt"]
+            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], METHODS[i] == "siem")
+            for name, (e, s) in row.items():
+                err[name][i, j] = e
+                if name in se:
+                    se[name][i, j] = s
+
+    dims = ("method", "level")
+    data = {
+        "dt": cf(dt, dims, "1", "time step"),
+        "wall_time": cf(wall, dims, "s", "wall-clock time in the kernel for one avalanche (rk4) or the "
+                                         "stop ensemble (siem, siem_nobridge)",
+                        comment="siem: production runs at that step (one normal per step), stream set-up "
+                                "excluded; the same work for both siem methods"),
+        "wall_time_flow": cf(wall_flow, dims, "s", "wall-clock time in the kernel for the continuous-flow "
+                                                   "ensemble (behind the strong errors)"),
+    }
+    for name, (units, long_name) in OBS_ATTRS.items():
+        orders = {f"observed_order_{m}": observed_order(dt[i], err[name][i], se[name][i] if name in se else None)
+                  for i, m in enumerate(METHODS)}
+        data[f"error_{name}"] = cf(err[name], dims, units, long_name,
+                                   **{k: v for k, v in orders.items() if math.isfinite(v)})
+        if name in se:
+            data[f"stderr_{name}"] = cf(se[name], dims, units, f"standard error of error_{name}")
+    ds = xr.Dataset(data, coords={
+        "method": cf(np.array(METHODS), ("method",), "1", "integrator"),
+        "level": cf(np.arange(n_level), ("level",), "1", "position on the step ladder, coarsest first"),
+    })
+    ds.attrs.update({
+        "rk4": f"kernels.avalanche, omega={rk4['omega']:g}, reference dt={rk4['reference_dt']:g}, "
+               f"order {K.RK4_ORDER} stated",
+        "siem": f"kernels.evolve, Delta={siem['Delta']:g}, shared Brownian path, reference dt={siem['fine_dt']:g}, "
+                f"order {K.NOISY_ORDER} stated",
+        "siem_nobridge": "kernels.evolve without the Brownian-bridge stop test; stop statistics only, "
+                         "against the siem reference",
+        "phi_var_reference": f"Ornstein-Uhlenbeck Var(phi) at Delta={siem['variance_Delta']:g}, "
+                             f"omega={siem['flow_omega']:g}",
+        "base_seed": siem["base_seed"],
+    })
+    return ds
+

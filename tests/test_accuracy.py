@@ -1,0 +1,146 @@
+"""The accuracy study: observed orders of every integrator, what the Brownian bridge buys, the dataset, the figure."""
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_lyapunov
+
+from conftest import write_spec
+from pipeline import figures, store
+from pipeline import kernels as K
+from pipeline.cli import main
+from pipeline.model import Params, ou_variance, phi_CF
+from pipeline.studies._paths import Path, streams
+
+# A small variant of experiments/accuracy.toml: steps 0.016 .. 0.002 against 2.5e-4.
+SMALL = """\
+name = "accuracy"
+study = "accuracy"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[rk4]
+omega = 0.15
+dt = [0.04, 0.02, 0.01, 0.005]
+reference_dt = 5e-4
+repeats = 2
+[siem]
+Delta = 0.05
+base_seed = 3
+fine_dt = 2.5e-4
+levels = [64, 32, 16, 8]
+flow_seeds = 16
+flow_t = 10.24
+stop_trials = 8000
+stop_t = 1.28
+variance_seeds = 2
+variance_t = 160.0
+"""
+
+
+@pytest.fixture(scope="module")
+def accuracy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("accuracy")
+    spec = write_spec(root, SMALL, "accuracy.toml")
+    out = root / "results" / "accuracy.nc"
+    assert main(["run", str(spec), "--out", str(out), "--workers", "2"]) == 0
+    return store.read(out), root / "results"
+
+
+def order(ds, name, method):
+    return ds[f"error_{name}"].attrs[f"observed_order_{method}"]
+
+
+def row(ds, name, method):
+    return ds[f"error_{name}"].sel({"method": method}).values
+
+
+def test_dataset_is_labelled_by_method_and_level(accuracy):
+    ds, _ = accuracy
+    assert list(ds.method.values) == ["rk4", "siem", "siem_nobridge"]
+    for name, var in ds.variables.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+        if name.startswith(("error_", "wall_time", "dt")):
+            assert var.dims == ("method", "level"), name
+    # Only what a method computes is there: rk4 has no stop statistics, the bridge-free run no flow errors.
+    assert np.all(np.isnan(row(ds, "stop_time", "rk4")))
+    assert np.all(np.isnan(row(ds, "phi_strong", "siem_nobridge")))
+    assert np.isfinite(row(ds, "T_av", "rk4")[:4]).all()
+    # Finer steps cost more.
+    for m in ("rk4", "siem"):
+        w = ds.wall_time.sel({"method": m}).values
+        w = w[np.isfinite(w)]
+        assert w[-1] > 2 * w[0], (m, w)
+
+
+def test_rk4_converges_at_fourth_order(accuracy):
+    ds, _ = accuracy
+    assert 3.5 < order(ds, "T_av", "rk4") < 4.5
+    assert 3.3 < order(ds, "phi_r", "rk4") < 4.7
+    assert np.all(np.diff(row(ds, "T_av", "rk4")[:4]) < 0)
+
+
+def test_noisy_kernel_has_strong_order_one(accuracy):
+    ds, _ = accuracy
+    for name in ("phi_strong", "v_strong"):
+        assert 0.8 < order(ds, name, "siem") < 1.35, name
+
+
+def test_stop_statistics_converge_at_first_order_with_the_bridge_and_half_order_without(accuracy):
+    """Issue 3: the Brownian-bridge crossing test is what makes stop statistics first order in dt."""
+    ds, _ = accuracy
+    assert 0.8 < order(ds, "stop_time", "siem") < 1.25
+    assert 0.4 < order(ds, "stop_time", "siem_nobridge") < 0.75
+    assert 0.7 < order(ds, "stop_probability", "siem") < 1.4
+    assert 0.35 < order(ds, "stop_probability", "siem_nobridge") < 0.8
+    # At the same step the bridge-free error is larger, more so the finer the step.
+    with_bridge, without = row(ds, "stop_time", "siem")[:4], row(ds, "stop_time", "siem_nobridge")[:4]
+    ratio = without / with_bridge
+    assert ratio[-1] > 2.5 and ratio[-1] > ratio[0], ratio
+    # phi_mean converges weakly at first order either way (the stops shift it only a little).
+    assert 0.7 < order(ds, "phi_mean", "siem") < 1.4
+
+
+def test_variance_agrees_with_the_ornstein_uhlenbeck_prediction(accuracy):
+    ds, _ = accuracy
+    err, se = row(ds, "phi_var", "siem")[:4], ds.stderr_phi_var.sel({"method": "siem"}).values[:4]
+    assert np.all(err < 4 * se + 0.02), (err, se)
+
+
+def test_accuracy_figure_is_drawn_from_the_dataset(accuracy, tmp_path):
+    ds, results = accuracy
+    written = figures.make(results, ["accuracy"], only_stale=False)
+    assert [p.name for p in written] == ["accuracy.png"] and written[0].stat().st_size > 10_000
+
+
+def test_semi_implicit_em_variance_bias_is_second_order_as_the_discrete_lyapunov_equation_says():
+    """At a coarse step the kernel's Var(phi) follows the linearised scheme's discrete Lyapunov solution.
+
+    Linearised about (omega, phi_CF): u = v - omega, y = phi - phi_CF,
+    u' = (1 - gamma dt) u + k dt y + Delta sqrt(dt) xi,  y' = y - dt u'.
+    Its stationary Var(y) exceeds the OU value Delta^2 / (2 gamma k) by O(dt^2), not O(dt).
+    """
+    p, omega, Delta, dt = Params(0.87, 0.77, 0.1), 0.8, 0.005, 0.5
+    c = float(phi_CF(omega, p))
+    gamma = 2 * p.dOm * omega * math.cos(c)
+    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega**2)
+    A = np.array([[1 - gamma * dt, k * dt], [-(1 - gamma * dt) * dt, 1 - k * dt * dt]])
+    B = np.array([[1.0], [-dt]]) * Delta * math.sqrt(dt)
+    var_discrete = solve_discrete_lyapunov(A, B @ B.T)[1, 1]
+    var_ou = ou_variance(omega, Delta, p)[0]
+    assert var_ou == pytest.approx(Delta**2 / (2 * gamma * k), rel=1e-12)
+    assert 0.05 < var_discrete / var_ou - 1 < 0.2      # a bias the statistics below can resolve
+    variances = []
+    for seed in range(8):
+        g, u = streams(17, seed)
+        path = Path(p, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), g, u)
+        path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, omega, c
+        path.run(omega, 200.0, c)
+        path.reset_statistics()
+        path.run(omega, 50_200.0, c)
+        variances.append(path.statistics()["phi_std"] ** 2)
+    measured = np.mean(variances)
+    se = np.std(variances, ddof=1) / math.sqrt(len(variances))
+    assert abs(measured - var_discrete) < 4 * se, (measured, var_discrete, var_ou, se)
+    assert abs(measured - var_ou) > 4 * se
