@@ -356,6 +356,9 @@ def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
                     color=f"C{k}", ms=4, capsize=2, label=label)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    lo, hi = ax.get_xlim()   # whole decades, so that at least two are labelled
+    ax.set_xlim(10 ** math.floor(math.log10(lo)), 10 ** math.ceil(math.log10(hi)))
     ax.set_xlabel("kernel time [s]")
     ax.set_ylabel("error")
     ax.grid(True, which="major", lw=0.3)
@@ -373,12 +376,12 @@ def fig_accuracy(data, path):
     _work_precision(b, ds, "siem", stops, "wall_time", "o-")
     _work_precision(b, ds, "siem_nobridge", stops, "wall_time", "s--", " no bridge")
     b.set_xlabel("kernel time of the stop ensemble [s]")
-    b.set_title("(b) noisy kernel, stop statistics: Brownian bridge (solid) and without it (dashed)\n"
-                "first stop from (v0, phi_d); weak errors against the finest level +- standard error", fontsize=8)
+    b.set_title("(b) noisy kernel: first stop from (v0, phi_d), weak errors +- s.e.\n"
+                "Brownian-bridge stops (solid), without the bridge (dashed)", fontsize=8)
     _work_precision(c, ds, "siem", ("phi_strong", "v_strong", "phi_var"), "wall_time_flow", "o-")
     c.set_xlabel("kernel time of the continuous-flow ensemble [s]")
-    c.set_title(f"(c) noisy kernel in continuous flow: strong errors on a shared Brownian path,\n"
-                f"phi_var: relative error against the OU variance ({ds.attrs['phi_var_reference']})", fontsize=8)
+    c.set_title("(c) noisy kernel in continuous flow: strong errors on a shared Brownian path;\n"
+                "phi_var: relative error against the Ornstein-Uhlenbeck variance", fontsize=8)
     for ax in (a, b, c):
         ax.legend(fontsize=7)
     fig.savefig(path, dpi=130)

@@ -262,7 +262,7 @@ def _study_schema(study):
                "repeats": (_count, 20)}
         siem = {"Delta": (_pos, 0.05), "base_seed": (_seed, REQUIRED), "fine_dt": (_pos, REQUIRED),
                 "levels": (_levels, REQUIRED),
-                "flow_omega": (_pos, 0.8), "flow_seeds": (_count, 32), "flow_t": (_pos, 20.48),
+                "flow_omega": (_pos, 0.8), "flow_seeds": (_count, 16), "flow_t": (_pos, 327.68),
                 "stop_omega": (_pos, 1e-3), "stop_v0": (_pos, 0.2), "stop_t": (_pos, 1.28),
                 "stop_trials": (_count, 4000),
                 "variance_Delta": (_pos, 0.005), "variance_seeds": (_count, 16), "variance_t": (_pos, 1024.0)}
