@@ -376,6 +376,11 @@ def _check_accuracy(spec: Spec) -> None:
         raise SpecError(path, "siem.stop_omega",
                         "stop_omega * stop_t must be < phi_s - phi_d: a stopped pile must stay at rest "
                         "until stop_t, so that its rest time measures the first stop")
+    coarse = max(siem["levels"]) * siem["fine_dt"]
+    stable = _stable_dt(p, max(siem["flow_omega"], siem["stop_omega"]))
+    if coarse > stable:
+        raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
+                                             f"stable: the explicit velocity update needs dt <= {round_down(stable):g}")
     # Averaging windows that end between steps would add an O(dt) error of erratic size.
     for key, span in (("flow_t", siem["flow_t"]), ("stop_t", siem["stop_t"]),
                       ("variance_t", 0.1 * siem["variance_t"])):   # its transient is a tenth of it
@@ -384,11 +389,6 @@ def _check_accuracy(spec: Spec) -> None:
             if abs(n - round(n)) > 1e-9 * n:
                 raise SpecError(path, f"siem.{key}", f"{span:g} must be a whole number of every ladder step: "
                                                      f"{span:g} / ({m} * fine_dt) = {n:g}")
-    coarse = max(siem["levels"]) * siem["fine_dt"]
-    stable = _stable_dt(p, max(siem["flow_omega"], siem["stop_omega"]))
-    if coarse > stable:
-        raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
-                                             f"stable: the explicit velocity update needs dt <= {round_down(stable):g}")
 
 
 def _stable_dt(p: Params, omega_max: float) -> float:

@@ -144,3 +144,30 @@ def test_semi_implicit_em_variance_bias_is_second_order_as_the_discrete_lyapunov
     se = np.std(variances, ddof=1) / math.sqrt(len(variances))
     assert abs(measured - var_discrete) < 4 * se, (measured, var_discrete, var_ou, se)
     assert abs(measured - var_ou) > 4 * se
+
+
+@pytest.mark.parametrize("edit, key, words", [
+    (("levels = [64, 32, 16, 8]", "levels = [64, 1]"), "siem.levels", "level 1 is the reference"),
+    (("levels = [64, 32, 16, 8]", "levels = [64, 2.5]"), "siem.levels[1]", "integer"),
+    (("levels = [64, 32, 16, 8]", "levels = [100000, 8]"), "siem.levels", "cannot be stable"),
+    (("stop_t = 1.28", "stop_t = 1.3"), "siem.stop_t", "whole number"),
+    (("reference_dt = 5e-4", "reference_dt = 0.01"), "rk4.reference_dt", "below every rk4.dt"),
+    (("[siem]", "[siem]\nstop_omega = 0.2"), "siem.stop_omega", "stay at rest"),
+    (("delta = 0.1\n[rk4]", "[sweep]\ndelta = [0.1, 0.2]\n[rk4]"), "sweep.delta", "one parameter set"),
+])
+def test_bad_accuracy_specs(project, capsys, edit, key, words):
+    text = SMALL.replace(*edit)
+    assert text != SMALL
+    spec = write_spec(project / "experiments", text)
+    assert main(["run", str(spec)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and words in err and str(spec) in err, err
+    assert list((project / "results").iterdir()) == []
+
+
+def test_rk4_ladder_beyond_the_stability_limit_is_refused(project, capsys):
+    spec = write_spec(project / "experiments", SMALL.replace("dt = [0.04, 0.02, 0.01, 0.005]", "dt = [4.0, 0.01]"))
+    assert main(["run", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert "rk4.dt" in err and "dt=4 " in err and "stability" in err
+    assert list((project / "results").iterdir()) == []

@@ -229,6 +229,8 @@ def build(spec, executor) -> xr.Dataset:
     rk4_dts = sorted(map(float, rk4["dt"]), reverse=True)
     rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4["reference_dt"]], p, rk4, label="rk4 ladder")
     for (status, _), dt in zip(rk4_outs, [*rk4_dts, rk4["reference_dt"]]):
+        if status == K.UNSTABLE:
+            raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} is beyond the RK4 stability limit")
         if status != K.AVALANCHE:
             raise SpecError(spec.path, "rk4.omega", f"omega={rk4['omega']:g} must give an avalanche at "
                                                     f"dt={dt:g} (kernel status {status}): choose one below omega_T")
