@@ -1,4 +1,4 @@
-"""Command line: drumflow run | figures | status | make  (also python -m pipeline).
+"""Command line: drumflow run | figures | status | make | bench  (also python -m pipeline).
 
 Bad input (a spec error, a missing dataset) is one line on stderr and exit code 2. The figure
 path imports no numba: study drivers are imported only by `run` and `make` when a spec is stale.
@@ -110,6 +110,13 @@ def cmd_make(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from . import bench
+
+    bench.report(Path(args.experiments), full=args.full)
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="drumflow", description=__doc__.splitlines()[0])
     p.add_argument("--experiments", default="experiments", help="folder of spec files (default: experiments)")
@@ -134,6 +141,10 @@ def parser() -> argparse.ArgumentParser:
     m = sub.add_parser("make", help="run every stale spec, then regenerate stale figures")
     parallel(m)
     m.set_defaults(func=cmd_make)
+    b = sub.add_parser("bench", help="kernel throughput, parallel speed-up and the usual alternatives (figures, "
+                                     "not pass/fail)")
+    b.add_argument("--full", action="store_true", help="time the canonical Fig. 3 dataset, two rounds on 1 and 2 workers (about 7 minutes)")
+    b.set_defaults(func=cmd_bench)
     return p
 
 

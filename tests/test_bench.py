@@ -1,0 +1,33 @@
+"""The benchmark's comparisons are fair: the floor does the kernel's arithmetic, the alternatives its physics."""
+import math
+
+import numpy as np
+
+from pipeline import bench
+from pipeline import kernels as K
+from pipeline.model import Params, phi_CF
+from pipeline.studies._paths import Path, streams
+
+P = Params(0.87, 0.77, 0.1)
+
+
+def test_floor_loop_is_the_kernels_flowing_step_and_nothing_less():
+    """On the same stream, in continuous flow (no stop), the floor ends where the kernel ends."""
+    omega, Delta, dt, n = 0.8, 0.05, 1e-3, 20_000
+    c = float(phi_CF(omega, P))
+    gauss, unif = streams(5, omega)
+    path = Path(P, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), gauss, unif)
+    path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, omega, c
+    path.run(omega, n * dt, c)
+    assert path.acc[K.ACC_STOPS] == 0
+    gauss2, _ = streams(5, omega)
+    floor = bench.floor_loop(gauss2, n, omega, c, P.tan_phi_d, P.dOm, omega, Delta * math.sqrt(dt), dt)
+    assert floor == path.st[K.ST_V] + path.st[K.ST_PHI]
+
+
+def test_scipy_alternative_finds_the_kernels_avalanche_durations():
+    omegas = np.array([0.05, 0.15, 0.5])   # the last one flows continuously: no T_av
+    T_scipy = bench.scipy_sweep(omegas, 1e-10)
+    T_kernel = bench.kernel_sweep(omegas, 5e-3)
+    assert np.allclose(T_scipy[:2], T_kernel[:2], rtol=0, atol=1e-8)
+    assert np.isnan(T_scipy[2]) and np.isnan(T_kernel[2])
