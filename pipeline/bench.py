@@ -58,8 +58,7 @@ def kernel_ns_per_step(omega, Delta, t_run):
 
     def run():
         gauss, unif = streams(1, omega, Delta, 0)
-        path = NoisyPath(P, Delta, DT, OBS, gauss, unif)
-        path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, omega, level
+        path = NoisyPath(P, Delta, DT, OBS, gauss, unif).set_flowing(omega, level)
         path.run(omega, t_run, level)
         return path.acc[K.ACC_TIME] - path.acc[K.ACC_REST]
 

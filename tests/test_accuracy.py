@@ -135,7 +135,7 @@ def test_semi_implicit_em_variance_bias_is_second_order_as_the_discrete_lyapunov
     for seed in range(8):
         g, u = streams(17, seed)
         path = Path(p, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), g, u)
-        path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, omega, c
+        path.set_flowing(omega, c)
         path.run(omega, 200.0, c)
         path.reset_statistics()
         path.run(omega, 50_200.0, c)

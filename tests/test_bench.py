@@ -17,7 +17,7 @@ def test_floor_loop_is_the_kernels_flowing_step_and_nothing_less():
     c = float(phi_CF(omega, P))
     gauss, unif = streams(5, omega)
     path = Path(P, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), gauss, unif)
-    path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, omega, c
+    path.set_flowing(omega, c)
     path.run(omega, n * dt, c)
     assert path.acc[K.ACC_STOPS] == 0
     gauss2, _ = streams(5, omega)

@@ -44,6 +44,11 @@ class Path:
         self.acc = np.zeros(K.ACC_SIZE)
         self.no_traj = np.zeros((0, 3))
 
+    def set_flowing(self, v, phi):
+        """Put the path in flow at (v, phi) now, instead of at rest (convergence and timing runs)."""
+        self.st[K.ST_FLOWING], self.st[K.ST_V], self.st[K.ST_PHI] = 1.0, v, phi
+        return self
+
     def run(self, omega, t_stop, level, traj=None, sample_dt=1.0):
         p = self.p
         if traj is not None:

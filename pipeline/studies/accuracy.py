@@ -37,6 +37,7 @@ from ..model import Params, ou_variance, phi_CF
 from ..spec import SpecError
 from ..store import cf
 from ._paths import PHI_BOUND, Path, streams
+from .deterministic import avalanche_cell
 
 NUMERICS_VERSION = "accuracy-1"
 METHODS = ("rk4", "siem", "siem_nobridge")
@@ -55,31 +56,31 @@ OBS_ATTRS = {
 }
 WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability")
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
-OBSERVABLES = dict(extrema_band=0.01, cf_duration=math.inf, avalanche_criterion=1)
+OBSERVABLES = dict(extrema_band=0.01, cf_duration=math.inf)   # Schmitt band and streaks: unused here
 FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
 NOT_CONTINUOUS = -1              # a continuous-flow ensemble stopped: the spec's flow_omega is wrong
-
-
+T_MAX = 1e4         # an avalanche at omega < omega_T ends long before
 TIMING_ROUNDS = 3   # a timing is the best of this many rounds (the least disturbed by the machine)
 
 
-def _rk4_args(p, rk4, dt):
-    return (p.phi_s, p.phi_d, p.delta, p.Omega0sq, rk4["omega"], dt, 1e4, 1e-7, math.pi)
+def _avalanche(p, rk4, dt):
+    """The deterministic study's own call: the same kernel with the same tolerances."""
+    return avalanche_cell(((p.phi_s, p.phi_d, p.delta, p.Omega0sq), rk4["omega"]), dt, T_MAX)
 
 
 def rk4_cell(dt, p: Params, rk4):
     """Status and (T_av, phi_r, phi_max, phi_min) of one avalanche from rest at phi_s at step dt."""
-    out = K.avalanche(*_rk4_args(p, rk4, dt))
+    out = _avalanche(p, rk4, dt)
     return out[0], np.array(out[1:5])
 
 
 def rk4_wall_time(p: Params, rk4, dt):
     """Seconds per avalanche: best of TIMING_ROUNDS rounds of `repeats` runs, run serially."""
-    args, best = _rk4_args(p, rk4, dt), math.inf
+    best = math.inf
     for _ in range(TIMING_ROUNDS):
         start = time.perf_counter()
         for _ in range(rk4["repeats"]):
-            K.avalanche(*args)
+            _avalanche(p, rk4, dt)
         best = min(best, (time.perf_counter() - start) / rk4["repeats"])
     return best
 
@@ -87,10 +88,6 @@ def rk4_wall_time(p: Params, rk4, dt):
 def _path(p, siem, Delta, dt, m_sub, bridge, tag, k):
     gauss, unif = streams(siem["base_seed"], tag, k)
     return Path(p, Delta, dt, OBSERVABLES, gauss, unif, m_sub=m_sub, bridge=bridge)
-
-
-def _flowing(path, v, phi):
-    path.st[K.ST_FLOWING], path.st[K.ST_V], path.st[K.ST_PHI] = 1.0, v, phi
 
 
 class Clock:
@@ -112,8 +109,7 @@ def flow_ensemble(p, siem, dt, m_sub, clock):
     level = float(phi_CF(w, p))
     out = np.zeros((siem["flow_seeds"], 2))
     for seed in range(siem["flow_seeds"]):
-        path = _path(p, siem, siem["Delta"], dt, m_sub, True, FLOW, seed)
-        _flowing(path, w, level)
+        path = _path(p, siem, siem["Delta"], dt, m_sub, True, FLOW, seed).set_flowing(w, level)
         status = clock.run(path, w, siem["flow_t"], level)
         if status != K.OK or path.acc[K.ACC_STOPS]:
             return status if status != K.OK else NOT_CONTINUOUS, out
@@ -144,8 +140,7 @@ def variance_ensemble(p, siem, dt, m_sub, clock):
     transient = 0.1 * siem["variance_t"]
     out = np.zeros(siem["variance_seeds"])
     for seed in range(siem["variance_seeds"]):
-        path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed)
-        _flowing(path, w, level)
+        path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed).set_flowing(w, level)
         status = clock.run(path, w, transient, level)
         path.reset_statistics()
         if status == K.OK:
