@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -166,8 +167,6 @@ def sweep_speedup(spec, rounds=ROUNDS):
 
 
 def _shortened(spec, t_end):
-    from dataclasses import replace
-
     return replace(spec, integrator={**spec.integrator, "t_end": t_end})
 
 
