@@ -17,3 +17,6 @@ figures:
 
 status:
 	$(PY) -m pipeline status
+
+bench:
+	$(PY) -m pipeline bench
