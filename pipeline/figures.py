@@ -372,7 +372,7 @@ def fig_accuracy(data, path):
     _work_precision(a, ds, "rk4", ("T_av", "phi_r", "phi_max", "phi_min"), "wall_time", "o-")
     a.set_xlabel("kernel time per avalanche [s]")
     a.set_title(f"(a) deterministic RK4 + event location\n{ds.attrs['rk4']}", fontsize=8)
-    stops = ("stop_time", "stop_probability", "phi_mean")
+    stops = ("stop_time", "stop_probability", "stop_rate", "phi_mean")
     _work_precision(b, ds, "siem", stops, "wall_time", "o-")
     _work_precision(b, ds, "siem_nobridge", stops, "wall_time", "s--", " no bridge")
     b.set_xlabel("kernel time of the stop ensemble [s]")

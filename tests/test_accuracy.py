@@ -94,6 +94,8 @@ def test_stop_statistics_converge_at_first_order_with_the_bridge_and_half_order_
     assert 0.4 < order(ds, "stop_time", "siem_nobridge") < 0.75
     assert 0.7 < order(ds, "stop_probability", "siem") < 1.4
     assert 0.35 < order(ds, "stop_probability", "siem_nobridge") < 0.8
+    assert 0.7 < order(ds, "stop_rate", "siem") < 1.4
+    assert 0.35 < order(ds, "stop_rate", "siem_nobridge") < 0.8
     # At the same step the bridge-free error is larger, more so the finer the step.
     with_bridge, without = row(ds, "stop_time", "siem")[:4], row(ds, "stop_time", "siem_nobridge")[:4]
     ratio = without / with_bridge

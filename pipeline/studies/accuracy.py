@@ -16,6 +16,8 @@ Noisy observables:
                         (v, phi) = (stop_v0, phi_d) in a slow drum (stop_omega): noise-induced and
                         deterministic stops mixed, the statistic the bridge is for
   stop_probability      weak error of P(tau < stop_t)
+  stop_rate             weak error of the stop rate P(tau < stop_t) / E[min(tau, stop_t)], stops per unit of
+                        flowing time (the ensemble's maximum-likelihood hazard)
   phi_mean              weak error of the time average of phi over [0, stop_t] on the same paths (in
                         continuous flow its bias is far below the statistical error, so it is measured
                         where the stops make it)
@@ -39,7 +41,7 @@ from ..store import cf
 from ._paths import PHI_BOUND, Path, streams
 from .deterministic import avalanche_cell
 
-NUMERICS_VERSION = "accuracy-1"
+NUMERICS_VERSION = "accuracy-2"
 METHODS = ("rk4", "siem", "siem_nobridge")
 RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
 OBS_ATTRS = {
@@ -53,8 +55,9 @@ OBS_ATTRS = {
     "phi_var": ("1", "relative error of the variance of phi against the Ornstein-Uhlenbeck prediction"),
     "stop_time": ("1", "weak error of E[min(tau, stop_t)], tau the first stop"),
     "stop_probability": ("1", "weak error of P(tau < stop_t)"),
+    "stop_rate": ("1", "weak error of the stop rate P(tau < stop_t) / E[min(tau, stop_t)] (per unit flowing time)"),
 }
-WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability")
+WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability", "stop_rate")
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
 OBSERVABLES = dict(extrema_band=0.01, cf_duration=math.inf)   # Schmitt band and streaks: unused here
 FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
@@ -199,6 +202,18 @@ def _weak(x, ref):
     return abs(float(np.mean(d))), float(np.std(d, ddof=1) / math.sqrt(len(d)))
 
 
+def _weak_rate(stopped, flowed, stopped_ref, flowed_ref):
+    """|rate - rate_ref| for rate = mean(stopped) / mean(flowed), and its standard error.
+
+    The standard error linearises the ratio (delta method) on the coupled per-trial differences.
+    """
+    mean_ref = float(np.mean(flowed_ref))
+    rate_ref = float(np.mean(stopped_ref)) / mean_ref
+    rate = float(np.mean(stopped)) / float(np.mean(flowed))
+    u = ((stopped - stopped_ref) - rate_ref * (flowed - flowed_ref)) / mean_ref
+    return abs(rate - rate_ref), float(np.std(u, ddof=1) / math.sqrt(len(u)))
+
+
 def siem_errors(levels_out, ref, p, siem):
     """Errors per observable for each level of one method, against the reference level."""
     var_ou = ou_variance(siem["flow_omega"], siem["variance_Delta"], p)[0]
@@ -213,6 +228,7 @@ def siem_errors(levels_out, ref, p, siem):
             e["phi_var"] = (abs(float(np.mean(var)) - 1.0), float(np.std(var, ddof=1) / math.sqrt(len(var))))
         e["stop_probability"] = _weak(out["stop"][:, 0], ref["stop"][:, 0])
         e["stop_time"] = _weak(out["stop"][:, 1], ref["stop"][:, 1])
+        e["stop_rate"] = _weak_rate(out["stop"][:, 0], out["stop"][:, 1], ref["stop"][:, 0], ref["stop"][:, 1])
         e["phi_mean"] = _weak(out["stop"][:, 2], ref["stop"][:, 2])
         rows.append(e)
     return rows
