@@ -275,8 +275,8 @@ def evolve(st, acc, gauss, unif, phi_s, tan_phi_d, dOm, omega, Delta, dt, m_sub,
     Sticking: a path with phi <= phi_s sticks when v' <= 0, or, with probability
     exp(-2 v v' / (Delta^2 dt)) (the Brownian bridge between two positive values touches 0),
     by a uniform from `unif`; bridge=False leaves that test out (only to measure what it buys:
-    without it stops are missed at O(sqrt(dt))). At rest (chi = 0) phi rises rigidly at rate omega up to phi_s,
-    integrated exactly. Delta = 0 draws nothing.
+    without it stops are missed at O(sqrt(dt))). At rest (chi = 0) phi rises rigidly at rate omega
+    up to phi_s, integrated exactly. Delta = 0 draws nothing.
     Statistics of t in [start, t_stop] go into acc: time integrals of phi, phi^2, v (trapezoid),
     rest time, stops, Schmitt extremes about `level` +- `band`, the longest run of avalanches
     whose flowing phase lasts at most tau_cf.

@@ -93,7 +93,6 @@ def phi_CF(omega, p: Params):
     return p.phi_d + np.arctan(dw2 / (p.Omega0sq + dw2 * p.tan_phi_d))
 
 
-
 def ou_variance(omega, Delta, p: Params):
     """Stationary variances of phi and v in small-noise continuous flow (README: the OU limit).
 
