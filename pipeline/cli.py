@@ -143,7 +143,8 @@ def parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_make)
     b = sub.add_parser("bench", help="kernel throughput, parallel speed-up and the usual alternatives (figures, "
                                      "not pass/fail)")
-    b.add_argument("--full", action="store_true", help="time the canonical Fig. 3 dataset, two rounds on 1 and 2 workers (about 7 minutes)")
+    b.add_argument("--full", action="store_true",
+                   help="time the canonical Fig. 3 dataset, two rounds on 1 and 2 workers (about 7 minutes)")
     b.set_defaults(func=cmd_bench)
     return p
 

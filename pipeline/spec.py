@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import ParameterError, Params
+from .model import ParameterError, Params, phi_CF
 
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 STUDIES = ("deterministic", "noisy", "ramp", "accuracy")
@@ -393,9 +393,7 @@ def _check_accuracy(spec: Spec) -> None:
 
 def _stable_dt(p: Params, omega_max: float) -> float:
     """Largest stable explicit velocity step for one parameter set up to omega_max (see max_stable_dt)."""
-    w = omega_max
-    cf = 2 * p.dOm * w * math.cos(float(np.arctan(p.delta * w * w / (p.Omega0sq + p.delta * w * w * p.tan_phi_d)))
-                                  + p.phi_d)
+    cf = 2 * p.dOm * omega_max * math.cos(float(phi_CF(omega_max, p)))
     worst = 1.5 * max(cf, 2 * math.sqrt(p.dOm))
     return math.inf if worst == 0 else 2.0 / worst
 
