@@ -1,0 +1,148 @@
+"""Exact regression of every study's numbers, keyed by its NUMERICS_VERSION.
+
+Tiny specs of each study run through the CLI; every number they produce (wall-clock timings
+excepted) is compared bit for bit (float.hex) with the values recorded for the study's current
+NUMERICS_VERSION in tests/regression/values.json. A change of the numbers without a version bump
+fails here, and says so. Record the values of a new version (never overwrite an old one) with
+
+    DRUMFLOW_RECORD_REGRESSION=1 python -m pytest tests/test_regression.py
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.cli import main
+from pipeline.studies import driver
+
+VALUES = Path(__file__).parent / "regression" / "values.json"
+RECORD = os.environ.get("DRUMFLOW_RECORD_REGRESSION") == "1" and os.environ.get("CI") != "true"
+TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of the model
+INLINE = 48                                  # longer arrays are stored as a digest of their hex values
+
+MODEL = "[model]\nphi_s = 0.87\nphi_d = 0.77\ndelta = 0.1\n"
+CASES = {
+    # stick-slip, a near-tangential stop, continuous flow, a start-up past pi/2; omega_T from the root
+    "deterministic": ("deterministic", MODEL + """
+        [sweep]
+        omega = [0.05, 0.2, 0.3, 1.0]
+        [integrator]
+        dt = 0.01
+        """),
+    # stick-slip with bridge stops and Schmitt extremes, continuous flow, Delta = 0, a trajectory
+    "noisy": ("noisy", MODEL + """
+        [sweep]
+        omega = [0.1, 0.6]
+        Delta = [0.0, 0.05]
+        seeds = 2
+        base_seed = 5
+        [integrator]
+        dt = 2e-3
+        t_end = 60
+        transient = 10
+        [output]
+        trajectories = [{ omega = 0.1, Delta = 0.05, seed = 1 }]
+        trajectory_dt = 0.1
+        trajectory_t = 10
+        """),
+    "ramp": ("ramp", MODEL + """
+        [sweep]
+        Delta = [0.0, 0.05]
+        seeds = 1
+        base_seed = 9
+        [ramp]
+        omega = { start = 0.15, stop = 0.3, num = 4 }
+        time_per_step = 15
+        [integrator]
+        dt = 2e-3
+        """),
+    # one short ladder of each integrator, with and without the bridge
+    "accuracy": ("accuracy", MODEL + """
+        [rk4]
+        omega = 0.15
+        dt = [0.04, 0.02]
+        reference_dt = 5e-3
+        repeats = 1
+        [siem]
+        Delta = 0.05
+        base_seed = 3
+        fine_dt = 1e-3
+        levels = [8, 4]
+        flow_seeds = 2
+        flow_t = 2.048
+        stop_trials = 40
+        stop_t = 1.28
+        variance_seeds = 2
+        variance_t = 40.96
+        """),
+}
+
+
+def _hex(values) -> list[str]:
+    return [float(x).hex() for x in np.asarray(values, dtype=float).ravel()]
+
+
+def numbers(ds: xr.Dataset) -> dict:
+    """Every number of a dataset by name: its values as float.hex (or their digest), coordinates included."""
+    out = {}
+    for name in sorted(ds.variables):
+        var = ds[name]
+        if name in TIMINGS or var.dtype.kind not in "fiub":
+            continue
+        # One canonical order whatever the dimension order: sorted dimension names.
+        values = _hex(var.transpose(*sorted(var.dims)).values)
+        out[name] = values if len(values) <= INLINE else "sha256:" + hashlib.sha256(
+            " ".join(values).encode()).hexdigest()
+    if "omega_T" in ds.attrs:   # before issue 8 a scalar omega_T was an attribute
+        out["omega_T"] = _hex([ds.attrs["omega_T"]])
+    return out
+
+
+def _recorded() -> dict:
+    return json.loads(VALUES.read_text()) if VALUES.exists() else {}
+
+
+def _first_difference(expected: dict, got: dict) -> str:
+    for name in sorted(set(expected) | set(got)):
+        a, b = expected.get(name), got.get(name)
+        if a == b:
+            continue
+        if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+            i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
+            return f"{name}[{i}]: recorded {float.fromhex(a[i])!r}, now {float.fromhex(b[i])!r}"
+        return f"{name}: recorded {a if a is None or isinstance(a, str) else f'{len(a)} values'}, now " \
+               f"{b if b is None or isinstance(b, str) else f'{len(b)} values'}"
+    return "no difference"
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_numbers_are_those_recorded_for_the_numerics_version(case, tmp_path):
+    study, body = CASES[case]
+    spec = tmp_path / f"{case}.toml"
+    spec.write_text(f'name = "{case}"\nstudy = "{study}"\n' + textwrap.dedent(body))
+    out = tmp_path / f"{case}.nc"
+    assert main(["run", str(spec), "--out", str(out), "--workers", "2"]) == 0
+    with xr.open_dataset(out) as ds:
+        got = numbers(ds.load())
+    version = driver(study).NUMERICS_VERSION
+    recorded = _recorded()
+    if version not in recorded.get(case, {}):
+        if RECORD:
+            recorded.setdefault(case, {})[version] = got
+            VALUES.parent.mkdir(exist_ok=True)
+            VALUES.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
+            return
+        pytest.fail(f"no regression values recorded for {case} at NUMERICS_VERSION {version!r}: record them "
+                    f"with DRUMFLOW_RECORD_REGRESSION=1 python -m pytest {Path(__file__).name}")
+    expected = recorded[case][version]
+    assert got == expected, (
+        f"the numbers of the {study} study changed, but its NUMERICS_VERSION is still {version!r} "
+        f"({_first_difference(expected, got)}). If the change is meant, bump NUMERICS_VERSION in "
+        f"pipeline/studies/{study}.py, say why in the commit, and record the new values; otherwise it is a bug.")
