@@ -13,6 +13,7 @@ shared machine a single round can be 20 % slow.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,7 +22,8 @@ import numpy as np
 from numba import njit
 
 from . import kernels as K
-from .model import Params, phi_CF
+from . import model
+from .model import Params
 from .runner import Executor
 from .spec import load
 from .studies import deterministic, noisy
@@ -29,7 +31,7 @@ from .studies._paths import Path as NoisyPath
 from .studies._paths import streams
 
 P = Params(0.87, 0.77, 0.1)
-OBS = dict(extrema_band=0.01, cf_duration=50.0, avalanche_criterion=200)
+BAND, TAU_CF = 0.01, 50.0   # the canonical observables
 DT = 1e-3
 ROUNDS = 3
 
@@ -48,20 +50,23 @@ def best_of(fn, rounds=ROUNDS):
 def floor_loop(gauss, n, v, phi, tan_phi_d, dOm, omega, noise, dt):
     """The floor: n semi-implicit steps of the flowing drift with one normal each, and nothing else."""
     for _ in range(n):
-        v = v + (math.sin(phi) - math.cos(phi) * (tan_phi_d + dOm * v * v)) * dt + noise * gauss.standard_normal()
+        v = v + K.drift(v, math.sin(phi), math.cos(phi), tan_phi_d, dOm) * dt + noise * gauss.standard_normal()
         phi = phi + (omega - v) * dt
     return v + phi
 
 
+K.track_sources(globals(), sys.modules[__name__], *K.SOURCES)
+
+
 def kernel_ns_per_step(omega, Delta, t_run):
     """ns per flowing step of kernels.evolve on one path from the fixed point, and the flowing steps."""
-    level = float(phi_CF(omega, P))
+    level = float(P.phi_CF(omega))
 
     def run():
         gauss, unif = streams(1, omega, Delta, 0)
-        path = NoisyPath(P, Delta, DT, OBS, gauss, unif).set_flowing(omega, level)
+        path = NoisyPath(P, Delta, DT, BAND, TAU_CF, gauss, unif).set_flowing(omega, level)
         path.run(omega, t_run, level)
-        return path.acc[K.ACC_TIME] - path.acc[K.ACC_REST]
+        return path.acc["time"][0] - path.acc["rest"][0]
 
     run()
     seconds, flowing = best_of(run)
@@ -71,7 +76,7 @@ def kernel_ns_per_step(omega, Delta, t_run):
 
 def floor_ns_per_step(loop, omega, Delta, n):
     gauss, _ = streams(1, omega, Delta, 0)
-    args = (float(omega), float(phi_CF(omega, P)), P.tan_phi_d, P.dOm, float(omega), Delta * math.sqrt(DT), DT)
+    args = (float(omega), float(P.phi_CF(omega)), P.tan_phi_d, P.dOm, float(omega), Delta * math.sqrt(DT), DT)
     loop(gauss, 10, *args)
     seconds, _ = best_of(lambda: loop(gauss, n, *args))
     return 1e9 * seconds / n
@@ -91,7 +96,7 @@ def numpy_ensemble(omegas, Delta, n_seeds, t_run, rng):
     noise = Delta * math.sqrt(DT)
     steps = int(round(t_run / DT))
     for _ in range(steps):
-        v1 = v + (np.sin(phi) - np.cos(phi) * (P.tan_phi_d + P.dOm * v * v)) * DT + noise * rng.standard_normal(v.shape)
+        v1 = v + P.drift(v, phi) * DT + noise * rng.standard_normal(v.shape)
         v1 = np.where(flowing, v1, 0.0)
         phi1 = phi + (omega - v1) * DT
         stop = flowing & (v1 <= 0.0) & (phi1 <= P.phi_s)
@@ -112,8 +117,8 @@ def kernel_ensemble(omegas, Delta, n_seeds, t_run):
     for w in omegas:
         for s in range(n_seeds):
             gauss, unif = streams(2, float(w), Delta, s)
-            path = NoisyPath(P, Delta, DT, OBS, gauss, unif)
-            path.run(float(w), t_run, float(phi_CF(w, P)))
+            path = NoisyPath(P, Delta, DT, BAND, TAU_CF, gauss, unif)
+            path.run(float(w), t_run, float(P.phi_CF(w)))
             out.append(path.statistics()["phi_mean"])
     return np.array(out)
 
@@ -128,8 +133,8 @@ def scipy_sweep(omegas, rtol):
     tan_phi_d, dOm = P.tan_phi_d, P.dOm
     T_av = np.full(len(omegas), np.nan)
     for i, w in enumerate(omegas):
-        def rhs(t, y, w=w):
-            return [math.sin(y[1]) - math.cos(y[1]) * (tan_phi_d + dOm * y[0] * y[0]), w - y[0]]
+        def rhs(t, y, w=w):   # plain floats: numpy ufuncs on scalars would slow the alternative unfairly
+            return [model.drift(y[0], math.sin(y[1]), math.cos(y[1]), tan_phi_d, dOm), w - y[0]]
 
         def stop(t, y):
             return y[0]
@@ -142,8 +147,8 @@ def scipy_sweep(omegas, rtol):
 
 
 def kernel_sweep(omegas, dt):
-    cells = [((P.phi_s, P.phi_d, P.delta, P.Omega0sq), float(w)) for w in omegas]
-    return np.array([deterministic.avalanche_cell(c, dt, 1e4)[1] for c in cells])
+    cfg = deterministic.rk4_config(dt, 1e4)
+    return np.array([deterministic.avalanche_cell((P.coefficients(), float(w)), cfg).T_av for w in omegas])
 
 
 def sweep_speedup(spec, rounds=ROUNDS):

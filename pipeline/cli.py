@@ -10,7 +10,8 @@ import sys
 import time
 from pathlib import Path
 
-from .spec import Spec, SpecError, load
+from .errors import SpecError
+from .spec import Spec, load
 
 EXIT_BAD_INPUT = 2
 

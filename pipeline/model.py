@@ -1,4 +1,4 @@
-"""The minimal model of granular surface flow (paper Eqs. 4-6): parameters and closed forms.
+"""The minimal model of granular surface flow (paper Eqs. 4-6): its parameters and every formula, once.
 
 Dimensionless equations (Eqs. 4-5)::
 
@@ -7,24 +7,65 @@ Dimensionless equations (Eqs. 4-5)::
 
 with chi(phi, v) = Theta(v) OR Theta(phi - phi_s) and <zeta(t) zeta(t')> = Delta^2 delta(t - t').
 
-This module is pure numpy so that the figure path never imports numba; the jitted
-kernels (pipeline.kernels) implement the same drift.
+The formulas are leaf functions of plain floats written with numpy ufuncs, so that the same
+source serves numpy (arrays, in the studies, figures and tests) and numba: pipeline.kernels
+compiles them with njit. They call no other function of this module, because a compiled function
+can only call compiled ones. This module imports no numba, so the figure path never loads it.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from .errors import ParameterError
 
-class ParameterError(ValueError):
-    """An impossible parameter value: ``key`` names it, ``constraint`` says what must hold."""
+PHI_BOUND = math.pi   # beyond it the pile is upside down; pi/2 is passed by fast start-ups from rest
+KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 
-    def __init__(self, key: str, constraint: str):
-        super().__init__(f"{key}: {constraint}")
-        self.key = key
-        self.constraint = constraint
+
+# ---------------------------------------------------------------- formulas (numpy and numba alike)
+
+def drift(v, sin_phi, cos_phi, tan_phi_d, dOm):
+    """Deterministic part of Eq. (4) with chi = 1, from sin and cos of phi so that it stays finite at pi/2."""
+    return sin_phi - cos_phi * (tan_phi_d + dOm * v * v)
+
+
+def relaxation_rate(v, cos_phi, dOm):
+    """-d(drift)/dv = 2 delta Omega0sq |v| cos(phi): the rate at which friction relaxes v."""
+    return 2.0 * dOm * np.abs(v) * cos_phi
+
+
+def restoring_rate(v, sin_phi, cos_phi, tan_phi_d, dOm):
+    """d(drift)/dphi = cos(phi) + sin(phi) (tan(phi_d) + delta Omega0sq v^2): the stiffness of phi."""
+    return cos_phi + sin_phi * (tan_phi_d + dOm * v * v)
+
+
+def phi_CF_of(omega, phi_d, tan_phi_d, delta, Omega0sq):
+    """Continuous-flow inclination, Eq. (6): the fixed point v = omega of Eqs. (4)-(5)."""
+    dw2 = delta * (omega * omega)
+    return phi_d + np.arctan(dw2 / (Omega0sq + dw2 * tan_phi_d))
+
+
+def bridge_rate(Delta, dt):
+    """2 / (Delta^2 dt): a Brownian bridge of variance Delta^2 dt between v0 > 0 and v1 > 0 touches 0
+    with probability exp(-bridge_rate * v0 * v1)."""
+    return 2.0 / (Delta * Delta * dt)
+
+
+# ---------------------------------------------------------------- parameters
+
+class Coefficients(NamedTuple):
+    """What the kernels need of a parameter set: the parameters and the two derived constants."""
+
+    phi_s: float
+    phi_d: float
+    delta: float
+    Omega0sq: float
+    tan_phi_d: float
+    dOm: float
 
 
 @dataclass(frozen=True)
@@ -56,12 +97,49 @@ class Params:
         """delta * Omega0sq, the coefficient of v^2 in the friction term of Eq. (4)."""
         return self.delta * self.Omega0sq
 
+    def coefficients(self) -> Coefficients:
+        return Coefficients(self.phi_s, self.phi_d, self.delta, self.Omega0sq, self.tan_phi_d, self.dOm)
+
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def drift(self, v, phi):
+        """Eq. (4) without noise, chi = 1."""
+        return drift(v, np.sin(phi), np.cos(phi), self.tan_phi_d, self.dOm)
+
+    def phi_CF(self, omega):
+        """Eq. (6), for a number or an array of rotation rates."""
+        return phi_CF_of(np.asarray(omega, dtype=float), self.phi_d, self.tan_phi_d, self.delta, self.Omega0sq)
+
+    def linearised(self, omega) -> tuple[float, float]:
+        """(gamma, k) of the flow linearised about (v, phi) = (omega, phi_CF): y'' + gamma y' + k y = -zeta."""
+        c = float(self.phi_CF(omega))
+        s, co = math.sin(c), math.cos(c)
+        return (float(relaxation_rate(omega, co, self.dOm)),
+                float(restoring_rate(omega, s, co, self.tan_phi_d, self.dOm)))
+
+    def ou_variances(self, omega, Delta) -> tuple[float, float]:
+        """Stationary (Var(phi), Var(v)) in small-noise continuous flow: Delta^2/(2 gamma k), Delta^2/(2 gamma).
+
+        The linearised flow y'' + gamma y' + k y = -zeta (y = phi - phi_CF) is an Ornstein-Uhlenbeck
+        process; docs/methods.md derives it.
+        """
+        gamma, k = self.linearised(omega)
+        return Delta * Delta / (2.0 * gamma * k), Delta * Delta / (2.0 * gamma)
+
+    def max_relaxation_rate(self, omega_max) -> float:
+        """Largest relaxation rate of v a flowing path is expected to meet for rotation rates up to omega_max.
+
+        In continuous flow v stays near omega; in an avalanche it stays below the terminal velocity
+        sqrt((tan phi - tan phi_d)/(delta Omega0sq)), where the rate is at most 2 sqrt(delta Omega0sq).
+        A factor 1.5 covers overshoot and noise.
+        """
+        at_cf = float(relaxation_rate(omega_max, math.cos(float(self.phi_CF(omega_max))), self.dOm))
+        return 1.5 * max(at_cf, 2 * math.sqrt(self.dOm))
+
 
 def validate(p: Params) -> None:
-    for key in ("phi_s", "phi_d", "delta", "Omega0sq"):
+    for key in KEYS:
         value = getattr(p, key)
         if not math.isfinite(value):
             raise ParameterError(key, f"must be a finite number, got {value!r}")
@@ -74,34 +152,3 @@ def validate(p: Params) -> None:
         raise ParameterError("delta", f"must be >= 0, got {p.delta}")
     if p.Omega0sq <= 0:
         raise ParameterError("Omega0sq", f"must be > 0, got {p.Omega0sq}")
-
-
-def validate_omega(omega) -> None:
-    omega = np.asarray(omega, dtype=float)
-    if not np.all(np.isfinite(omega)) or np.any(omega <= 0):
-        raise ParameterError("omega", "every rotation rate must be finite and > 0")
-
-
-def drift(v, phi, p: Params):
-    """Deterministic part of Eq. (4) with chi = 1, written without tan(phi) so it stays finite at pi/2."""
-    return np.sin(phi) - np.cos(phi) * (p.tan_phi_d + p.dOm * v * v)
-
-
-def phi_CF(omega, p: Params):
-    """Continuous-flow inclination, Eq. (6): the fixed point v = omega of Eqs. (4)-(5)."""
-    dw2 = p.delta * np.asarray(omega, dtype=float) ** 2
-    return p.phi_d + np.arctan(dw2 / (p.Omega0sq + dw2 * p.tan_phi_d))
-
-
-def ou_variance(omega, Delta, p: Params):
-    """Stationary variances of phi and v in small-noise continuous flow (README: the OU limit).
-
-    Linearised about (v, phi) = (omega, phi_CF), y = phi - phi_CF obeys y'' + gamma y' + k y = -zeta
-    with gamma = 2 delta Omega0sq omega cos(phi_CF) and
-    k = cos(phi_CF) + sin(phi_CF) (tan(phi_d) + delta Omega0sq omega^2), so that
-    Var(phi) = Delta^2 / (2 gamma k) and Var(v) = Delta^2 / (2 gamma).
-    """
-    c = float(phi_CF(omega, p))
-    gamma = 2.0 * p.dOm * omega * math.cos(c)
-    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega * omega)
-    return Delta * Delta / (2.0 * gamma * k), Delta * Delta / (2.0 * gamma)

@@ -87,3 +87,16 @@ def transition_point(criterion, omega, values, omega_max=1e3, xtol=1e-12):
     if fb < 0:
         return math.nan
     return find_root(criterion, b / 2, b, fb=fb, xtol=xtol)[0]
+
+
+def observed_order(dt, error, floor=0.0):
+    """Slope of log(error) against log(dt), fitted where the error is resolved (error > floor); NaN if < 2.
+
+    floor is a number or one per step: round-off for a deterministic error, twice the standard
+    error for a statistical one.
+    """
+    dt, error = np.asarray(dt, float), np.asarray(error, float)
+    ok = np.isfinite(error) & (error > np.asarray(floor, float))
+    if ok.sum() < 2:
+        return math.nan
+    return float(np.polyfit(np.log(dt[ok]), np.log(error[ok]), 1)[0])

@@ -16,17 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import ParameterError, Params, phi_CF
+from .errors import ParameterError, SpecError
+from .model import Params
+from .schemes import SIEM
 
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 STUDIES = ("deterministic", "noisy", "ramp", "accuracy")
 AXES = ("omega", "Delta")
-
-
-class SpecError(ValueError):
-    def __init__(self, path, key: str, constraint: str):
-        self.path, self.key, self.constraint = str(path), key, constraint
-        super().__init__(f"{self.path}: {key}: {constraint}")
 
 
 @dataclass(frozen=True)
@@ -393,9 +389,8 @@ def _check_accuracy(spec: Spec) -> None:
 
 def _stable_dt(p: Params, omega_max: float) -> float:
     """Largest stable explicit velocity step for one parameter set up to omega_max (see max_stable_dt)."""
-    cf = 2 * p.dOm * omega_max * math.cos(float(phi_CF(omega_max, p)))
-    worst = 1.5 * max(cf, 2 * math.sqrt(p.dOm))
-    return math.inf if worst == 0 else 2.0 / worst
+    worst = p.max_relaxation_rate(omega_max)
+    return math.inf if worst == 0 else SIEM.stability / worst
 
 
 def max_stable_dt(spec: Spec) -> float:

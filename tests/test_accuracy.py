@@ -5,12 +5,11 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_lyapunov
 
-from conftest import write_spec
 from pipeline import figures, store
-from pipeline import kernels as K
 from pipeline.cli import main
-from pipeline.model import Params, ou_variance, phi_CF
-from pipeline.studies._paths import Path, streams
+from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
+
+from .helpers import PAPER, linearised, noisy_path, write_spec
 
 # A small variant of experiments/accuracy.toml: steps 0.016 .. 0.002 against 2.5e-4.
 SMALL = """\
@@ -74,34 +73,37 @@ def test_dataset_is_labelled_by_method_and_level(accuracy):
         assert w[-1] > 2 * w[0], (m, w)
 
 
-def test_rk4_converges_at_fourth_order(accuracy):
+# Every integrator's observed order on the small ladder: (scheme, observable, declared order, band about it).
+# Weak orders of the stop statistics come from 8000 trials; the bands held over three seeds with margin.
+ORDERS = [
+    (RK4, "T_av", RK4.order, (-0.5, 0.5)),
+    (RK4, "phi_r", RK4.order, (-0.7, 0.7)),          # pre-asymptotic at dt = 0.04
+    (SIEM, "phi_strong", SIEM.order, (-0.2, 0.35)),
+    (SIEM, "v_strong", SIEM.order, (-0.2, 0.35)),
+    (SIEM, "stop_time", SIEM.weak_order, (-0.2, 0.25)),
+    (SIEM, "stop_probability", SIEM.weak_order, (-0.3, 0.4)),
+    (SIEM, "stop_rate", SIEM.weak_order, (-0.3, 0.4)),
+    (SIEM, "phi_mean", SIEM.weak_order, (-0.3, 0.4)),  # the stops shift it only a little
+    (SIEM_NOBRIDGE, "stop_time", SIEM_NOBRIDGE.weak_order, (-0.1, 0.25)),
+    (SIEM_NOBRIDGE, "stop_probability", SIEM_NOBRIDGE.weak_order, (-0.15, 0.3)),
+    (SIEM_NOBRIDGE, "stop_rate", SIEM_NOBRIDGE.weak_order, (-0.15, 0.3)),
+]
+
+
+@pytest.mark.parametrize("scheme, name, declared, band", ORDERS, ids=[f"{s.name}-{n}" for s, n, *_ in ORDERS])
+def test_observed_order_is_the_declared_one(accuracy, scheme, name, declared, band):
     ds, _ = accuracy
-    assert 3.5 < order(ds, "T_av", "rk4") < 4.5
-    assert 3.3 < order(ds, "phi_r", "rk4") < 4.7
-    assert np.all(np.diff(row(ds, "T_av", "rk4")[:4]) < 0)
+    observed = order(ds, name, scheme.name)
+    assert declared + band[0] < observed < declared + band[1], (scheme.name, name, observed)
 
 
-def test_noisy_kernel_has_strong_order_one(accuracy):
-    ds, _ = accuracy
-    for name in ("phi_strong", "v_strong"):
-        assert 0.8 < order(ds, name, "siem") < 1.35, name
-
-
-def test_stop_statistics_converge_at_first_order_with_the_bridge_and_half_order_without(accuracy):
+def test_errors_fall_with_the_step_and_the_bridge_pays_more_the_finer_the_step(accuracy):
     """Issue 3: the Brownian-bridge crossing test is what makes stop statistics first order in dt."""
     ds, _ = accuracy
-    assert 0.8 < order(ds, "stop_time", "siem") < 1.25
-    assert 0.4 < order(ds, "stop_time", "siem_nobridge") < 0.75
-    assert 0.7 < order(ds, "stop_probability", "siem") < 1.4
-    assert 0.35 < order(ds, "stop_probability", "siem_nobridge") < 0.8
-    assert 0.7 < order(ds, "stop_rate", "siem") < 1.4
-    assert 0.35 < order(ds, "stop_rate", "siem_nobridge") < 0.8
-    # At the same step the bridge-free error is larger, more so the finer the step.
+    assert np.all(np.diff(row(ds, "T_av", "rk4")[:4]) < 0)
     with_bridge, without = row(ds, "stop_time", "siem")[:4], row(ds, "stop_time", "siem_nobridge")[:4]
     ratio = without / with_bridge
     assert ratio[-1] > 2.5 and ratio[-1] > ratio[0], ratio
-    # phi_mean converges weakly at first order either way (the stops shift it only a little).
-    assert 0.7 < order(ds, "phi_mean", "siem") < 1.4
 
 
 def test_variance_agrees_with_the_ornstein_uhlenbeck_prediction(accuracy):
@@ -123,20 +125,17 @@ def test_semi_implicit_em_variance_bias_is_second_order_as_the_discrete_lyapunov
     u' = (1 - gamma dt) u + k dt y + Delta sqrt(dt) xi,  y' = y - dt u'.
     Its stationary Var(y) exceeds the OU value Delta^2 / (2 gamma k) by O(dt^2), not O(dt).
     """
-    p, omega, Delta, dt = Params(0.87, 0.77, 0.1), 0.8, 0.005, 0.5
-    c = float(phi_CF(omega, p))
-    gamma = 2 * p.dOm * omega * math.cos(c)
-    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega**2)
+    p, omega, Delta, dt = PAPER, 0.8, 0.005, 0.5
+    c = float(p.phi_CF(omega))
+    gamma, k = linearised(omega)
     A = np.array([[1 - gamma * dt, k * dt], [-(1 - gamma * dt) * dt, 1 - k * dt * dt]])
     B = np.array([[1.0], [-dt]]) * Delta * math.sqrt(dt)
     var_discrete = solve_discrete_lyapunov(A, B @ B.T)[1, 1]
-    var_ou = ou_variance(omega, Delta, p)[0]
-    assert var_ou == pytest.approx(Delta**2 / (2 * gamma * k), rel=1e-12)
+    var_ou = p.ou_variances(omega, Delta)[0]
     assert 0.05 < var_discrete / var_ou - 1 < 0.2      # a bias the statistics below can resolve
     variances = []
     for seed in range(8):
-        g, u = streams(17, seed)
-        path = Path(p, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), g, u)
+        path, _, _ = noisy_path(omega, Delta, seed, dt, base_seed=17)
         path.set_flowing(omega, c)
         path.run(omega, 200.0, c)
         path.reset_statistics()

@@ -4,25 +4,23 @@ import math
 import numpy as np
 
 from pipeline import bench
-from pipeline import kernels as K
-from pipeline.model import Params, phi_CF
-from pipeline.studies._paths import Path, streams
+from pipeline.studies._paths import streams
 
-P = Params(0.87, 0.77, 0.1)
+from .helpers import PAPER as P
+from .helpers import noisy_path
 
 
 def test_floor_loop_is_the_kernels_flowing_step_and_nothing_less():
     """On the same stream, in continuous flow (no stop), the floor ends where the kernel ends."""
     omega, Delta, dt, n = 0.8, 0.05, 1e-3, 20_000
-    c = float(phi_CF(omega, P))
-    gauss, unif = streams(5, omega)
-    path = Path(P, Delta, dt, dict(extrema_band=0.01, cf_duration=50.0), gauss, unif)
+    c = float(P.phi_CF(omega))
+    path, _, _ = noisy_path(omega, Delta, 0, dt, base_seed=5)
     path.set_flowing(omega, c)
     path.run(omega, n * dt, c)
-    assert path.acc[K.ACC_STOPS] == 0
-    gauss2, _ = streams(5, omega)
+    assert path.stops == 0
+    gauss2, _ = streams(5, omega, Delta, 0)
     floor = bench.floor_loop(gauss2, n, omega, c, P.tan_phi_d, P.dOm, omega, Delta * math.sqrt(dt), dt)
-    assert floor == path.st[K.ST_V] + path.st[K.ST_PHI]
+    assert floor == path.v + path.phi
 
 
 def test_scipy_alternative_finds_the_kernels_avalanche_durations():

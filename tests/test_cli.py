@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from conftest import SMALL_DETERMINISTIC, write_spec
+from .helpers import SMALL_DETERMINISTIC, write_spec
 from pipeline import store
 from pipeline.cli import main
 

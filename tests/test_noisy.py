@@ -5,16 +5,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from conftest import write_spec
-from pipeline import kernels as K
 from pipeline import store
 from pipeline.cli import main
-from pipeline.model import Params, phi_CF
-from pipeline.studies import deterministic as D
-from pipeline.studies._paths import Path, streams
 
-P = Params(0.87, 0.77, 0.1)
-OBS = dict(extrema_band=0.01, cf_duration=50.0, avalanche_criterion=200)
+from .helpers import PAPER as P
+from .helpers import avalanche, linearised_variances, noisy_path, write_spec
 
 NOISY = """\
 name = "noisy_small"
@@ -35,51 +30,34 @@ transient = 50
 """
 
 
-def path(omega, Delta, seed, dt, m_sub=1, base_seed=1):
-    g, u = streams(base_seed, omega, Delta, seed)
-    return Path(P, Delta, dt, OBS, g, u, m_sub=m_sub), g, u
-
-
 def test_delta_zero_draws_no_noise_and_recovers_the_deterministic_cycle():
     omega = 0.1
-    det = K.avalanche(P.phi_s, P.phi_d, P.delta, P.Omega0sq, omega, 1e-3, 1e4, D.FP_TOL, D.PHI_BOUND)
-    T_det = det[1] + (P.phi_s - det[2]) / omega
+    det = avalanche(omega, dt=1e-3)
+    T_det = det.T_av + (P.phi_s - det.phi_r) / omega
     errors = []
     for dt in (2e-3, 1e-3):
-        pth, g, u = path(omega, 0.0, 0, dt)
+        pth, g, u = noisy_path(omega, 0.0, 0, dt)
         before = repr((g.bit_generator.state, u.bit_generator.state))
-        pth.run(omega, 50.0, float(phi_CF(omega, P)))
+        pth.run(omega, 50.0, float(P.phi_CF(omega)))
         pth.reset_statistics()
-        pth.run(omega, 450.0, float(phi_CF(omega, P)))
+        pth.run(omega, 450.0, float(P.phi_CF(omega)))
         assert repr((g.bit_generator.state, u.bit_generator.state)) == before  # nothing drawn
         s = pth.statistics()
         assert abs(s["n_avalanches"] - 400.0 / T_det) <= 1.0
-        errors.append((abs(s["phi_max_mean"] - det[3]), abs(s["phi_min_mean"] - det[4])))
+        errors.append((abs(s["phi_max_mean"] - det.phi_max), abs(s["phi_min_mean"] - det.phi_min)))
     errors = np.array(errors)
     assert np.all(errors[1] < 2e-4)
     ratio = errors[0] / errors[1]
     assert np.all((ratio > 1.5) & (ratio < 2.7)), ratio  # first order in dt
 
 
-def ou_prediction(omega, Delta, p=P):
-    """Linearisation about (v, phi) = (omega, phi_CF): y'' + gamma y' + k y = -Delta xi for y = phi - phi_CF.
-
-    gamma = -d(drift)/dv = 2 delta Omega0sq omega cos(phi_CF),
-    k = d(drift)/dphi = cos(phi_CF) + sin(phi_CF) (tan(phi_d) + delta Omega0sq omega^2),
-    stationary Var(phi) = Delta^2 / (2 gamma k) and Var(v) = Delta^2 / (2 gamma).
-    """
-    c = float(phi_CF(omega, p))
-    gamma = 2 * p.dOm * omega * math.cos(c)
-    k = math.cos(c) + math.sin(c) * (p.tan_phi_d + p.dOm * omega**2)
-    return c, Delta**2 / (2 * gamma * k)
-
-
 def test_small_noise_continuous_flow_matches_the_ornstein_uhlenbeck_prediction():
+    """The linearised flow about (omega, phi_CF) is an OU process; its variance from the Lyapunov equation."""
     omega, Delta, seeds = 0.8, 0.01, 8
-    mean_ref, var_ref = ou_prediction(omega, Delta)
+    mean_ref, var_ref = float(P.phi_CF(omega)), linearised_variances(omega, Delta)[0]
     means, variances = [], []
     for seed in range(seeds):
-        pth, _, _ = path(omega, Delta, seed, 2e-3)
+        pth, _, _ = noisy_path(omega, Delta, seed, 2e-3)
         pth.run(omega, 300.0, mean_ref)
         pth.reset_statistics()
         pth.run(omega, 2300.0, mean_ref)

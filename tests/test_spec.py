@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from conftest import SMALL_DETERMINISTIC, write_spec
+from .helpers import SMALL_DETERMINISTIC, write_spec
 from pipeline.cli import main
 from pipeline.spec import SpecError, load
 

@@ -4,18 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from conftest import SMALL_DETERMINISTIC, reference_avalanche, write_spec
-from pipeline import kernels as K
 from pipeline import store
 from pipeline.cli import main
-from pipeline.model import Params, phi_CF
-from pipeline.studies import deterministic as D
-from pipeline.studies._paths import Path, streams
+from pipeline.model import PHI_BOUND, Params
+from pipeline.status import Status
 
-
-def det(omega, dt, phi_s=0.87, phi_d=0.77, delta=0.1):
-    p = Params(phi_s, phi_d, delta)
-    return K.avalanche(phi_s, phi_d, delta, p.Omega0sq, omega, dt, 1e4, D.FP_TOL, D.PHI_BOUND)
+from .helpers import SMALL_DETERMINISTIC, noisy_path, reference_avalanche, write_spec
+from .helpers import avalanche as det
 
 
 def test_stiff_friction_refuses_with_the_largest_stable_step_which_then_works(project, capsys):
@@ -29,38 +24,40 @@ def test_stiff_friction_refuses_with_the_largest_stable_step_which_then_works(pr
     largest = float(err.rsplit("largest stable step is ", 1)[1].split()[0])
     # stable is not accurate: at half the limit v_min is off by ~5e-6, at a twentieth by ~1e-9
     out = det(0.3, 0.05 * largest, delta=1000.0)
-    assert out[0] == K.CONTINUOUS
+    assert out.status == Status.OK and not out.stopped
     ref = reference_avalanche(0.3, delta=1000.0)
-    assert out[5] == pytest.approx(ref["v_min"], abs=1e-8)
+    assert out.v_min == pytest.approx(ref["v_min"], abs=1e-8)
 
 
 def test_omega_to_zero_long_rest_phases():
     omega = 1e-4
     out = det(omega, 0.005)
     ref = reference_avalanche(omega)
-    assert out[0] == K.AVALANCHE
-    assert out[1] == pytest.approx(ref["T_av"], abs=1e-9) and out[2] == pytest.approx(ref["phi_r"], abs=1e-10)
-    T_rpr = (0.87 - out[2]) / omega
+    assert out.status == Status.OK and out.stopped
+    assert out.T_av == pytest.approx(ref["T_av"], abs=1e-9) and out.phi_r == pytest.approx(ref["phi_r"], abs=1e-10)
+    T_rpr = (0.87 - out.phi_r) / omega
     assert 1900 < T_rpr < 2100 and math.isfinite(T_rpr)
 
 
 def test_phi_s_close_to_phi_d_small_avalanches():
     phi_s, phi_d = 0.7701, 0.77
     out = det(1e-3, 0.005, phi_s=phi_s, phi_d=phi_d)  # omega_T is tiny here: 0.01 already flows
-    assert out[0] == K.AVALANCHE
+    assert out.status == Status.OK and out.stopped
     ref = reference_avalanche(1e-3, phi_s=phi_s, phi_d=phi_d)
-    for i, key in ((1, "T_av"), (2, "phi_r"), (3, "phi_max")):
-        assert out[i] == pytest.approx(ref[key], abs=1e-9), key
+    for key in ("T_av", "phi_r", "phi_max"):
+        assert getattr(out, key) == pytest.approx(ref[key], abs=1e-9), key
 
 
 def test_large_omega_phi_CF_approaches_but_never_reaches_pi_half():
+    """phi_max - phi_s ~ omega^2 / (2 F_s) on the start-up: past pi/2 at omega = 1, past pi from omega = 3."""
     p = Params(0.87, 0.77, 0.1)
     for omega in (1.0, 3.0, 10.0):
+        assert p.phi_CF(omega) < math.pi / 2
+    flows = det(1.0, 0.005)
+    assert flows.status == Status.OK and not flows.stopped and math.pi / 2 < flows.phi_peak < PHI_BOUND
+    for omega in (3.0, 10.0):   # the start-up from rest would turn the pile past pi: refused, not continued
         out = det(omega, 0.005)
-        assert out[0] in (K.CONTINUOUS, K.DOMAIN)
-        assert phi_CF(omega, p) < math.pi / 2
-    # omega = 10: the start-up from rest would turn the pile past pi: refused, not silently continued
-    assert det(10.0, 0.005)[0] == K.DOMAIN
+        assert out.status == Status.DOMAIN_EXIT and out.phi_peak >= PHI_BOUND, omega
 
 
 def test_large_omega_deterministic_spec_is_refused_with_the_key(project, capsys):
@@ -73,18 +70,18 @@ def test_large_omega_deterministic_spec_is_refused_with_the_key(project, capsys)
 
 
 @pytest.mark.parametrize("Delta", [1.0, 3.0])
-def test_large_noise_gives_finite_statistics_or_a_refusal(Delta):
-    p = Params(0.87, 0.77, 0.1)
-    obs = dict(extrema_band=0.01, cf_duration=50.0)
-    g, u = streams(3, 0.3, Delta, 0)
-    path = Path(p, Delta, 1e-3, obs, g, u)
-    status = path.run(0.3, 200.0, float(phi_CF(0.3, p)))
-    if status == K.OK:
-        stats = path.statistics()
-        assert all(math.isfinite(v) for k, v in stats.items() if k not in ("phi_max_mean", "phi_min_mean"))
-        assert 0.0 <= stats["stuck_fraction"] <= 1.0
-    else:
-        assert status == K.DOMAIN and path.st[K.ST_PHI] < math.pi + 1.0  # stopped where it left
+def test_large_noise_leaves_the_domain_and_says_so(Delta):
+    """Noise of order 1 kicks phi up to pi within a few avalanches (both seeds here, measured: t ~ 11-15).
+
+    The kernel stops at the step that would leave, keeping the last state inside the domain, whose
+    statistics so far are finite.
+    """
+    path, _, _ = noisy_path(0.3, Delta, 0, 1e-3, base_seed=3)
+    status = path.run(0.3, 200.0, float(path.p.phi_CF(0.3)))
+    assert status == Status.DOMAIN_EXIT
+    assert path.t < 200.0 and PHI_BOUND - 0.1 < path.phi < PHI_BOUND
+    stats = path.statistics()
+    assert math.isfinite(stats["phi_mean"]) and 0.0 <= stats["stuck_fraction"] <= 1.0
 
 
 def test_noisy_dt_beyond_the_explicit_limit_is_refused_before_running(project, capsys):

@@ -11,9 +11,10 @@ import math
 import numpy as np
 
 from .. import kernels as K
-from ..spec import SpecError
-
-PHI_BOUND = math.pi   # as in the deterministic study: pi/2 may be passed by a fast start-up
+from ..errors import SpecError
+from ..model import PHI_BOUND
+from ..schemes import SIEM
+from ..status import Status, message
 
 
 def value_key(x: float) -> int:
@@ -32,69 +33,82 @@ def streams(base_seed: int, *values):
     return np.random.Generator(np.random.Philox(gauss)), np.random.Generator(np.random.Philox(unif))
 
 
-class Path:
-    """One path of the noisy model: state, accumulators and the constants evolve() needs."""
+def noisy_config(p, Delta, dt, band, tau_cf, m_sub=1, bridge=True) -> K.NoisyConfig:
+    return K.NoisyConfig(p.phi_s, p.tan_phi_d, p.dOm, Delta, dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
 
-    def __init__(self, params, Delta, dt, observables, gauss, unif, m_sub=1, bridge=True):
+
+class Path:
+    """One path of the noisy model: its state and accumulators (records), its streams and configuration."""
+
+    def __init__(self, params, Delta, dt, band, tau_cf, gauss, unif, m_sub=1, bridge=True):
         self.p = params
-        self.Delta, self.dt, self.m_sub, self.bridge = Delta, dt, m_sub, bridge
-        self.band, self.tau_cf = observables["extrema_band"], observables["cf_duration"]
+        self.cfg = noisy_config(params, Delta, dt, band, tau_cf, m_sub, bridge)
         self.gauss, self.unif = gauss, unif
-        self.st = K.new_state(params.phi_s, 0.0)
-        self.acc = np.zeros(K.ACC_SIZE)
-        self.no_traj = np.zeros((0, 3))
+        self.state = K.new_state(params.phi_s)
+        self.acc = K.new_accumulators()
 
     def set_flowing(self, v, phi):
         """Put the path in flow at (v, phi) now, instead of at rest (convergence and timing runs)."""
-        self.st[K.ST_FLOWING], self.st[K.ST_V], self.st[K.ST_PHI] = 1.0, v, phi
+        self.state["flowing"], self.state["v"], self.state["phi"] = True, v, phi
         return self
 
-    def run(self, omega, t_stop, level, traj=None, sample_dt=1.0):
-        p = self.p
+    def run(self, omega, t_stop, level, traj=None, sample_dt=1.0) -> Status:
         if traj is not None:
-            self.st[K.ST_NEXT_SAMPLE] = self.st[K.ST_T]   # the sample clock starts with the recording
-        status = K.evolve(self.st, self.acc, self.gauss, self.unif, p.phi_s, p.tan_phi_d, p.dOm, omega,
-                          self.Delta, self.dt, self.m_sub, self.bridge, t_stop, level, self.band, self.tau_cf,
-                          PHI_BOUND, self.no_traj if traj is None else traj, sample_dt)
-        return status
+            self.state["next_sample"] = self.state["t"]   # the sample clock starts with the recording
+        return Status(K.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
+                               K.NO_TRAJECTORY if traj is None else traj, sample_dt))
+
+    @property
+    def t(self) -> float:
+        return float(self.state["t"][0])
+
+    @property
+    def v(self) -> float:
+        return float(self.state["v"][0])
+
+    @property
+    def phi(self) -> float:
+        return float(self.state["phi"][0])
+
+    @property
+    def stops(self) -> int:
+        return int(self.acc["stops"][0])
 
     def reset_statistics(self):
         """Start measuring afresh; the path itself (and its Schmitt state) goes on."""
-        self.acc[:] = 0.0
-        self.st[K.ST_STREAK] = 0.0
+        self.acc[0] = np.zeros(1, K.ACCUMULATORS)[0]
+        self.state["streak"] = 0
 
     def statistics(self) -> dict:
-        a = self.acc
-        T = a[K.ACC_TIME]
-        mean = a[K.ACC_PHI] / T
+        a = self.acc[0]
+        T = a["time"]
+        mean = a["phi"] / T
         return {
             "phi_mean": mean,
-            "phi_std": math.sqrt(max(a[K.ACC_PHI2] / T - mean * mean, 0.0)),
-            "v_mean": a[K.ACC_V] / T,
-            "stuck_fraction": a[K.ACC_REST] / T,
-            "n_avalanches": a[K.ACC_STOPS],
-            "phi_max_mean": a[K.ACC_SUMMAX] / a[K.ACC_NMAX] if a[K.ACC_NMAX] else math.nan,
-            "phi_min_mean": a[K.ACC_SUMMIN] / a[K.ACC_NMIN] if a[K.ACC_NMIN] else math.nan,
-            "n_phi_max": a[K.ACC_NMAX],
-            "longest_streak": a[K.ACC_STREAK_MAX],
-            "longest_flow": a[K.ACC_FLOW_MAX],
+            "phi_std": math.sqrt(max(a["phi2"] / T - mean * mean, 0.0)),
+            "v_mean": a["v"] / T,
+            "stuck_fraction": a["rest"] / T,
+            "n_avalanches": float(a["stops"]),
+            "phi_max_mean": a["sum_max"] / a["n_max"] if a["n_max"] else math.nan,
+            "phi_min_mean": a["sum_min"] / a["n_min"] if a["n_min"] else math.nan,
+            "n_phi_max": float(a["n_max"]),
+            "longest_streak": float(a["streak_max"]),
+            "longest_flow": a["flow_max"],
         }
 
 
 def integrator_note(dt) -> str:
-    return (f"semi-implicit Euler-Maruyama (strong order {K.NOISY_ORDER}) with Brownian-bridge stop "
-            f"detection, dt={dt:g}")
+    return f"{SIEM.summary} (strong order {SIEM.order:g}), dt={dt:g}"
 
 
 def check_status(spec, status, where):
-    if status == K.UNSTABLE:
+    """Turn a failed path into a refusal naming the key to change."""
+    if status == Status.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",
-                        f"dt={spec.integrator['dt']:g} is beyond the stability limit of the explicit "
-                        f"velocity update {where} (dt * 2 delta Omega0sq |v| cos(phi) > {K.EM_STABLE:g}); "
-                        f"reduce dt")
-    if status == K.DOMAIN:
-        raise SpecError(spec.path, "sweep.Delta",
-                        f"phi reached {PHI_BOUND:.4g} {where}: outside the model's domain")
+                        f"{message(status)} {where}: dt={spec.integrator['dt']:g} and dt * 2 delta Omega0sq |v| "
+                        f"cos(phi) > {SIEM.stability:g}; reduce dt")
+    if status == Status.DOMAIN_EXIT:
+        raise SpecError(spec.path, "sweep.Delta", f"{message(status)} {where}: phi reached {PHI_BOUND:.4g}")
 
 
 # CF attributes of the per-path statistics, shared by the noisy and ramp datasets.

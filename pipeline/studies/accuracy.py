@@ -35,14 +35,18 @@ import numpy as np
 import xarray as xr
 
 from .. import kernels as K
-from ..model import Params, ou_variance, phi_CF
-from ..spec import SpecError
+from ..errors import SpecError
+from ..model import Params
+from ..observables import observed_order
+from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
+from ..status import Status, message
 from ..store import cf
-from ._paths import PHI_BOUND, Path, streams
-from .deterministic import avalanche_cell
+from ._paths import Path, noisy_config, streams
+from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-2"
-METHODS = ("rk4", "siem", "siem_nobridge")
+SCHEMES = (RK4, SIEM, SIEM_NOBRIDGE)   # the `method` dimension
+METHODS = tuple(s.name for s in SCHEMES)
 RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
 OBS_ATTRS = {
     "T_av": ("1", "error of the avalanche duration T_av"),
@@ -59,22 +63,20 @@ OBS_ATTRS = {
 }
 WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability", "stop_rate")
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
-OBSERVABLES = dict(extrema_band=0.01, cf_duration=math.inf)   # Schmitt band and streaks: unused here
+BAND, TAU_CF = 0.01, math.inf   # Schmitt band and streak definition: unused by these observables
 FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
-NOT_CONTINUOUS = -1              # a continuous-flow ensemble stopped: the spec's flow_omega is wrong
-T_MAX = 1e4         # an avalanche at omega < omega_T ends long before
+RK4_T_MAX = 1e4     # an avalanche at omega < omega_T ends long before
 TIMING_ROUNDS = 3   # a timing is the best of this many rounds (the least disturbed by the machine)
 
 
-def _avalanche(p, rk4, dt):
+def _avalanche(p, rk4, dt) -> K.Avalanche:
     """The deterministic study's own call: the same kernel with the same tolerances."""
-    return avalanche_cell(((p.phi_s, p.phi_d, p.delta, p.Omega0sq), rk4["omega"]), dt, T_MAX)
+    return avalanche_cell((p.coefficients(), rk4["omega"]), rk4_config(dt, RK4_T_MAX))
 
 
-def rk4_cell(dt, p: Params, rk4):
-    """Status and (T_av, phi_r, phi_max, phi_min) of one avalanche from rest at phi_s at step dt."""
-    out = _avalanche(p, rk4, dt)
-    return out[0], np.array(out[1:5])
+def rk4_cell(dt, p: Params, rk4) -> K.Avalanche:
+    """One avalanche from rest at phi_s at step dt."""
+    return _avalanche(p, rk4, dt)
 
 
 def rk4_wall_time(p: Params, rk4, dt):
@@ -90,7 +92,7 @@ def rk4_wall_time(p: Params, rk4, dt):
 
 def _path(p, siem, Delta, dt, m_sub, bridge, tag, k):
     gauss, unif = streams(siem["base_seed"], tag, k)
-    return Path(p, Delta, dt, OBSERVABLES, gauss, unif, m_sub=m_sub, bridge=bridge)
+    return Path(p, Delta, dt, BAND, TAU_CF, gauss, unif, m_sub=m_sub, bridge=bridge)
 
 
 class Clock:
@@ -109,15 +111,15 @@ class Clock:
 def flow_ensemble(p, siem, dt, m_sub, clock):
     """Per seed: phi and v at flow_t, from the fixed point in continuous flow."""
     w = siem["flow_omega"]
-    level = float(phi_CF(w, p))
+    level = float(p.phi_CF(w))
     out = np.zeros((siem["flow_seeds"], 2))
     for seed in range(siem["flow_seeds"]):
         path = _path(p, siem, siem["Delta"], dt, m_sub, True, FLOW, seed).set_flowing(w, level)
         status = clock.run(path, w, siem["flow_t"], level)
-        if status != K.OK or path.acc[K.ACC_STOPS]:
-            return status if status != K.OK else NOT_CONTINUOUS, out
-        out[seed] = path.st[K.ST_PHI], path.st[K.ST_V]
-    return K.OK, out
+        if status != Status.OK or path.stops:
+            return status if status != Status.OK else Status.STOPPED, out
+        out[seed] = path.phi, path.v
+    return Status.OK, out
 
 
 def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
@@ -128,30 +130,31 @@ def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
     ensemble (kernels.first_stops); trial k draws the same increments at every level.
     """
     gauss, unif = streams(siem["base_seed"], STOP)
-    out = np.zeros((siem["stop_trials"], 3))
+    out = np.zeros(siem["stop_trials"], K.FIRST_STOP)
+    cfg = noisy_config(p, siem["Delta"], dt, BAND, TAU_CF, m_sub, bridge)
     start = time.perf_counter()
-    status = K.first_stops(out, gauss, unif, p.phi_s, p.tan_phi_d, p.dOm, siem["stop_omega"], siem["Delta"],
-                           dt, m_sub, bridge, siem["stop_v0"], p.phi_d, siem["stop_t"], PHI_BOUND, aligned)
+    status = K.first_stops(out, gauss, unif, cfg, siem["stop_omega"], siem["stop_v0"], p.phi_d, siem["stop_t"],
+                           aligned)
     clock.seconds += time.perf_counter() - start
-    return status, out
+    return Status(status), out
 
 
 def variance_ensemble(p, siem, dt, m_sub, clock):
     """Per seed: the time variance of phi over variance_t after a transient of a tenth of it."""
     w, Delta = siem["flow_omega"], siem["variance_Delta"]
-    level = float(phi_CF(w, p))
+    level = float(p.phi_CF(w))
     transient = 0.1 * siem["variance_t"]
     out = np.zeros(siem["variance_seeds"])
     for seed in range(siem["variance_seeds"]):
         path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed).set_flowing(w, level)
         status = clock.run(path, w, transient, level)
         path.reset_statistics()
-        if status == K.OK:
+        if status == Status.OK:
             status = clock.run(path, w, transient + siem["variance_t"], level)
-        if status != K.OK or path.acc[K.ACC_STOPS]:
-            return status if status != K.OK else NOT_CONTINUOUS, out
+        if status != Status.OK or path.stops:
+            return status if status != Status.OK else Status.STOPPED, out
         out[seed] = path.statistics()["phi_std"] ** 2
-    return K.OK, out
+    return Status.OK, out
 
 
 def siem_cell(cell, p: Params, siem):
@@ -166,7 +169,7 @@ def siem_cell(cell, p: Params, siem):
         statuses.append(s)
     s, out["stop"] = stop_ensemble(p, siem, dt, m, bridge, clock)
     statuses.append(s)
-    return next((s for s in statuses if s != K.OK), K.OK), out
+    return next((s for s in statuses if s != Status.OK), Status.OK), out
 
 
 def siem_wall_times(p: Params, siem, m, bridge):
@@ -184,16 +187,6 @@ def siem_wall_times(p: Params, siem, m, bridge):
             flow_ensemble(p, siem, dt, 1, flow)
             best_flow = min(best_flow, flow.seconds)
     return best_stop, best_flow
-
-
-def observed_order(dt, error, stderr=None):
-    """Slope of log(error) against log(dt) over the levels where the error is resolved (NaN if < 2)."""
-    dt, error = np.asarray(dt, float), np.asarray(error, float)
-    floor = ROUND_OFF if stderr is None else 2.0 * np.asarray(stderr, float)
-    ok = np.isfinite(error) & (error > floor)
-    if ok.sum() < 2:
-        return math.nan
-    return float(np.polyfit(np.log(dt[ok]), np.log(error[ok]), 1)[0])
 
 
 def _weak(x, ref):
@@ -216,7 +209,7 @@ def _weak_rate(stopped, flowed, stopped_ref, flowed_ref):
 
 def siem_errors(levels_out, ref, p, siem):
     """Errors per observable for each level of one method, against the reference level."""
-    var_ou = ou_variance(siem["flow_omega"], siem["variance_Delta"], p)[0]
+    var_ou = p.ou_variances(siem["flow_omega"], siem["variance_Delta"])[0]
     rows = []
     for out in levels_out:
         e = {}
@@ -226,10 +219,11 @@ def siem_errors(levels_out, ref, p, siem):
             e["v_strong"] = (float(np.sqrt(np.mean(d[:, 1] ** 2))), math.nan)
             var = out["variance"] / var_ou
             e["phi_var"] = (abs(float(np.mean(var)) - 1.0), float(np.std(var, ddof=1) / math.sqrt(len(var))))
-        e["stop_probability"] = _weak(out["stop"][:, 0], ref["stop"][:, 0])
-        e["stop_time"] = _weak(out["stop"][:, 1], ref["stop"][:, 1])
-        e["stop_rate"] = _weak_rate(out["stop"][:, 0], out["stop"][:, 1], ref["stop"][:, 0], ref["stop"][:, 1])
-        e["phi_mean"] = _weak(out["stop"][:, 2], ref["stop"][:, 2])
+        stop, stop_ref = out["stop"], ref["stop"]
+        e["stop_probability"] = _weak(stop["stopped"], stop_ref["stopped"])
+        e["stop_time"] = _weak(stop["flow_time"], stop_ref["flow_time"])
+        e["stop_rate"] = _weak_rate(stop["stopped"], stop["flow_time"], stop_ref["stopped"], stop_ref["flow_time"])
+        e["phi_mean"] = _weak(stop["phi_mean"], stop_ref["phi_mean"])
         rows.append(e)
     return rows
 
@@ -239,22 +233,22 @@ def build(spec, executor) -> xr.Dataset:
     rk4, siem = spec.extra["rk4"], spec.extra["siem"]
     rk4_dts = sorted(map(float, rk4["dt"]), reverse=True)
     rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4["reference_dt"]], p, rk4, label="rk4 ladder")
-    for (status, _), dt in zip(rk4_outs, [*rk4_dts, rk4["reference_dt"]]):
-        if status == K.UNSTABLE:
-            raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} is beyond the RK4 stability limit")
-        if status != K.AVALANCHE:
+    for out, dt in zip(rk4_outs, [*rk4_dts, rk4["reference_dt"]]):
+        if out.status == Status.UNSTABLE:
+            raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} (RK4): {message(out.status)}")
+        if out.status != Status.OK or not out.stopped:
+            what = message(out.status) if out.status != Status.OK else "the flow did not stop"
             raise SpecError(spec.path, "rk4.omega", f"omega={rk4['omega']:g} must give an avalanche at "
-                                                    f"dt={dt:g} (kernel status {status}): choose one below omega_T")
+                                                    f"dt={dt:g} ({what}): choose one below omega_T")
     levels = siem["levels"]
     cells = [(m, True) for m in [*levels, 1]] + [(m, False) for m in levels]
     siem_outs = executor.map(siem_cell, cells, p, siem, label="siem ladder")
     for (m, bridge), (status, _) in zip(cells, siem_outs):
-        if status == NOT_CONTINUOUS:
+        if status == Status.STOPPED:
             raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem['flow_omega']:g} must be in "
-                                                          f"continuous flow: a path stopped at level {m}")
-        if status != K.OK:
-            what = "unstable" if status == K.UNSTABLE else "left the domain"
-            raise SpecError(spec.path, "siem.levels", f"the path {what} at level {m} "
+                                                          f"continuous flow: {message(status)} at level {m}")
+        if status != Status.OK:
+            raise SpecError(spec.path, "siem.levels", f"{message(status)} at level {m} "
                                                       f"(dt={m * siem['fine_dt']:g}): use smaller levels")
 
     n_level = max(len(rk4_dts), len(levels))
@@ -265,17 +259,17 @@ def build(spec, executor) -> xr.Dataset:
     err = {k: np.full(shape, np.nan) for k in OBS_ATTRS}
     se = {k: np.full(shape, np.nan) for k in WEAK}
 
-    ref = rk4_outs[-1][1]
-    for j, (dt_j, (_, values)) in enumerate(zip(rk4_dts, rk4_outs)):
+    ref = rk4_outs[-1]
+    for j, (dt_j, out) in enumerate(zip(rk4_dts, rk4_outs)):
         dt[0, j], wall[0, j] = dt_j, rk4_wall_time(p, rk4, dt_j)
-        for k, name in enumerate(RK4_OBS):
-            err[name][0, j] = abs(values[k] - ref[k])
+        for name in RK4_OBS:
+            err[name][0, j] = abs(getattr(out, name) - getattr(ref, name))
     ref_out = siem_outs[len(levels)][1]
     for i, sl in ((1, slice(0, len(levels))), (2, slice(len(levels) + 1, None))):
         outs = siem_outs[sl]
         for j, row in enumerate(siem_errors([o[1] for o in outs], ref_out, p, siem)):
             dt[i, j] = levels[j] * siem["fine_dt"]
-            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], METHODS[i] == "siem")
+            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], SCHEMES[i] is SIEM)
             for name, (e, s) in row.items():
                 err[name][i, j] = e
                 if name in se:
@@ -292,7 +286,8 @@ def build(spec, executor) -> xr.Dataset:
                                                    "ensemble (behind the strong errors)"),
     }
     for name, (units, long_name) in OBS_ATTRS.items():
-        orders = {f"observed_order_{m}": observed_order(dt[i], err[name][i], se[name][i] if name in se else None)
+        orders = {f"observed_order_{m}": observed_order(dt[i], err[name][i], ROUND_OFF if name not in se
+                                                        else 2.0 * se[name][i])
                   for i, m in enumerate(METHODS)}
         data[f"error_{name}"] = cf(err[name], dims, units, long_name,
                                    **{k: v for k, v in orders.items() if math.isfinite(v)})
@@ -304,9 +299,9 @@ def build(spec, executor) -> xr.Dataset:
     })
     ds.attrs.update({
         "rk4": f"kernels.avalanche, omega={rk4['omega']:g}, reference dt={rk4['reference_dt']:g}, "
-               f"order {K.RK4_ORDER} stated",
+               f"order {RK4.order:g} stated",
         "siem": f"kernels.evolve, Delta={siem['Delta']:g}, shared Brownian path, reference dt={siem['fine_dt']:g}, "
-                f"order {K.NOISY_ORDER} stated",
+                f"order {SIEM.order:g} stated",
         "siem_nobridge": "kernels.evolve without the Brownian-bridge stop test; stop statistics only, "
                          "against the siem reference",
         "phi_var_reference": f"Ornstein-Uhlenbeck Var(phi) at Delta={siem['variance_Delta']:g}, "

@@ -10,81 +10,82 @@ import numpy as np
 import xarray as xr
 
 from .. import kernels as K
-from ..model import Params, phi_CF
+from ..errors import SpecError
+from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
-from ..spec import SpecError, round_down
+from ..schemes import RK4
+from ..spec import round_down
+from ..status import Status, message
 from ..store import cf, label_params
 
 NUMERICS_VERSION = "deterministic-rk4-1"
 FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped approach
 OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step error)
-PHI_BOUND = np.pi       # beyond it the pile would be upside down; pi/2 is passed by fast start-ups
 
 
-def avalanche_cell(cell, dt, t_max):
-    """Kernel outputs for one (Params fields, omega) cell."""
-    (phi_s, phi_d, delta, Omega0sq), omega = cell
-    return K.avalanche(phi_s, phi_d, delta, Omega0sq, omega, dt, t_max, FP_TOL, PHI_BOUND)
+def rk4_config(dt, t_max) -> K.RK4Config:
+    return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND)
 
 
-def omega_T_cell(cell, dt, t_max):
-    """omega_T for one parameter set, from the sweep's criterion values (cell = params, omega, v_min)."""
-    params, omega, v_min = cell
+def avalanche_cell(cell, cfg: K.RK4Config) -> K.Avalanche:
+    """One avalanche of a (model.Coefficients, omega) cell."""
+    coefficients, omega = cell
+    return K.avalanche(coefficients, omega, cfg)
+
+
+def omega_T_cell(cell, cfg: K.RK4Config):
+    """omega_T for one parameter set, from the sweep's criterion values (cell = coefficients, omega, v_min)."""
+    coefficients, omega, v_min = cell
 
     def criterion(w):
-        status, *_, vm, _, _ = avalanche_cell((params, w), dt, t_max)
-        return vm if status in (K.AVALANCHE, K.CONTINUOUS) else np.nan
+        out = avalanche_cell((coefficients, w), cfg)
+        return out.v_min if out.status == Status.OK else np.nan
 
     return transition_point(criterion, omega, v_min, xtol=OMEGA_T_XTOL)
 
 
-def _fields(p: Params):
-    return (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
-
-
-def check_status(spec, cell, out):
+def check_status(spec, cell, out: K.Avalanche):
     """Turn a kernel failure into a refusal naming the key to change."""
-    status, rho_max = out[0], out[-1]
-    (phi_s, phi_d, delta, Omega0sq), omega = cell
-    where = f"at omega={omega:g}, delta={delta:g}"
+    coefficients, omega = cell
+    where = f"at omega={omega:g}, delta={coefficients.delta:g}"
     dt = spec.integrator["dt"]
-    if status == K.UNSTABLE:
+    if out.status == Status.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",
-                        f"dt={dt:g} is beyond the RK4 stability limit {where}: "
-                        f"largest stable step is {round_down(K.RK4_STABLE / rho_max):g}")
-    if status == K.DOMAIN:
+                        f"{message(out.status)} (RK4) {where}: dt={dt:g}, "
+                        f"largest stable step is {round_down(RK4.stability / out.rho_max):g}")
+    if out.status == Status.DOMAIN_EXIT:
         raise SpecError(spec.path, "sweep.omega",
-                        f"phi reaches {PHI_BOUND:.4g} {where} on the start-up from rest: outside the model's domain")
-    if status == K.T_MAX:
+                        f"{message(out.status)} {where}: phi reaches {PHI_BOUND:.4g} on the start-up from rest")
+    if out.status == Status.TIME_LIMIT:
         raise SpecError(spec.path, "integrator.t_max",
-                        f"t_max={spec.integrator['t_max']:g} reached {where} before the flow "
-                        f"stopped or settled; raise t_max")
+                        f"{message(out.status)} {where} (t_max={spec.integrator['t_max']:g}); raise t_max")
 
 
 def build(spec, executor) -> xr.Dataset:
     grid = spec.param_grid()
     omega = spec.sweep["omega"]
-    dt, t_max = spec.integrator["dt"], spec.integrator["t_max"]
-    cells = [(_fields(p), float(w)) for _, p in grid for w in omega]
-    outs = executor.map(avalanche_cell, cells, dt, t_max, label="avalanches")
+    dt = spec.integrator["dt"]
+    cfg = rk4_config(dt, spec.integrator["t_max"])
+    cells = [(p.coefficients(), float(w)) for _, p in grid for w in omega]
+    outs = executor.map(avalanche_cell, cells, cfg, label="avalanches")
     for cell, out in zip(cells, outs):
         check_status(spec, cell, out)
 
     shape = tuple(len(spec.sweep[d]) for d in spec.param_dims) + (len(omega),)
-    arr = np.array([o[:7] for o in outs], dtype=float).reshape(shape + (7,))
-    status = arr[..., 0].astype(np.int8)
-    T_av, phi_r, phi_max, phi_min, v_min, phi_peak = (arr[..., i] for i in range(1, 7))
-    avalanching = status == K.AVALANCHE
+    field = lambda name: np.array([getattr(o, name) for o in outs], dtype=float).reshape(shape)  # noqa: E731
+    T_av, phi_r, phi_max, phi_min, v_min, phi_peak = map(field, ("T_av", "phi_r", "phi_max", "phi_min", "v_min",
+                                                                 "phi_peak"))
+    avalanching = field("stopped").astype(bool)
     for a in (T_av, phi_r, phi_max, phi_min):
         a[~avalanching] = np.nan
 
     phi_s = np.array([p.phi_s for _, p in grid]).reshape(shape[:-1] + (1,))
     T_rpr = rigid_rotation_time(phi_s, phi_r, omega)
-    phi_cf = np.array([phi_CF(omega, p) for _, p in grid]).reshape(shape)
+    phi_cf = np.array([p.phi_CF(omega) for _, p in grid]).reshape(shape)
 
     omega_T = np.array(executor.map(
-        omega_T_cell, [(_fields(p), omega, v_min.reshape(-1, len(omega))[k])
-                       for k, (_, p) in enumerate(grid)], dt, t_max, label="omega_T roots"))
+        omega_T_cell, [(p.coefficients(), omega, v_min.reshape(-1, len(omega))[k])
+                       for k, (_, p) in enumerate(grid)], cfg, label="omega_T roots"))
 
     dims = (*spec.param_dims, "omega")
     ds = xr.Dataset(
@@ -116,5 +117,5 @@ def build(spec, executor) -> xr.Dataset:
     else:
         ds.attrs["omega_T"] = float(omega_T[0])
     ds.attrs["Omega0sq_resolved"] = float(grid[0][1].Omega0sq) if len(grid) == 1 else "per parameter set"
-    ds.attrs["integrator"] = f"RK4 (order {K.RK4_ORDER}), dt={dt:g}, events located on the step length"
+    ds.attrs["integrator"] = f"RK4 (order {RK4.order:g}), dt={dt:g}, events located on the step length"
     return ds

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from .. import kernels as K
-from ..model import Params, phi_CF
+from ..model import Params
+from ..status import Status
 from ..store import cf, label_params
 from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
@@ -22,19 +22,19 @@ def noisy_cell(cell, integrator, observables, output):
     fields, omega, Delta, seed, base_seed, record = cell
     p = Params(*fields)
     gauss, unif = streams(base_seed, omega, Delta, seed)
-    path = Path(p, Delta, integrator["dt"], observables, gauss, unif)
-    level = float(phi_CF(omega, p))
+    path = Path(p, Delta, integrator["dt"], observables["extrema_band"], observables["cf_duration"], gauss, unif)
+    level = float(p.phi_CF(omega))
     transient, t_end = integrator["transient"], integrator["t_end"]
     where = f"at omega={omega:g}, Delta={Delta:g}, seed={seed}"
     status = path.run(omega, transient, level)
     path.reset_statistics()
     traj = None
-    if record and status == K.OK:
+    if record and status == Status.OK:
         n = int(output["trajectory_t"] / output["trajectory_dt"]) + 2
         traj = np.full((2 * n, 3), np.nan)   # room for the rest-phase corners between samples
         status = path.run(omega, min(t_end, transient + output["trajectory_t"]), level, traj,
                           output["trajectory_dt"])
-    if status == K.OK:
+    if status == Status.OK:
         status = path.run(omega, t_end, level)
     return status, where, path.statistics(), traj
 
@@ -50,7 +50,7 @@ def build(spec, executor) -> xr.Dataset:
     outs = executor.map(noisy_cell, cells, spec.integrator, spec.extra["observables"], spec.extra["output"],
                         label="paths")
     for status, where, _, _ in outs:
-        if status != K.OK:
+        if status != Status.OK:
             check_status(spec, status, where)
 
     dims = (*spec.param_dims, "omega", "Delta", "seed")
@@ -66,7 +66,7 @@ def build(spec, executor) -> xr.Dataset:
         "seed": cf(np.arange(seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
     })
     label_params(ds, spec)
-    ds["phi_CF"] = cf(np.array([phi_CF(omega, p) for _, p in grid]).reshape(shape[:-2]),
+    ds["phi_CF"] = cf(np.array([p.phi_CF(omega) for _, p in grid]).reshape(shape[:-2]),
                       (*spec.param_dims, "omega"), "rad", "continuous-flow inclination, Eq. (6)")
     recorded = [(c, o[3]) for c, o in zip(cells, outs) if o[3] is not None]
     if recorded:

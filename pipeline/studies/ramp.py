@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from .. import kernels as K
-from ..model import Params, phi_CF
+from ..model import Params
+from ..status import Status
 from ..store import cf, label_params
 from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
@@ -25,7 +25,7 @@ def ramp_cell(cell, dt, observables, omegas):
     fields, Delta, seed, time_per_step, base_seed = cell
     p = Params(*fields)
     gauss, unif = streams(base_seed, Delta, seed, time_per_step)
-    path = Path(p, Delta, dt, observables, gauss, unif)
+    path = Path(p, Delta, dt, observables["extrema_band"], observables["cf_duration"], gauss, unif)
     out = np.full((2, len(omegas), len(STATS)), np.nan)
     t = 0.0
     for d, order in enumerate((range(len(omegas)), range(len(omegas) - 1, -1, -1))):
@@ -33,12 +33,12 @@ def ramp_cell(cell, dt, observables, omegas):
             omega = float(omegas[i])
             path.reset_statistics()
             t += time_per_step
-            status = path.run(omega, t, float(phi_CF(omega, p)))
-            if status != K.OK:
+            status = path.run(omega, t, float(p.phi_CF(omega)))
+            if status != Status.OK:
                 return status, f"at omega={omega:g} ({DIRECTIONS[d]}), Delta={Delta:g}, seed={seed}", out
             stats = path.statistics()
             out[d, i] = [stats[k] for k in STATS]
-    return K.OK, "", out
+    return Status.OK, "", out
 
 
 def build(spec, executor) -> xr.Dataset:
@@ -53,7 +53,7 @@ def build(spec, executor) -> xr.Dataset:
     outs = executor.map(ramp_cell, cells, spec.integrator["dt"], spec.extra["observables"], omegas,
                         label="ramp paths")
     for status, where, _ in outs:
-        if status != K.OK:
+        if status != Status.OK:
             check_status(spec, status, where)
 
     lead = tuple(spec.param_dims) + (("time_per_step",) if swept_tps else ())

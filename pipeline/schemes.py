@@ -1,0 +1,30 @@
+"""The integrators drumflow uses, each with its declared order and stability constant.
+
+Numba-free declarations: the kernels implement them, the spec checks steps against their
+stability constants a priori, and the order tests compare observed orders with these.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Scheme(NamedTuple):
+    name: str
+    order: float         # strong (pathwise) order; for the deterministic scheme, its order
+    weak_order: float    # order of the bias of expectations (stop statistics included)
+    stability: float     # a step is stable while dt * (rate bound) stays below this
+    summary: str
+
+
+# |dt lambda| inside RK4's stability region for real and imaginary eigenvalues alike: the region
+# reaches 2.78 on the negative real axis and 2.83 on the imaginary one.
+RK4 = Scheme("rk4", 4.0, 4.0, 2.5,
+             "classical Runge-Kutta, fixed step, events located on the step length")
+# The explicit update of v is stable while dt * (relaxation rate of v) < 2 (|1 - dt rate| <= 1).
+SIEM = Scheme("siem", 1.0, 1.0, 2.0,
+              "semi-implicit Euler-Maruyama with Brownian-bridge stop detection")
+# Without the bridge, stops between two samples are missed: stop statistics converge at order 1/2.
+SIEM_NOBRIDGE = Scheme("siem_nobridge", 1.0, 0.5, 2.0,
+                       "semi-implicit Euler-Maruyama, stops detected at the samples only")
+
+SCHEMES = {s.name: s for s in (RK4, SIEM, SIEM_NOBRIDGE)}
