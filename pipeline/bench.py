@@ -108,7 +108,7 @@ def numpy_ensemble(omegas, Delta, n_seeds, t_run, rng):
 
 
 def fig3_omegas(experiments):
-    return load(experiments / "fig3.toml").sweep["omega"]
+    return load(experiments / "fig3.toml").sweep.omega
 
 
 def kernel_ensemble(omegas, Delta, n_seeds, t_run):
@@ -172,7 +172,7 @@ def sweep_speedup(spec, rounds=ROUNDS):
 
 
 def _shortened(spec, t_end):
-    return replace(spec, integrator={**spec.integrator, "t_end": t_end})
+    return replace(spec, integrator=replace(spec.integrator, t_end=t_end))
 
 
 def report(experiments: Path, full: bool, out=print):
@@ -208,21 +208,21 @@ def report(experiments: Path, full: bool, out=print):
 
     out("deterministic sweep: scipy solve_ivp with events against the RK4 kernel (one core)")
     det = load(experiments / "deterministic.toml")
-    w = det.sweep["omega"]
+    w = det.sweep.omega
     ref = scipy_sweep(w, 1e-12)
-    kernel_sweep(w[:1], det.integrator["dt"])
-    t_k, T_k = best_of(lambda: kernel_sweep(w, det.integrator["dt"]))
+    kernel_sweep(w[:1], det.integrator.dt)
+    t_k, T_k = best_of(lambda: kernel_sweep(w, det.integrator.dt))
     t_s, T_s = best_of(lambda: scipy_sweep(w, 1e-9), rounds=1)
-    row(f"kernel (RK4, dt = {det.integrator['dt']:g}), {w.size} omega values",
+    row(f"kernel (RK4, dt = {det.integrator.dt:g}), {w.size} omega values",
         f"{1e3 * t_k:.1f} ms", f"max |T_av error| {np.nanmax(np.abs(T_k - ref)):.1e}")
     row("scipy solve_ivp DOP853, rtol 1e-9, terminal event", f"{1e3 * t_s:.1f} ms",
         f"max |T_av error| {np.nanmax(np.abs(T_s - ref)):.1e}")
     row("speed-up of the kernel over scipy", f"{t_s / t_k:.0f}x")
 
     fig3 = load(experiments / "fig3.toml")
-    spec = fig3 if full else _shortened(fig3, fig3.integrator["transient"] + 100.0)
+    spec = fig3 if full else _shortened(fig3, fig3.integrator.transient + 100.0)
     what = "canonical Fig. 3" if full else "Fig. 3 sweep, 100 time units measured instead of 2000"
-    out(f"parallel speed-up: {what} ({spec.sweep['omega'].size} omega x {spec.extra['sweep']['seeds']} seeds)")
+    out(f"parallel speed-up: {what} ({spec.sweep.omega.size} omega x {spec.sweep.seeds} seeds)")
     times, speedup, (lo, hi) = sweep_speedup(spec, rounds=2 if full else ROUNDS)
     row("1 worker", f"{times[1]:.2f} s")
     row("2 workers", f"{times[2]:.2f} s", "target < 60 s (canonical)" if full else "")

@@ -1,7 +1,9 @@
-"""Experiment specs (experiments/*.toml): parsing, validation, canonical form and hash.
+"""Experiment specs (experiments/*.toml): the schema, one generic reader, the physics checks, the hash.
 
-Every refusal is a SpecError naming the file, the key and the constraint; the CLI prints it
-on one line and exits with code 2 before anything runs or is written.
+Each section of each study is a frozen dataclass whose fields declare their default, kind (the
+bound a value must satisfy), units and meaning, once (`key(...)`); docs/spec-keys.md is generated
+from them. `parse` walks the fields; every refusal is a SpecError naming the file, the dotted key
+and the constraint, which the CLI prints on one line (exit code 2) before anything runs.
 """
 from __future__ import annotations
 
@@ -11,83 +13,26 @@ import json
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from . import model
 from .errors import ParameterError, SpecError
 from .model import Params
 from .schemes import SIEM
 
-MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
-STUDIES = ("deterministic", "noisy", "ramp", "accuracy")
-AXES = ("omega", "Delta")
+FORMAT_VERSION = "2"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
 
 
-@dataclass(frozen=True)
-class Spec:
-    """A validated experiment: what to compute, with every default filled in."""
+# ---------------------------------------------------------------- kinds of value and their readers
 
-    path: str
-    text: str
-    name: str
-    study: str
-    model: dict                      # scalar model parameters (Omega0sq may be None: default)
-    sweep: dict                      # name -> 1-D float array (omega, model parameters, Delta)
-    integrator: dict
-    extra: dict = field(default_factory=dict)   # study-specific sections (seeds, ramp, output)
+class Kind(NamedTuple):
+    constraint: str                       # as the docs and the refusals state it
+    read: Callable[[Any, str, Any], Any]  # (path, dotted key, TOML value) -> value, or SpecError
 
-    @property
-    def param_dims(self) -> list[str]:
-        """Model parameters swept as dataset dimensions, in spec order."""
-        return [k for k in self.sweep if k in MODEL_KEYS]
-
-    def param_grid(self):
-        """Every combination of swept model parameters: [(index tuple, Params)]."""
-        dims = self.param_dims
-        axes = [range(len(self.sweep[d])) for d in dims]
-        out = []
-        for idx in itertools.product(*axes):
-            values = dict(self.model)
-            values.update({d: float(self.sweep[d][i]) for d, i in zip(dims, idx)})
-            out.append((idx, Params(**values)))
-        return out
-
-    def canonical(self) -> dict:
-        """Everything that determines the numbers, as plain JSON types."""
-        return _plain({
-            "study": self.study,
-            "model": self.model,
-            "sweep": self.sweep,
-            "integrator": self.integrator,
-            "extra": self.extra,
-        })
-
-    def hash(self, numerics_version: str) -> str:
-        blob = json.dumps([self.canonical(), numerics_version], sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def round_down(x: float, digits: int = 3) -> float:
-    """x rounded down to `digits` significant digits: a printed step bound that is safe to copy."""
-    if not math.isfinite(x) or x <= 0:
-        return x
-    scale = 10.0 ** (digits - 1 - math.floor(math.log10(x)))
-    return math.floor(x * scale * (1 - 1e-12)) / scale
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
-
-
-# ---------------------------------------------------------------- small typed readers
 
 def _number(path, key, value, *, positive=False, nonneg=False, integer=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -115,15 +60,15 @@ def _no_unknown(path, prefix, table, allowed):
             raise SpecError(path, f"{prefix}{k}", f"unknown key (allowed: {', '.join(allowed)})")
 
 
-def _axis(path, key, value, *, positive=False, nonneg=False, integer=False):
-    """A swept axis: a non-empty list, or a range table {start, stop, num}."""
+def _axis(path, key, value, **bounds):
+    """A swept axis: a non-empty list of distinct numbers, or a range table {start, stop, num}."""
     if isinstance(value, dict):
         _no_unknown(path, f"{key}.", value, ("start", "stop", "num"))
         for k in ("start", "stop", "num"):
             if k not in value:
                 raise SpecError(path, f"{key}.{k}", "missing (a range needs start, stop, num)")
-        start = _number(path, f"{key}.start", value["start"], positive=positive, nonneg=nonneg)
-        stop = _number(path, f"{key}.stop", value["stop"], positive=positive, nonneg=nonneg)
+        start = _number(path, f"{key}.start", value["start"], **bounds)
+        stop = _number(path, f"{key}.stop", value["stop"], **bounds)
         num = _number(path, f"{key}.num", value["num"], integer=True, positive=True)
         if num > 1 and stop <= start:
             raise SpecError(path, f"{key}.stop", f"must be > start ({start}), got {stop}")
@@ -131,71 +76,12 @@ def _axis(path, key, value, *, positive=False, nonneg=False, integer=False):
     elif isinstance(value, list):
         if not value:
             raise SpecError(path, key, "must not be an empty list")
-        values = np.array([_number(path, f"{key}[{i}]", x, positive=positive, nonneg=nonneg,
-                                   integer=integer) for i, x in enumerate(value)], dtype=float)
+        values = np.array([_number(path, f"{key}[{i}]", x, **bounds) for i, x in enumerate(value)], dtype=float)
     else:
         raise SpecError(path, key, "must be a list or a table {start, stop, num}")
     if len(np.unique(values)) != len(values):
         raise SpecError(path, key, "values must be distinct")
     return values
-
-
-def _section(path, doc, name, keys, required=True):
-    """Read table `name` whose keys map to (reader, default); default REQUIRED means must be given."""
-    if name not in doc:
-        if required:
-            raise SpecError(path, name, "missing section")
-        doc = {name: {}}
-    table = _table(path, name, doc[name])
-    _no_unknown(path, f"{name}.", table, tuple(keys))
-    return _read_keys(path, name, table, keys)
-
-
-def _read_keys(path, prefix, table, keys):
-    """{key: reader(value)} for `keys` (name -> (reader, default)); a REQUIRED default must be given."""
-    out = {}
-    for k, (reader, default) in keys.items():
-        if k in table:
-            out[k] = reader(path, f"{prefix}.{k}", table[k])
-        elif default is REQUIRED:
-            raise SpecError(path, f"{prefix}.{k}", "missing")
-        else:
-            out[k] = default
-    return out
-
-
-REQUIRED = object()
-
-
-def _pos(path, key, value):
-    return float(_number(path, key, value, positive=True))
-
-
-def _nonneg(path, key, value):
-    return float(_number(path, key, value, nonneg=True))
-
-
-def _real(path, key, value):
-    return float(_number(path, key, value))
-
-
-def _count(path, key, value):
-    return int(_number(path, key, value, integer=True, positive=True))
-
-
-def _seed(path, key, value):
-    return int(_number(path, key, value, integer=True, nonneg=True))
-
-
-def _pos_axis(path, key, value):
-    return _axis(path, key, value, positive=True)
-
-
-def _pos_or_axis(path, key, value):
-    """A positive number, or a list of them (then a dimension)."""
-    if isinstance(value, (list, dict)):
-        return _axis(path, key, value, positive=True)
-    return _pos(path, key, value)
 
 
 def _levels(path, key, value):
@@ -205,65 +91,282 @@ def _levels(path, key, value):
     levels = _axis(path, key, value, positive=True, integer=True).astype(int)
     if np.any(levels < 2):
         raise SpecError(path, key, f"every level must be > 1 (level 1 is the reference), got {levels.min()}")
-    return sorted(levels.tolist(), reverse=True)
+    return tuple(sorted(levels.tolist(), reverse=True))
+
+
+class TrajectoryCell(NamedTuple):
+    omega: float
+    Delta: float
+    seed: int
 
 
 def _trajectories(path, key, value):
-    """[[output]] cells to record: a list of tables {omega, Delta, seed}."""
+    """Cells whose trajectory is recorded: a list of tables {omega, Delta, seed}."""
     if not isinstance(value, list):
         raise SpecError(path, key, "must be a list of tables {omega, Delta, seed}")
     cells = []
     for i, cell in enumerate(value):
         k = f"{key}[{i}]"
         _table(path, k, cell)
-        _no_unknown(path, f"{k}.", cell, ("omega", "Delta", "seed"))
-        for need in ("omega", "Delta", "seed"):
+        _no_unknown(path, f"{k}.", cell, TrajectoryCell._fields)
+        for need in TrajectoryCell._fields:
             if need not in cell:
                 raise SpecError(path, f"{k}.{need}", "missing")
-        cells.append({"omega": _pos(path, f"{k}.omega", cell["omega"]),
-                      "Delta": _nonneg(path, f"{k}.Delta", cell["Delta"]),
-                      "seed": _seed(path, f"{k}.seed", cell["seed"])})
-    return cells
+        cells.append(TrajectoryCell(float(_number(path, f"{k}.omega", cell["omega"], positive=True)),
+                                    float(_number(path, f"{k}.Delta", cell["Delta"], nonneg=True)),
+                                    int(_number(path, f"{k}.seed", cell["seed"], integer=True, nonneg=True))))
+    return tuple(cells)
 
 
-# ---------------------------------------------------------------- the schema, per study
+def _pos_or_axis(path, key, value):
+    if isinstance(value, (list, dict)):
+        return _axis(path, key, value, positive=True)
+    return float(_number(path, key, value, positive=True))
 
-def _study_schema(study):
-    """What a study accepts.
 
-    Returns (axes, scalars, integrator, sections): swept axes name -> (reader kwargs, required);
-    scalar [sweep] keys name -> (reader, default); [integrator] keys name -> (reader, default);
-    extra sections name -> ({key: (reader, default)}, required).
-    """
-    if study == "deterministic":
-        axes = {"omega": (dict(positive=True), True)}
-        integrator = {"dt": (_pos, 5e-3), "t_max": (_pos, 1e4)}
-        return axes, {}, integrator, {}
-    seeds = {"seeds": (_count, REQUIRED), "base_seed": (_seed, REQUIRED)}
-    observables = {"extrema_band": (_pos, 0.01), "cf_duration": (_pos, 50.0),
-                   "avalanche_criterion": (_count, 200)}
-    if study == "noisy":
-        axes = {"omega": (dict(positive=True), True), "Delta": (dict(nonneg=True), True)}
-        integrator = {"dt": (_pos, 1e-3), "t_end": (_pos, 2200.0), "transient": (_nonneg, 200.0)}
-        output = {"trajectories": (_trajectories, []), "trajectory_dt": (_pos, 0.05),
-                  "trajectory_t": (_pos, 200.0)}
-        return axes, seeds, integrator, {"observables": (observables, False), "output": (output, False)}
-    if study == "ramp":
-        axes = {"Delta": (dict(nonneg=True), True)}
-        integrator = {"dt": (_pos, 1e-3)}
-        ramp = {"omega": (_pos_axis, REQUIRED), "time_per_step": (_pos_or_axis, REQUIRED)}
-        return axes, seeds, integrator, {"ramp": (ramp, True), "observables": (observables, False)}
-    if study == "accuracy":
-        rk4 = {"omega": (_pos, 0.15), "dt": (_pos_axis, REQUIRED), "reference_dt": (_pos, REQUIRED),
-               "repeats": (_count, 20)}
-        siem = {"Delta": (_pos, 0.05), "base_seed": (_seed, REQUIRED), "fine_dt": (_pos, REQUIRED),
-                "levels": (_levels, REQUIRED),
-                "flow_omega": (_pos, 0.8), "flow_seeds": (_count, 16), "flow_t": (_pos, 327.68),
-                "stop_omega": (_pos, 1e-3), "stop_v0": (_pos, 0.2), "stop_t": (_pos, 1.28),
-                "stop_trials": (_count, 4000),
-                "variance_Delta": (_pos, 0.005), "variance_seeds": (_count, 16), "variance_t": (_pos, 1024.0)}
-        return {}, {}, {}, {"rk4": (rk4, True), "siem": (siem, True)}
-    raise AssertionError(study)
+REAL = Kind("number", lambda p, k, v: float(_number(p, k, v)))
+POSITIVE = Kind("number > 0", lambda p, k, v: float(_number(p, k, v, positive=True)))
+NONNEGATIVE = Kind("number >= 0", lambda p, k, v: float(_number(p, k, v, nonneg=True)))
+COUNT = Kind("integer > 0", lambda p, k, v: int(_number(p, k, v, integer=True, positive=True)))
+SEED = Kind("integer >= 0", lambda p, k, v: int(_number(p, k, v, integer=True, nonneg=True)))
+AXIS = Kind("list or {start, stop, num} of distinct numbers", _axis)
+POSITIVE_AXIS = Kind("list or {start, stop, num} of distinct numbers > 0",
+                     lambda p, k, v: _axis(p, k, v, positive=True))
+NONNEGATIVE_AXIS = Kind("list or {start, stop, num} of distinct numbers >= 0",
+                        lambda p, k, v: _axis(p, k, v, nonneg=True))
+POSITIVE_OR_AXIS = Kind("number > 0, or a list or {start, stop, num} of them (then a dimension)", _pos_or_axis)
+LEVELS = Kind("list of distinct integers > 1", _levels)
+TRAJECTORIES = Kind("list of tables {omega, Delta, seed}, each in the sweep", _trajectories)
+
+
+class _Required:
+    def __repr__(self):
+        return "required"
+
+
+REQUIRED: Any = _Required()
+
+
+def key(default=REQUIRED, *, kind: Kind, units: str = "1", doc: str):
+    """A spec key, declared once: its default (REQUIRED: must be given), kind, units and meaning."""
+    return field(default=default, metadata={"kind": kind, "units": units, "doc": doc})
+
+
+# ---------------------------------------------------------------- the sections
+
+@dataclass(frozen=True)
+class Model:
+    """One parameter set; a parameter swept in [sweep] is left out here."""
+
+    phi_s: float | None = key(None, kind=REAL, units="rad",
+                              doc="maximum angle of repose; 0 < phi_d < phi_s < pi/2 (required unless swept)")
+    phi_d: float | None = key(None, kind=REAL, units="rad", doc="dynamic angle arctan(b0) (required unless swept)")
+    delta: float | None = key(None, kind=REAL, doc="friction nonlinearity, >= 0 (required unless swept)")
+    Omega0sq: float | None = key(None, kind=REAL, doc="> 0; default 1/cos(phi_d)")
+
+
+@dataclass(frozen=True)
+class ModelAxes:
+    """Any model parameter may be given under [sweep] instead, as a list or range: it becomes an outer dimension."""
+
+    phi_s: np.ndarray | None = key(None, kind=AXIS, units="rad", doc="phi_s swept (instead of [model])")
+    phi_d: np.ndarray | None = key(None, kind=AXIS, units="rad", doc="phi_d swept (instead of [model])")
+    delta: np.ndarray | None = key(None, kind=AXIS, doc="delta swept (instead of [model])")
+    Omega0sq: np.ndarray | None = key(None, kind=AXIS, doc="Omega0sq swept (instead of [model])")
+
+
+@dataclass(frozen=True)
+class DeterministicSweep(ModelAxes):
+    """What is swept, besides any model parameter."""
+
+    omega: np.ndarray = key(kind=POSITIVE_AXIS, doc="rotation rates of the drum")
+
+
+@dataclass(frozen=True)
+class NoisySweep(ModelAxes):
+    """What is swept, besides any model parameter."""
+
+    omega: np.ndarray = key(kind=POSITIVE_AXIS, doc="rotation rates of the drum")
+    Delta: np.ndarray = key(kind=NONNEGATIVE_AXIS, doc="strengths of the Langevin force")
+    seeds: int = key(kind=COUNT, doc="realisations per cell; seed coordinate 0 .. seeds-1")
+    base_seed: int = key(kind=SEED, doc="root of every cell's streams")
+
+
+@dataclass(frozen=True)
+class RampSweep(ModelAxes):
+    """What is swept, besides any model parameter."""
+
+    Delta: np.ndarray = key(kind=NONNEGATIVE_AXIS, doc="strengths of the Langevin force")
+    seeds: int = key(kind=COUNT, doc="ramp paths per Delta")
+    base_seed: int = key(kind=SEED, doc="root of every path's streams")
+
+
+@dataclass(frozen=True)
+class DeterministicIntegrator:
+    dt: float = key(5e-3, kind=POSITIVE, doc="RK4 step")
+    t_max: float = key(1e4, kind=POSITIVE, doc="give up when neither stop nor fixed point is reached by then")
+
+
+@dataclass(frozen=True)
+class NoisyIntegrator:
+    dt: float = key(1e-3, kind=POSITIVE, doc="semi-implicit Euler-Maruyama step")
+    t_end: float = key(2200.0, kind=POSITIVE, doc="simulated time per cell")
+    transient: float = key(200.0, kind=NONNEGATIVE, doc="discarded before any average; < t_end")
+
+
+@dataclass(frozen=True)
+class RampIntegrator:
+    dt: float = key(1e-3, kind=POSITIVE, doc="semi-implicit Euler-Maruyama step")
+
+
+@dataclass(frozen=True)
+class Observables:
+    extrema_band: float = key(0.01, kind=POSITIVE, units="rad",
+                              doc="Schmitt band about phi_CF for phi_max and phi_min")
+    cf_duration: float = key(50.0, kind=POSITIVE,
+                             doc="a flowing phase longer than this is continuous flow, not an avalanche")
+    avalanche_criterion: int = key(200, kind=COUNT, doc="successive avalanches that make a path avalanching")
+
+
+@dataclass(frozen=True)
+class Output:
+    trajectories: tuple = key((), kind=TRAJECTORIES, doc="cells whose trajectory is stored")
+    trajectory_dt: float = key(0.05, kind=POSITIVE, doc="sampling interval of a trajectory")
+    trajectory_t: float = key(200.0, kind=POSITIVE, doc="recorded time, right after the transient")
+
+
+@dataclass(frozen=True)
+class Ramp:
+    omega: np.ndarray = key(kind=POSITIVE_AXIS, doc="ramp steps, visited upwards and then back down")
+    time_per_step: float | np.ndarray = key(kind=POSITIVE_OR_AXIS, doc="time spent at each ramp step")
+
+
+@dataclass(frozen=True)
+class RK4Ladder:
+    omega: float = key(0.15, kind=POSITIVE, doc="rotation rate of the avalanche; below omega_T")
+    dt: np.ndarray = key(kind=POSITIVE_AXIS, doc="the step ladder")
+    reference_dt: float = key(kind=POSITIVE, doc="step of the reference run; below every dt")
+    repeats: int = key(20, kind=COUNT, doc="avalanches per timing")
+
+
+@dataclass(frozen=True)
+class SiemLadder:
+    Delta: float = key(0.05, kind=POSITIVE, doc="noise of the flow and stop ensembles")
+    base_seed: int = key(kind=SEED, doc="root of the ensembles' streams")
+    fine_dt: float = key(kind=POSITIVE, doc="the reference step (level 1)")
+    levels: tuple = key(kind=LEVELS, doc="steps level * fine_dt, sharing one Brownian path per seed")
+    flow_omega: float = key(0.8, kind=POSITIVE, doc="continuous flow of the strong-error and variance ensembles")
+    flow_seeds: int = key(16, kind=COUNT, doc="paths of the strong-error ensemble")
+    flow_t: float = key(327.68, kind=POSITIVE, doc="time of the strong error; a whole number of every step")
+    stop_omega: float = key(1e-3, kind=POSITIVE, doc="slow drum of the first-stop ensemble")
+    stop_v0: float = key(0.2, kind=POSITIVE, doc="start velocity of the first-stop ensemble, at phi_d")
+    stop_t: float = key(1.28, kind=POSITIVE, doc="end of the first-stop ensemble; a whole number of every step")
+    stop_trials: int = key(4000, kind=COUNT, doc="piles of the first-stop ensemble")
+    variance_Delta: float = key(0.005, kind=POSITIVE, doc="small noise of the variance ensemble")
+    variance_seeds: int = key(16, kind=COUNT, doc="paths of the variance ensemble")
+    variance_t: float = key(1024.0, kind=POSITIVE, doc="measured time, after a transient of a tenth of it")
+
+
+# Which sections each study takes: name -> (dataclass, required). A missing [sweep] is refused by the
+# first of its required keys, which names what to add.
+STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
+    "deterministic": {"model": (Model, False), "sweep": (DeterministicSweep, False),
+                      "integrator": (DeterministicIntegrator, False)},
+    "noisy": {"model": (Model, False), "sweep": (NoisySweep, False), "integrator": (NoisyIntegrator, False),
+              "observables": (Observables, False), "output": (Output, False)},
+    "ramp": {"model": (Model, False), "sweep": (RampSweep, False), "ramp": (Ramp, True),
+             "integrator": (RampIntegrator, False), "observables": (Observables, False)},
+    "accuracy": {"model": (Model, False), "sweep": (ModelAxes, False), "rk4": (RK4Ladder, True),
+                 "siem": (SiemLadder, True)},
+}
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated experiment: what to compute, with every default filled in. Sections a study does not
+    take are None."""
+
+    path: str
+    text: str
+    name: str
+    study: str
+    model: Model
+    sweep: ModelAxes
+    integrator: DeterministicIntegrator | NoisyIntegrator | RampIntegrator | None = None
+    observables: Observables | None = None
+    output: Output | None = None
+    ramp: Ramp | None = None
+    rk4: RK4Ladder | None = None
+    siem: SiemLadder | None = None
+
+    @property
+    def param_dims(self) -> list[str]:
+        """Model parameters swept as dataset dimensions, in the order of model.KEYS."""
+        return [k for k in model.KEYS if getattr(self.sweep, k) is not None]
+
+    def param_grid(self) -> list[tuple[tuple[int, ...], Params]]:
+        """Every combination of swept model parameters: [(index tuple, Params)], outer dimension first."""
+        dims = self.param_dims
+        fixed = {k: getattr(self.model, k) for k in model.KEYS}
+        out = []
+        for idx in itertools.product(*(range(len(getattr(self.sweep, d))) for d in dims)):
+            values = dict(fixed)
+            values.update({d: float(getattr(self.sweep, d)[i]) for d, i in zip(dims, idx)})
+            out.append((idx, Params(**values)))
+        return out
+
+    def sections(self) -> dict:
+        return {name: getattr(self, name) for name in STUDIES[self.study]}
+
+    def canonical(self) -> dict:
+        """Everything that determines the dataset, as plain JSON types: every key with its default filled in."""
+        out = {"study": self.study}
+        for name, section in self.sections().items():
+            values = {f.name: _plain(getattr(section, f.name)) for f in fields(section)}
+            if name == "sweep":   # a model parameter not swept is no key of the sweep
+                values = {k: v for k, v in values.items() if v is not None}
+            out[name] = values
+        return out
+
+    def hash(self, numerics_version: str) -> str:
+        blob = json.dumps([self.canonical(), numerics_version, FORMAT_VERSION], sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _plain(x):
+    if isinstance(x, TrajectoryCell):
+        return x._asdict()
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def round_down(x: float, digits: int = 3) -> float:
+    """x rounded down to `digits` significant digits: a printed step bound that is safe to copy."""
+    if not math.isfinite(x) or x <= 0:
+        return x
+    scale = 10.0 ** (digits - 1 - math.floor(math.log10(x)))
+    return math.floor(x * scale * (1 - 1e-12)) / scale
+
+
+# ---------------------------------------------------------------- the generic reader
+
+def read_section(path, name: str, table, cls):
+    """An instance of section dataclass `cls` from TOML table `name`, every key read by its declared kind."""
+    table = _table(path, name, table)
+    declared = [f.name for f in fields(cls)]
+    _no_unknown(path, f"{name}.", table, declared)
+    values = {}
+    for f in fields(cls):
+        if f.name in table:
+            values[f.name] = f.metadata["kind"].read(path, f"{name}.{f.name}", table[f.name])
+        elif f.default is REQUIRED:
+            raise SpecError(path, f"{name}.{f.name}", "missing")
+    return cls(**values)
 
 
 def load(path) -> Spec:
@@ -291,116 +394,136 @@ def parse(text: str, path="<spec>") -> Spec:
         raise SpecError(path, "name", "must be letters, digits, '_', '-', '.' (it names results/<name>.nc)")
     if study not in STUDIES:
         raise SpecError(path, "study", f"must be one of {', '.join(STUDIES)}, got {study!r}")
-    axes, scalars, integrator_keys, extra_sections = _study_schema(study)
-    _no_unknown(path, "", doc, ("name", "study", "model", "sweep", "integrator", *extra_sections))
-
-    model = _section(path, doc, "model", {"phi_s": (_real, None), "phi_d": (_real, None),
-                                          "delta": (_real, None), "Omega0sq": (_real, None)})
-    sweep_doc = _table(path, "sweep", doc.get("sweep", {})) if "sweep" in doc else {}
-    _no_unknown(path, "sweep.", sweep_doc, (*axes, *MODEL_KEYS, *scalars))
-    sweep = {}
-    for k, v in sweep_doc.items():
-        if k in MODEL_KEYS:
-            if model[k] is not None:
-                raise SpecError(path, f"sweep.{k}", f"also given in [model]; give it in one place")
-            sweep[k] = _axis(path, f"sweep.{k}", v)
-    for k, (kwargs, required) in axes.items():
-        if k in sweep_doc:
-            sweep[k] = _axis(path, f"sweep.{k}", sweep_doc[k], **kwargs)
-        elif required:
-            raise SpecError(path, f"sweep.{k}", "missing")
-    sweep_scalars = _read_keys(path, "sweep", sweep_doc, scalars)
-    for k in ("phi_s", "phi_d", "delta"):
-        if model[k] is None and k not in sweep:
-            raise SpecError(path, f"model.{k}", "missing")
-    # Order the sweep: model parameters first (outer dimensions), then the study's axes.
-    sweep = {k: sweep[k] for k in (*MODEL_KEYS, *axes) if k in sweep}
-
-    integrator = _section(path, doc, "integrator", integrator_keys, required=False)
-    extra = {"sweep": sweep_scalars} if sweep_scalars else {}
-    for sec, (keys, required) in extra_sections.items():
-        extra[sec] = _section(path, doc, sec, keys, required=required)
-    spec = Spec(str(path), text, name, study, model, sweep, integrator, extra)
-    _check_physics(spec)
+    schema = STUDIES[study]
+    _no_unknown(path, "", doc, ("name", "study", *schema))
+    sections = {}
+    for section, (cls, required) in schema.items():
+        if section not in doc and required:
+            raise SpecError(path, section, "missing section")
+        sections[section] = read_section(path, section, doc.get(section, {}), cls)
+    spec = Spec(str(path), text, name, study, **sections)
+    check(spec)
     return spec
 
 
-def _check_physics(spec: Spec) -> None:
-    """Impossible parameter combinations, refused before anything runs."""
-    path = spec.path
+# ---------------------------------------------------------------- physics checks across keys
+
+def check(spec: Spec) -> None:
+    """Impossible combinations, refused before anything runs."""
+    _check_model(spec)
+    {"deterministic": lambda s: None, "noisy": _check_noisy, "ramp": _check_stable,
+     "accuracy": _check_accuracy}[spec.study](spec)
+
+
+def _check_model(spec: Spec) -> None:
+    for k in model.KEYS:
+        if getattr(spec.model, k) is not None and getattr(spec.sweep, k) is not None:
+            raise SpecError(spec.path, f"sweep.{k}", "also given in [model]; give it in one place")
+    for k in ("phi_s", "phi_d", "delta"):
+        if getattr(spec.model, k) is None and getattr(spec.sweep, k) is None:
+            raise SpecError(spec.path, f"model.{k}", "missing")
     try:
         spec.param_grid()
     except ParameterError as e:
-        key = e.key if e.key not in spec.sweep else f"sweep.{e.key}"
-        key = key if "." in key else f"model.{key}"
-        raise SpecError(path, key, e.constraint) from None
-    if spec.study == "accuracy":
-        _check_accuracy(spec)
-        return
+        section = "sweep" if getattr(spec.sweep, e.key) is not None else "model"
+        raise SpecError(spec.path, f"{section}.{e.key}", e.constraint) from None
+
+
+def _check_noisy(spec: Spec) -> None:
     integ = spec.integrator
-    if "t_end" in integ:
-        if integ["transient"] >= integ["t_end"]:
-            raise SpecError(path, "integrator.transient",
-                            f"must be < t_end ({integ['t_end']:g}), got {integ['transient']:g}")
-        if integ["dt"] >= integ["t_end"] - integ["transient"]:
-            raise SpecError(path, "integrator.dt", "must be smaller than the measured time t_end - transient")
-    if spec.study in ("noisy", "ramp"):
-        stable = max_stable_dt(spec)
-        if integ["dt"] > stable:
-            raise SpecError(path, "integrator.dt",
-                            f"dt={integ['dt']:g} cannot be stable: the explicit velocity update needs "
-                            f"dt <= {round_down(stable):g} here (2 / (2 delta Omega0sq v cos phi) at the largest "
-                            f"expected velocity)")
-    for i, cell in enumerate(spec.extra.get("output", {}).get("trajectories", [])):
+    if integ.transient >= integ.t_end:
+        raise SpecError(spec.path, "integrator.transient",
+                        f"must be < t_end ({integ.t_end:g}), got {integ.transient:g}")
+    if integ.dt >= integ.t_end - integ.transient:
+        raise SpecError(spec.path, "integrator.dt", "must be smaller than the measured time t_end - transient")
+    _check_stable(spec)
+    for i, cell in enumerate(spec.output.trajectories):
         for k in ("omega", "Delta"):
-            if not np.any(np.isclose(spec.sweep[k], cell[k], rtol=0, atol=1e-12)):
-                raise SpecError(path, f"output.trajectories[{i}].{k}", f"{cell[k]:g} is not in sweep.{k}")
-        if cell["seed"] >= spec.extra["sweep"]["seeds"]:
-            raise SpecError(path, f"output.trajectories[{i}].seed",
-                            f"must be < seeds ({spec.extra['sweep']['seeds']})")
+            if not np.any(np.isclose(getattr(spec.sweep, k), getattr(cell, k), rtol=0, atol=1e-12)):
+                raise SpecError(spec.path, f"output.trajectories[{i}].{k}", f"{getattr(cell, k):g} is not in sweep.{k}")
+        if cell.seed >= spec.sweep.seeds:
+            raise SpecError(spec.path, f"output.trajectories[{i}].seed", f"must be < seeds ({spec.sweep.seeds})")
+
+
+def _check_stable(spec: Spec) -> None:
+    stable = max_stable_dt(spec)
+    if spec.integrator.dt > stable:
+        raise SpecError(spec.path, "integrator.dt",
+                        f"dt={spec.integrator.dt:g} cannot be stable: the explicit velocity update needs "
+                        f"dt <= {round_down(stable):g} here ({SIEM.stability:g} / (2 delta Omega0sq v cos phi) at the "
+                        f"largest expected velocity)")
 
 
 def _check_accuracy(spec: Spec) -> None:
-    path, rk4, siem = spec.path, spec.extra["rk4"], spec.extra["siem"]
-    if spec.sweep:
-        raise SpecError(path, f"sweep.{next(iter(spec.sweep))}",
+    path, rk4, siem = spec.path, spec.rk4, spec.siem
+    if spec.param_dims:
+        raise SpecError(path, f"sweep.{spec.param_dims[0]}",
                         "the accuracy study takes one parameter set: give it in [model]")
-    if rk4["reference_dt"] >= np.min(rk4["dt"]):
-        raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4['dt']):g})")
+    if rk4.reference_dt >= np.min(rk4.dt):
+        raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4.dt):g})")
     p = spec.param_grid()[0][1]
-    if siem["stop_omega"] * siem["stop_t"] >= p.phi_s - p.phi_d:
+    if siem.stop_omega * siem.stop_t >= p.phi_s - p.phi_d:
         raise SpecError(path, "siem.stop_omega",
                         "stop_omega * stop_t must be < phi_s - phi_d: a stopped pile must stay at rest "
                         "until stop_t, so that its rest time measures the first stop")
-    coarse = max(siem["levels"]) * siem["fine_dt"]
-    stable = _stable_dt(p, max(siem["flow_omega"], siem["stop_omega"]))
+    coarse = max(siem.levels) * siem.fine_dt
+    stable = stable_dt(p, max(siem.flow_omega, siem.stop_omega))
     if coarse > stable:
         raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
                                              f"stable: the explicit velocity update needs dt <= {round_down(stable):g}")
     # Averaging windows that end between steps would add an O(dt) error of erratic size.
-    for key, span in (("flow_t", siem["flow_t"]), ("stop_t", siem["stop_t"]),
-                      ("variance_t", 0.1 * siem["variance_t"])):   # its transient is a tenth of it
-        for m in siem["levels"]:
-            n = span / (m * siem["fine_dt"])
+    for name, span in (("flow_t", siem.flow_t), ("stop_t", siem.stop_t),
+                       ("variance_t", 0.1 * siem.variance_t)):   # its transient is a tenth of it
+        for m in siem.levels:
+            n = span / (m * siem.fine_dt)
             if abs(n - round(n)) > 1e-9 * n:
-                raise SpecError(path, f"siem.{key}", f"{span:g} must be a whole number of every ladder step: "
-                                                     f"{span:g} / ({m} * fine_dt) = {n:g}")
+                raise SpecError(path, f"siem.{name}", f"{span:g} must be a whole number of every ladder step: "
+                                                      f"{span:g} / ({m} * fine_dt) = {n:g}")
 
 
-def _stable_dt(p: Params, omega_max: float) -> float:
-    """Largest stable explicit velocity step for one parameter set up to omega_max (see max_stable_dt)."""
+def stable_dt(p: Params, omega_max: float) -> float:
+    """Largest stable step of the explicit velocity update for one parameter set, up to omega_max."""
     worst = p.max_relaxation_rate(omega_max)
     return math.inf if worst == 0 else SIEM.stability / worst
 
 
 def max_stable_dt(spec: Spec) -> float:
-    """A priori bound on a stable step of the explicit velocity update, over the whole spec.
+    """A priori bound on a stable step of the noisy kernel over the whole spec (Params.max_relaxation_rate)."""
+    omega = spec.ramp.omega if spec.ramp is not None else spec.sweep.omega
+    return min(stable_dt(p, float(np.max(omega))) for _, p in spec.param_grid())
 
-    The relaxation rate of v is 2 delta Omega0sq |v| cos(phi). While flowing, v stays near its
-    drift-balanced value: omega in continuous flow, and in an avalanche at most the terminal
-    velocity sqrt((tan phi - tan phi_d)/(delta Omega0sq)), so that
-    rate <= 2 sqrt(delta Omega0sq cos(phi) sin(phi - phi_d) / cos(phi_d)) <= 2 sqrt(delta Omega0sq).
-    The largest of omega's and that bound, with a factor 1.5 for overshoot and noise, sets the step.
-    """
-    omega = spec.sweep.get("omega", spec.extra.get("ramp", {}).get("omega"))
-    return min(_stable_dt(p, float(np.max(omega))) for _, p in spec.param_grid())
+
+# ---------------------------------------------------------------- the schema, as docs
+
+def schema_markdown() -> str:
+    """The key tables of docs/spec-keys.md, generated from the section dataclasses."""
+    lines = ["<!-- generated by pipeline.spec.schema_markdown(); tests/test_spec.py checks it -->", "",
+             "| study | sections (required ones in bold) |", "|---|---|"]
+    for study, schema in STUDIES.items():
+        names = [f"**[{s}]**" if required else f"[{s}]" for s, (_, required) in schema.items()]
+        lines.append(f"| {study} | {', '.join(names)} |")
+    tables = [("model", Model, list(STUDIES)), ("sweep", ModelAxes, list(STUDIES))]
+    for study, schema in STUDIES.items():
+        for section, (cls, _) in schema.items():
+            if all(cls is not c for _, c, _ in tables):
+                tables.append((section, cls, [s for s, sch in STUDIES.items() if sch.get(section, (None,))[0] is cls]))
+    for section, cls, users in tables:
+        own = [f for f in fields(cls) if cls is ModelAxes or not issubclass(cls, ModelAxes) or f.name not in model.KEYS]
+        doc = (cls.__doc__ or "").strip()
+        lines += ["", f"### [{section}] ({', '.join(users)})", ""]
+        if doc and not doc.startswith(cls.__name__):   # dataclasses without a docstring get a signature
+            lines += [doc, ""]
+        lines += ["| key | default | kind | units | meaning |", "|---|---|---|---|---|"]
+        for f in own:
+            m = f.metadata
+            lines.append(f"| `{f.name}` | {_default_text(f.default)} | {m['kind'].constraint} | "
+                         f"{m['units']} | {m['doc']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _default_text(default) -> str:
+    if default is REQUIRED:
+        return "required"
+    if default is None or default == ():
+        return "—"
+    return f"{default:g}" if isinstance(default, float) else str(default)

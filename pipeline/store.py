@@ -49,11 +49,12 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "wall_time_s": float(round(wall_time_s, 3)),
     }
-    for key, value in spec.model.items():
+    for key, value in vars(spec.model).items():
         if value is not None:
             attrs[key] = float(value)
-    for key, value in spec.integrator.items():
-        attrs[f"integrator_{key}"] = value
+    if spec.integrator is not None:
+        for key, value in vars(spec.integrator).items():
+            attrs[f"integrator_{key}"] = value
     return attrs
 
 
@@ -106,5 +107,5 @@ def cf(da: xr.DataArray | np.ndarray, dims, units: str, long_name: str, **attrs)
 def label_params(ds: xr.Dataset, spec) -> xr.Dataset:
     """Coordinates for the model parameters a spec sweeps (dimensions of the dataset)."""
     for d in spec.param_dims:
-        ds.coords[d] = cf(spec.sweep[d], (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
+        ds.coords[d] = cf(getattr(spec.sweep, d), (d,), "rad" if d.startswith("phi") else "1", f"model parameter {d}")
     return ds

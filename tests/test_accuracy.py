@@ -11,6 +11,7 @@ from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
 
 from .helpers import PAPER, linearised, noisy_path, write_spec
 
+
 # A small variant of experiments/accuracy.toml: steps 0.016 .. 0.002 against 2.5e-4.
 SMALL = """\
 name = "accuracy"

@@ -10,6 +10,7 @@ from .helpers import PAPER as P
 from .helpers import noisy_path
 
 
+
 def test_floor_loop_is_the_kernels_flowing_step_and_nothing_less():
     """On the same stream, in continuous flow (no stop), the floor ends where the kernel ends."""
     omega, Delta, dt, n = 0.8, 0.05, 1e-3, 20_000

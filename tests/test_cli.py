@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from .helpers import SMALL_DETERMINISTIC, write_spec
 from pipeline import store
 from pipeline.cli import main
+
+from .helpers import SMALL_DETERMINISTIC, write_spec
 
 PROVENANCE = ("created", "wall_time_s", "git_commit")
 

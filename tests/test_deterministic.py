@@ -13,6 +13,7 @@ from pipeline.status import Status
 from .helpers import avalanche as run
 from .helpers import observed_order, reference_avalanche
 
+
 PHI_S, PHI_D = 0.87, 0.77
 OM = 1 / math.cos(PHI_D)
 

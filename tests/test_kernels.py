@@ -18,6 +18,7 @@ from pipeline.status import Status
 from .helpers import PAPER as P
 from .helpers import noisy_path
 
+
 OMEGA = 0.1
 
 

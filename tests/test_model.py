@@ -10,6 +10,7 @@ from pipeline.model import Params
 from .helpers import linearised_variances
 
 
+
 def test_phi_CF_closed_form_is_the_numerical_fixed_point():
     p = Params(0.87, 0.77, 0.1)
     for omega in (0.01, 0.2, 0.5, 1.0, 3.0, 30.0):

@@ -11,6 +11,7 @@ from pipeline.cli import main
 from .helpers import PAPER as P
 from .helpers import avalanche, linearised_variances, noisy_path, write_spec
 
+
 NOISY = """\
 name = "noisy_small"
 study = "noisy"

@@ -1,12 +1,16 @@
 """Bad specs are refused before anything runs: one line naming file, key and constraint; exit 2."""
 import subprocess
 import sys
+from dataclasses import fields
+from pathlib import Path
 
 import pytest
 
-from .helpers import SMALL_DETERMINISTIC, write_spec
 from pipeline.cli import main
-from pipeline.spec import SpecError, load
+from pipeline.errors import SpecError
+from pipeline.spec import STUDIES, load, schema_markdown
+
+from .helpers import SMALL_DETERMINISTIC, write_spec
 
 BAD = {
     "unknown top-level key": ("colour = 'red'\n", "colour"),
@@ -66,3 +70,32 @@ def test_no_traceback_from_the_console(project):
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert "toml" in p.stderr
+
+
+def test_every_key_declares_kind_units_and_doc():
+    for study, schema in STUDIES.items():
+        for section, (cls, _) in schema.items():
+            for f in fields(cls):
+                m = f.metadata
+                assert {"kind", "units", "doc"} <= set(m) and m["doc"], (study, section, f.name)
+
+
+def test_docs_key_tables_are_the_schema():
+    text = (Path(__file__).parents[1] / "docs" / "spec-keys.md").read_text()
+    generated = text[text.index("<!-- generated"):]
+    assert generated == schema_markdown(), ("docs/spec-keys.md is out of date with pipeline/spec.py: "
+                                            "regenerate the part below the marker with schema_markdown()")
+
+
+def test_defaults_are_filled_in_and_read_by_attribute(tmp_path):
+    spec = load(write_spec(tmp_path, SMALL_DETERMINISTIC.replace("dt = 0.01\n", "")))
+    assert spec.integrator.dt == 5e-3 and spec.integrator.t_max == 1e4   # declared defaults
+    assert spec.sweep.omega.shape == (12,) and spec.sweep.delta is None and spec.param_dims == []
+    assert spec.canonical()["integrator"] == {"dt": 5e-3, "t_max": 1e4}
+
+
+def test_hash_sees_every_value_but_no_formatting(tmp_path):
+    base = load(write_spec(tmp_path, SMALL_DETERMINISTIC)).hash("v")
+    assert load(write_spec(tmp_path, "# a comment\n" + SMALL_DETERMINISTIC.replace(" = ", "="))).hash("v") == base
+    assert load(write_spec(tmp_path, SMALL_DETERMINISTIC.replace("dt = 0.01", "dt = 0.01000001"))).hash("v") != base
+    assert load(write_spec(tmp_path, SMALL_DETERMINISTIC)).hash("w") != base   # the numerics version

@@ -13,6 +13,7 @@ from .helpers import SMALL_DETERMINISTIC, noisy_path, reference_avalanche, write
 from .helpers import avalanche as det
 
 
+
 def test_stiff_friction_refuses_with_the_largest_stable_step_which_then_works(project, capsys):
     """delta = 1e3: v relaxes at ~2 delta Omega0sq v cos(phi), far beyond 1/dt at dt = 0.1."""
     text = SMALL_DETERMINISTIC.replace("delta = 0.1", "delta = 1000.0").replace("dt = 0.01", "dt = 0.1").replace(

@@ -105,7 +105,7 @@ def check_status(spec, status, where):
     """Turn a failed path into a refusal naming the key to change."""
     if status == Status.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",
-                        f"{message(status)} {where}: dt={spec.integrator['dt']:g} and dt * 2 delta Omega0sq |v| "
+                        f"{message(status)} {where}: dt={spec.integrator.dt:g} and dt * 2 delta Omega0sq |v| "
                         f"cos(phi) > {SIEM.stability:g}; reduce dt")
     if status == Status.DOMAIN_EXIT:
         raise SpecError(spec.path, "sweep.Delta", f"{message(status)} {where}: phi reached {PHI_BOUND:.4g}")

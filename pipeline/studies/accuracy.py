@@ -71,7 +71,7 @@ TIMING_ROUNDS = 3   # a timing is the best of this many rounds (the least distur
 
 def _avalanche(p, rk4, dt) -> K.Avalanche:
     """The deterministic study's own call: the same kernel with the same tolerances."""
-    return avalanche_cell((p.coefficients(), rk4["omega"]), rk4_config(dt, RK4_T_MAX))
+    return avalanche_cell((p.coefficients(), rk4.omega), rk4_config(dt, RK4_T_MAX))
 
 
 def rk4_cell(dt, p: Params, rk4) -> K.Avalanche:
@@ -84,14 +84,14 @@ def rk4_wall_time(p: Params, rk4, dt):
     best = math.inf
     for _ in range(TIMING_ROUNDS):
         start = time.perf_counter()
-        for _ in range(rk4["repeats"]):
+        for _ in range(rk4.repeats):
             _avalanche(p, rk4, dt)
-        best = min(best, (time.perf_counter() - start) / rk4["repeats"])
+        best = min(best, (time.perf_counter() - start) / rk4.repeats)
     return best
 
 
 def _path(p, siem, Delta, dt, m_sub, bridge, tag, k):
-    gauss, unif = streams(siem["base_seed"], tag, k)
+    gauss, unif = streams(siem.base_seed, tag, k)
     return Path(p, Delta, dt, BAND, TAU_CF, gauss, unif, m_sub=m_sub, bridge=bridge)
 
 
@@ -110,12 +110,12 @@ class Clock:
 
 def flow_ensemble(p, siem, dt, m_sub, clock):
     """Per seed: phi and v at flow_t, from the fixed point in continuous flow."""
-    w = siem["flow_omega"]
+    w = siem.flow_omega
     level = float(p.phi_CF(w))
-    out = np.zeros((siem["flow_seeds"], 2))
-    for seed in range(siem["flow_seeds"]):
-        path = _path(p, siem, siem["Delta"], dt, m_sub, True, FLOW, seed).set_flowing(w, level)
-        status = clock.run(path, w, siem["flow_t"], level)
+    out = np.zeros((siem.flow_seeds, 2))
+    for seed in range(siem.flow_seeds):
+        path = _path(p, siem, siem.Delta, dt, m_sub, True, FLOW, seed).set_flowing(w, level)
+        status = clock.run(path, w, siem.flow_t, level)
         if status != Status.OK or path.stops:
             return status if status != Status.OK else Status.STOPPED, out
         out[seed] = path.phi, path.v
@@ -129,11 +129,11 @@ def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
     stop_omega * stop_t < phi_s - phi_d, so a stopped pile stays at rest). One kernel call for the
     ensemble (kernels.first_stops); trial k draws the same increments at every level.
     """
-    gauss, unif = streams(siem["base_seed"], STOP)
-    out = np.zeros(siem["stop_trials"], K.FIRST_STOP)
-    cfg = noisy_config(p, siem["Delta"], dt, BAND, TAU_CF, m_sub, bridge)
+    gauss, unif = streams(siem.base_seed, STOP)
+    out = np.zeros(siem.stop_trials, K.FIRST_STOP)
+    cfg = noisy_config(p, siem.Delta, dt, BAND, TAU_CF, m_sub, bridge)
     start = time.perf_counter()
-    status = K.first_stops(out, gauss, unif, cfg, siem["stop_omega"], siem["stop_v0"], p.phi_d, siem["stop_t"],
+    status = K.first_stops(out, gauss, unif, cfg, siem.stop_omega, siem.stop_v0, p.phi_d, siem.stop_t,
                            aligned)
     clock.seconds += time.perf_counter() - start
     return Status(status), out
@@ -141,16 +141,16 @@ def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
 
 def variance_ensemble(p, siem, dt, m_sub, clock):
     """Per seed: the time variance of phi over variance_t after a transient of a tenth of it."""
-    w, Delta = siem["flow_omega"], siem["variance_Delta"]
+    w, Delta = siem.flow_omega, siem.variance_Delta
     level = float(p.phi_CF(w))
-    transient = 0.1 * siem["variance_t"]
-    out = np.zeros(siem["variance_seeds"])
-    for seed in range(siem["variance_seeds"]):
+    transient = 0.1 * siem.variance_t
+    out = np.zeros(siem.variance_seeds)
+    for seed in range(siem.variance_seeds):
         path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed).set_flowing(w, level)
         status = clock.run(path, w, transient, level)
         path.reset_statistics()
         if status == Status.OK:
-            status = clock.run(path, w, transient + siem["variance_t"], level)
+            status = clock.run(path, w, transient + siem.variance_t, level)
         if status != Status.OK or path.stops:
             return status if status != Status.OK else Status.STOPPED, out
         out[seed] = path.statistics()["phi_std"] ** 2
@@ -160,7 +160,7 @@ def variance_ensemble(p, siem, dt, m_sub, clock):
 def siem_cell(cell, p: Params, siem):
     """Raw ensembles of one ladder level (coupled to the others through the shared Brownian path)."""
     m, bridge = cell
-    dt = m * siem["fine_dt"]
+    dt = m * siem.fine_dt
     out, statuses, clock = {}, [], Clock()
     if bridge:
         s, out["flow"] = flow_ensemble(p, siem, dt, m, clock)
@@ -178,7 +178,7 @@ def siem_wall_times(p: Params, siem, m, bridge):
     The coupled runs draw m normals per step; a production run draws one, so the diagram is timed on
     uncoupled runs (m_sub = 1), serially, so that no other thread competes for the cores.
     """
-    dt, best_stop, best_flow = m * siem["fine_dt"], math.inf, math.inf if bridge else math.nan
+    dt, best_stop, best_flow = m * siem.fine_dt, math.inf, math.inf if bridge else math.nan
     for _ in range(TIMING_ROUNDS):
         stop, flow = Clock(), Clock()
         stop_ensemble(p, siem, dt, 1, bridge, stop, aligned=False)
@@ -209,7 +209,7 @@ def _weak_rate(stopped, flowed, stopped_ref, flowed_ref):
 
 def siem_errors(levels_out, ref, p, siem):
     """Errors per observable for each level of one method, against the reference level."""
-    var_ou = p.ou_variances(siem["flow_omega"], siem["variance_Delta"])[0]
+    var_ou = p.ou_variances(siem.flow_omega, siem.variance_Delta)[0]
     rows = []
     for out in levels_out:
         e = {}
@@ -230,26 +230,26 @@ def siem_errors(levels_out, ref, p, siem):
 
 def build(spec, executor) -> xr.Dataset:
     p = spec.param_grid()[0][1]
-    rk4, siem = spec.extra["rk4"], spec.extra["siem"]
-    rk4_dts = sorted(map(float, rk4["dt"]), reverse=True)
-    rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4["reference_dt"]], p, rk4, label="rk4 ladder")
-    for out, dt in zip(rk4_outs, [*rk4_dts, rk4["reference_dt"]]):
+    rk4, siem = spec.rk4, spec.siem
+    rk4_dts = sorted(map(float, rk4.dt), reverse=True)
+    rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4.reference_dt], p, rk4, label="rk4 ladder")
+    for out, dt in zip(rk4_outs, [*rk4_dts, rk4.reference_dt]):
         if out.status == Status.UNSTABLE:
             raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} (RK4): {message(out.status)}")
         if out.status != Status.OK or not out.stopped:
             what = message(out.status) if out.status != Status.OK else "the flow did not stop"
-            raise SpecError(spec.path, "rk4.omega", f"omega={rk4['omega']:g} must give an avalanche at "
+            raise SpecError(spec.path, "rk4.omega", f"omega={rk4.omega:g} must give an avalanche at "
                                                     f"dt={dt:g} ({what}): choose one below omega_T")
-    levels = siem["levels"]
+    levels = siem.levels
     cells = [(m, True) for m in [*levels, 1]] + [(m, False) for m in levels]
     siem_outs = executor.map(siem_cell, cells, p, siem, label="siem ladder")
     for (m, bridge), (status, _) in zip(cells, siem_outs):
         if status == Status.STOPPED:
-            raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem['flow_omega']:g} must be in "
+            raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem.flow_omega:g} must be in "
                                                           f"continuous flow: {message(status)} at level {m}")
         if status != Status.OK:
             raise SpecError(spec.path, "siem.levels", f"{message(status)} at level {m} "
-                                                      f"(dt={m * siem['fine_dt']:g}): use smaller levels")
+                                                      f"(dt={m * siem.fine_dt:g}): use smaller levels")
 
     n_level = max(len(rk4_dts), len(levels))
     shape = (len(METHODS), n_level)
@@ -268,7 +268,7 @@ def build(spec, executor) -> xr.Dataset:
     for i, sl in ((1, slice(0, len(levels))), (2, slice(len(levels) + 1, None))):
         outs = siem_outs[sl]
         for j, row in enumerate(siem_errors([o[1] for o in outs], ref_out, p, siem)):
-            dt[i, j] = levels[j] * siem["fine_dt"]
+            dt[i, j] = levels[j] * siem.fine_dt
             wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], SCHEMES[i] is SIEM)
             for name, (e, s) in row.items():
                 err[name][i, j] = e
@@ -298,15 +298,15 @@ def build(spec, executor) -> xr.Dataset:
         "level": cf(np.arange(n_level), ("level",), "1", "position on the step ladder, coarsest first"),
     })
     ds.attrs.update({
-        "rk4": f"kernels.avalanche, omega={rk4['omega']:g}, reference dt={rk4['reference_dt']:g}, "
+        "rk4": f"kernels.avalanche, omega={rk4.omega:g}, reference dt={rk4.reference_dt:g}, "
                f"order {RK4.order:g} stated",
-        "siem": f"kernels.evolve, Delta={siem['Delta']:g}, shared Brownian path, reference dt={siem['fine_dt']:g}, "
+        "siem": f"kernels.evolve, Delta={siem.Delta:g}, shared Brownian path, reference dt={siem.fine_dt:g}, "
                 f"order {SIEM.order:g} stated",
         "siem_nobridge": "kernels.evolve without the Brownian-bridge stop test; stop statistics only, "
                          "against the siem reference",
-        "phi_var_reference": f"Ornstein-Uhlenbeck Var(phi) at Delta={siem['variance_Delta']:g}, "
-                             f"omega={siem['flow_omega']:g}",
-        "base_seed": siem["base_seed"],
+        "phi_var_reference": f"Ornstein-Uhlenbeck Var(phi) at Delta={siem.variance_Delta:g}, "
+                             f"omega={siem.flow_omega:g}",
+        "base_seed": siem.base_seed,
     })
     return ds
 

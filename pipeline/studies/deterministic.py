@@ -48,7 +48,7 @@ def check_status(spec, cell, out: K.Avalanche):
     """Turn a kernel failure into a refusal naming the key to change."""
     coefficients, omega = cell
     where = f"at omega={omega:g}, delta={coefficients.delta:g}"
-    dt = spec.integrator["dt"]
+    dt = spec.integrator.dt
     if out.status == Status.UNSTABLE:
         raise SpecError(spec.path, "integrator.dt",
                         f"{message(out.status)} (RK4) {where}: dt={dt:g}, "
@@ -58,20 +58,20 @@ def check_status(spec, cell, out: K.Avalanche):
                         f"{message(out.status)} {where}: phi reaches {PHI_BOUND:.4g} on the start-up from rest")
     if out.status == Status.TIME_LIMIT:
         raise SpecError(spec.path, "integrator.t_max",
-                        f"{message(out.status)} {where} (t_max={spec.integrator['t_max']:g}); raise t_max")
+                        f"{message(out.status)} {where} (t_max={spec.integrator.t_max:g}); raise t_max")
 
 
 def build(spec, executor) -> xr.Dataset:
     grid = spec.param_grid()
-    omega = spec.sweep["omega"]
-    dt = spec.integrator["dt"]
-    cfg = rk4_config(dt, spec.integrator["t_max"])
+    omega = spec.sweep.omega
+    dt = spec.integrator.dt
+    cfg = rk4_config(dt, spec.integrator.t_max)
     cells = [(p.coefficients(), float(w)) for _, p in grid for w in omega]
     outs = executor.map(avalanche_cell, cells, cfg, label="avalanches")
     for cell, out in zip(cells, outs):
         check_status(spec, cell, out)
 
-    shape = tuple(len(spec.sweep[d]) for d in spec.param_dims) + (len(omega),)
+    shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + (len(omega),)
     field = lambda name: np.array([getattr(o, name) for o in outs], dtype=float).reshape(shape)  # noqa: E731
     T_av, phi_r, phi_max, phi_min, v_min, phi_peak = map(field, ("T_av", "phi_r", "phi_max", "phi_min", "v_min",
                                                                  "phi_peak"))

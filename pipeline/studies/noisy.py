@@ -22,39 +22,37 @@ def noisy_cell(cell, integrator, observables, output):
     fields, omega, Delta, seed, base_seed, record = cell
     p = Params(*fields)
     gauss, unif = streams(base_seed, omega, Delta, seed)
-    path = Path(p, Delta, integrator["dt"], observables["extrema_band"], observables["cf_duration"], gauss, unif)
+    path = Path(p, Delta, integrator.dt, observables.extrema_band, observables.cf_duration, gauss, unif)
     level = float(p.phi_CF(omega))
-    transient, t_end = integrator["transient"], integrator["t_end"]
+    transient, t_end = integrator.transient, integrator.t_end
     where = f"at omega={omega:g}, Delta={Delta:g}, seed={seed}"
     status = path.run(omega, transient, level)
     path.reset_statistics()
     traj = None
     if record and status == Status.OK:
-        n = int(output["trajectory_t"] / output["trajectory_dt"]) + 2
+        n = int(output.trajectory_t / output.trajectory_dt) + 2
         traj = np.full((2 * n, 3), np.nan)   # room for the rest-phase corners between samples
-        status = path.run(omega, min(t_end, transient + output["trajectory_t"]), level, traj,
-                          output["trajectory_dt"])
+        status = path.run(omega, min(t_end, transient + output.trajectory_t), level, traj, output.trajectory_dt)
     if status == Status.OK:
         status = path.run(omega, t_end, level)
     return status, where, path.statistics(), traj
 
 
 def build(spec, executor) -> xr.Dataset:
-    omega, Delta = spec.sweep["omega"], spec.sweep["Delta"]
-    seeds, base_seed = spec.extra["sweep"]["seeds"], spec.extra["sweep"]["base_seed"]
+    omega, Delta = spec.sweep.omega, spec.sweep.Delta
+    seeds, base_seed = spec.sweep.seeds, spec.sweep.base_seed
     grid = spec.param_grid()
-    wanted = {(c["omega"], c["Delta"], c["seed"]) for c in spec.extra["output"]["trajectories"]}
+    wanted = set(spec.output.trajectories)
     cells = [((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(w), float(D), s, base_seed,
               _wanted(wanted, w, D, s))
              for _, p in grid for w in omega for D in Delta for s in range(seeds)]
-    outs = executor.map(noisy_cell, cells, spec.integrator, spec.extra["observables"], spec.extra["output"],
-                        label="paths")
+    outs = executor.map(noisy_cell, cells, spec.integrator, spec.observables, spec.output, label="paths")
     for status, where, _, _ in outs:
         if status != Status.OK:
             check_status(spec, status, where)
 
     dims = (*spec.param_dims, "omega", "Delta", "seed")
-    shape = tuple(len(spec.sweep[d]) for d in spec.param_dims) + (len(omega), len(Delta), seeds)
+    shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + (len(omega), len(Delta), seeds)
     data = {}
     for name in STATS:
         units, long_name = STAT_ATTRS[name]
@@ -79,14 +77,14 @@ def build(spec, executor) -> xr.Dataset:
         ds.coords["traj_omega"] = cf([c[1] for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
         ds.coords["traj_Delta"] = cf([c[2] for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
         ds.coords["traj_seed"] = cf([c[3] for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
-    obs = spec.extra["observables"]
+    obs = spec.observables
     ds.attrs.update({
-        "integrator": integrator_note(spec.integrator["dt"]),
-        "extrema_band": obs["extrema_band"],
-        "cf_duration": obs["cf_duration"],
-        "avalanche_criterion": obs["avalanche_criterion"],
+        "integrator": integrator_note(spec.integrator.dt),
+        "extrema_band": obs.extrema_band,
+        "cf_duration": obs.cf_duration,
+        "avalanche_criterion": obs.avalanche_criterion,
         "base_seed": base_seed,
-        "measured_time": spec.integrator["t_end"] - spec.integrator["transient"],
+        "measured_time": spec.integrator.t_end - spec.integrator.transient,
     })
     return ds
 

@@ -25,7 +25,7 @@ def ramp_cell(cell, dt, observables, omegas):
     fields, Delta, seed, time_per_step, base_seed = cell
     p = Params(*fields)
     gauss, unif = streams(base_seed, Delta, seed, time_per_step)
-    path = Path(p, Delta, dt, observables["extrema_band"], observables["cf_duration"], gauss, unif)
+    path = Path(p, Delta, dt, observables.extrema_band, observables.cf_duration, gauss, unif)
     out = np.full((2, len(omegas), len(STATS)), np.nan)
     t = 0.0
     for d, order in enumerate((range(len(omegas)), range(len(omegas) - 1, -1, -1))):
@@ -42,22 +42,22 @@ def ramp_cell(cell, dt, observables, omegas):
 
 
 def build(spec, executor) -> xr.Dataset:
-    Delta = spec.sweep["Delta"]
-    seeds, base_seed = spec.extra["sweep"]["seeds"], spec.extra["sweep"]["base_seed"]
-    omegas = spec.extra["ramp"]["omega"]
-    tps = np.atleast_1d(spec.extra["ramp"]["time_per_step"]).astype(float)
-    swept_tps = np.ndim(spec.extra["ramp"]["time_per_step"]) > 0
+    Delta = spec.sweep.Delta
+    seeds, base_seed = spec.sweep.seeds, spec.sweep.base_seed
+    omegas = spec.ramp.omega
+    tps = np.atleast_1d(spec.ramp.time_per_step).astype(float)
+    swept_tps = np.ndim(spec.ramp.time_per_step) > 0
     grid = spec.param_grid()
     cells = [((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(D), s, float(tau), base_seed)
              for _, p in grid for tau in tps for D in Delta for s in range(seeds)]
-    outs = executor.map(ramp_cell, cells, spec.integrator["dt"], spec.extra["observables"], omegas,
+    outs = executor.map(ramp_cell, cells, spec.integrator.dt, spec.observables, omegas,
                         label="ramp paths")
     for status, where, _ in outs:
         if status != Status.OK:
             check_status(spec, status, where)
 
     lead = tuple(spec.param_dims) + (("time_per_step",) if swept_tps else ())
-    lead_shape = tuple(len(spec.sweep[d]) for d in spec.param_dims) + ((len(tps),) if swept_tps else ())
+    lead_shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + ((len(tps),) if swept_tps else ())
     arr = np.array([o[2] for o in outs]).reshape(lead_shape + (len(Delta), seeds, 2, len(omegas), len(STATS)))
     # to (lead..., direction, omega, Delta, seed, stat)
     n = len(lead_shape)
@@ -77,10 +77,10 @@ def build(spec, executor) -> xr.Dataset:
     if swept_tps:
         ds.coords["time_per_step"] = cf(tps, ("time_per_step",), "1", "time spent at each ramp step")
     label_params(ds, spec)
-    obs = spec.extra["observables"]
+    obs = spec.observables
     ds.attrs.update({
-        "integrator": integrator_note(spec.integrator["dt"]),
-        "extrema_band": obs["extrema_band"], "cf_duration": obs["cf_duration"],
+        "integrator": integrator_note(spec.integrator.dt),
+        "extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration,
         "base_seed": base_seed,
         "time_per_step": float(tps[0]) if not swept_tps else "see coordinate",
         "omega_step": float(omegas[1] - omegas[0]) if len(omegas) > 1 else 0.0,
