@@ -22,11 +22,11 @@ import numpy as np
 from numba import njit
 
 from . import kernels as K
-from . import model
+from . import model, orchestration
 from .model import Params
 from .runner import Executor
 from .spec import load
-from .studies import deterministic, noisy
+from .studies import deterministic
 from .studies._paths import Path as NoisyPath
 from .studies._paths import streams
 
@@ -163,9 +163,7 @@ def sweep_speedup(spec, rounds=ROUNDS):
         pair = {}
         for n in (1, 2):
             with Executor(workers=n, progress=False) as ex:
-                start = time.perf_counter()
-                noisy.build(spec, ex)
-                pair[n] = time.perf_counter() - start
+                pair[n] = orchestration.build(spec, ex)[1]
             times[n] = min(times[n], pair[n])
         ratios.append(pair[1] / pair[2])
     return times, float(np.median(ratios)), (min(ratios), max(ratios))

@@ -7,107 +7,39 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
-from .errors import SpecError
-from .spec import Spec, load
-
-EXIT_BAD_INPUT = 2
-
-
-class UsageError(Exception):
-    """A refusal that is not about one spec key (missing dataset, unknown figure)."""
-
-
-def _numerics_version(study: str) -> str:
-    from .studies import driver
-
-    return driver(study).NUMERICS_VERSION
-
-
-def dataset_path(results: Path, spec: Spec) -> Path:
-    return results / f"{spec.name}.nc"
-
-
-def run_spec(spec: Spec, out: Path, force=False, workers=None, scheduler=None, quiet=False) -> bool:
-    """Compute spec's dataset into out unless it is up to date. Returns True when it computed."""
-    from . import store
-    from .runner import Executor
-    from .studies import driver
-
-    study = driver(spec.study)
-    spec_hash = spec.hash(study.NUMERICS_VERSION)
-    if not force and store.state(out, spec_hash) == "up to date":
-        print(f"{out}: up to date (spec hash {spec_hash}), nothing recomputed")
-        return False
-    print(f"{out}: computing {spec.study} study '{spec.name}' from {spec.path}", flush=True)
-    t0 = time.perf_counter()
-    with Executor(workers=workers, scheduler=scheduler, progress=not quiet) as ex:
-        ds = study.build(spec, ex)
-    wall = time.perf_counter() - t0
-    ds.attrs.update(store.provenance(spec, study.NUMERICS_VERSION, wall))
-    store.write(ds, out)
-    print(f"{out}: written in {wall:.2f} s")
-    return True
-
-
-def specs_in(experiments: Path) -> list[Spec]:
-    paths = sorted(experiments.glob("*.toml"))
-    if not paths:
-        raise UsageError(f"{experiments}: no experiment specs (*.toml) found")
-    specs = [load(p) for p in paths]
-    names = {}
-    for s in specs:
-        if s.name in names:
-            raise SpecError(s.path, "name", f"'{s.name}' is also the name in {names[s.name]}")
-        names[s.name] = s.path
-    return specs
+from . import orchestration as orch
+from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError
+from .spec import load
 
 
 def cmd_run(args) -> int:
     spec = load(args.spec)
-    out = Path(args.out) if args.out else dataset_path(Path(args.results), spec)
-    run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler)
+    out = Path(args.out) if args.out else orch.dataset_path(args.results, spec)
+    orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler,
+                  say=lambda line: print(line, flush=True))
     return 0
 
 
 def cmd_status(args) -> int:
-    from . import store
-
-    for spec in specs_in(Path(args.experiments)):
-        out = dataset_path(Path(args.results), spec)
-        st = store.state(out, spec.hash(_numerics_version(spec.study)))
-        print(f"{spec.path}: {st} ({out})")
+    for spec in orch.specs_in(args.experiments):
+        out = orch.dataset_path(args.results, spec)
+        print(f"{spec.path}: {orch.state(spec, out)} ({out})")
     return 0
 
 
 def cmd_figures(args) -> int:
     from . import figures
 
-    made = figures.make(Path(args.results), names=args.names or None, only_stale=False)
-    for path in made:
+    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False):
         print(f"{path}: written")
     return 0
 
 
 def cmd_make(args) -> int:
-    from . import figures, store
-
-    results = Path(args.results)
-    specs = specs_in(Path(args.experiments))
-    stale = []
-    for spec in specs:
-        out = dataset_path(results, spec)
-        if store.state(out, spec.hash(_numerics_version(spec.study))) != "up to date":
-            stale.append((spec, out))
-    for spec, out in stale:
-        run_spec(spec, out, workers=args.workers, scheduler=args.scheduler)
-    made = figures.make(results, only_stale=True)
-    for path in made:
-        print(f"{path}: written")
-    if not stale and not made:
-        print(f"nothing to do: {len(specs)} datasets and their figures are up to date")
+    orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
+              say=lambda line: print(line, flush=True))
     return 0
 
 
@@ -157,7 +89,7 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     try:
         return args.func(args)
-    except (SpecError, UsageError) as e:
+    except DrumflowError as e:
         print(f"drumflow: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # output piped into head & co.
@@ -165,7 +97,7 @@ def main(argv=None) -> int:
         return 0
     except KeyboardInterrupt:
         print("drumflow: interrupted; no partial dataset was left", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -15,6 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from . import store  # noqa: E402
+from .analysis import avalanching, crossing, hysteresis_width, seed_mean, switch_point, transition_by_criterion  # noqa: E402,E501
+from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 FIGURES = {}           # name -> (dataset names, function(datasets, path))
@@ -100,10 +102,10 @@ def fig_omega_T_delta(data, path):
     fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
     ax.plot(ds.delta, ds.omega_T, "k.-", label="$\\omega_T(\\delta)$, root of $v_{min}(\\omega)$")
     ax.axhline(PAPER_OMEGA_T, color="C2", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
-    crossing = _interp_crossing(ds.delta.values, ds.omega_T.values, PAPER_OMEGA_T)
-    if crossing is not None:
-        ax.axvline(crossing, color="C2", ls=":", lw=0.8)
-        ax.annotate(f"$\\delta \\approx$ {crossing:.4f}", (crossing, PAPER_OMEGA_T), xytext=(5, 8),
+    delta_paper = crossing(ds.delta.values, ds.omega_T.values, PAPER_OMEGA_T, log_x=True)
+    if delta_paper is not None:
+        ax.axvline(delta_paper, color="C2", ls=":", lw=0.8)
+        ax.annotate(f"$\\delta \\approx$ {delta_paper:.4f}", (delta_paper, PAPER_OMEGA_T), xytext=(5, 8),
                     textcoords="offset points", fontsize=8)
     ax.set_xscale("log")
     ax.set_xlabel("friction nonlinearity $\\delta$ [1]")
@@ -115,21 +117,8 @@ def fig_omega_T_delta(data, path):
     plt.close(fig)
 
 
-def _interp_crossing(x, y, level):
-    """x where y (monotone in the bracket) crosses level, by linear interpolation in log x."""
-    s = np.sign(y - level)
-    idx = np.nonzero(s[:-1] * s[1:] <= 0)[0]
-    if not idx.size:
-        return None
-    i = idx[0]
-    lx = np.log(x[i]) + (level - y[i]) * (np.log(x[i + 1]) - np.log(x[i])) / (y[i + 1] - y[i])
-    return float(np.exp(lx))
-
-
 def make(results: Path, names=None, only_stale=True) -> list[Path]:
     """Write the named figures (default: all whose datasets exist). Returns the paths written."""
-    from .cli import UsageError
-
     results = Path(results)
     outdir = results / "figures"
     selected = names or list(FIGURES)
@@ -139,7 +128,7 @@ def make(results: Path, names=None, only_stale=True) -> list[Path]:
     written = []
     for name in selected:
         inputs, fn = FIGURES[name]
-        paths = [results / f"{d}.nc" for d in inputs]
+        paths = [store.dataset_path(results, d) for d in inputs]
         missing = [p for p in paths if not p.exists()]
         if missing:
             if names:
@@ -155,14 +144,6 @@ def make(results: Path, names=None, only_stale=True) -> list[Path]:
 
 
 # ------------------------------------------------------------------------ stochastic studies
-
-def seed_mean(da):
-    """Mean over seeds and its standard error (NaN-aware: a seed without extremes is left out)."""
-    n = da.notnull().sum("seed")
-    mean = da.mean("seed")
-    se = da.std("seed", ddof=1) / np.sqrt(n.where(n > 1))
-    return mean, se
-
 
 def _band(ax, x, mean, se, style, label, **kw):
     line, = ax.plot(x, mean, style, label=label, **kw)
@@ -194,18 +175,6 @@ def fig3(data, path):
                  fontsize=8)
     fig.savefig(path, dpi=130)
     plt.close(fig)
-
-
-def avalanching(ds, criterion):
-    """Per path: at least `criterion` successive avalanches (the paper's classification)."""
-    return ds.longest_streak >= criterion
-
-
-def transition_by_criterion(ds, criterion):
-    """Largest omega at which at least half of the seeds are avalanching, per Delta."""
-    frac = avalanching(ds, criterion).mean("seed")
-    ok = frac >= 0.5
-    return ds.omega.where(ok).max("omega")
 
 
 @figure("criterion", "fig3")
@@ -259,23 +228,6 @@ def fig_trajectories(data, path):
     plt.close(fig)
 
 
-def switch_points(ramp, min_avalanches=2):
-    """Per path and direction: the largest omega of a step with >= min_avalanches stops (NaN: none)."""
-    aval = ramp.n_avalanches >= min_avalanches
-    return ramp.omega.where(aval).max("omega")
-
-
-def hysteresis_width(ramp, min_avalanches=2):
-    """Width omega_up - omega_down per path; mean and standard error over seeds, per Delta.
-
-    NaN where the down ramp never avalanches (then the width exceeds omega_up - min(omega)).
-    """
-    sw = switch_points(ramp, min_avalanches)
-    width = sw.sel(direction="up") - sw.sel(direction="down")
-    n = width.notnull().sum("seed")
-    return width.mean("seed"), width.std("seed", ddof=1) / np.sqrt(n.where(n > 1)), sw
-
-
 @figure("fig4", "ramp", "deterministic")
 def fig4(data, path):
     """Hysteresis ramps: omega up then down, with and without noise; measured width."""
@@ -322,7 +274,7 @@ def fig_ramp_rate(data, path):
     """The deterministic up-ramp switching point against the ramp's slowness."""
     rr, det = data["ramp_rate"], data["deterministic"]
     omega_T = det.attrs["omega_T"]
-    up = switch_points(rr.sel(Delta=0.0).isel(seed=0).sel(direction="up"), min_avalanches=1)
+    up = switch_point(rr.sel(Delta=0.0).isel(seed=0).sel(direction="up"))
     dw = float(rr.attrs["omega_step"])
     step = dw  # the switch is resolved to one ramp step
     fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)

@@ -18,7 +18,6 @@ import xarray as xr
 from . import __version__
 
 
-
 def git_commit() -> str:
     """HEAD of the checkout the package runs from ('+dirty' when modified), or 'unknown'."""
     here = Path(__file__).resolve().parent
@@ -72,6 +71,11 @@ def write(ds: xr.Dataset, path) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def dataset_path(results, name: str) -> Path:
+    """Where the dataset called `name` lives: RESULTS/<name>.nc (the one place this rule is written)."""
+    return Path(results) / f"{name}.nc"
 
 
 def read(path) -> xr.Dataset:

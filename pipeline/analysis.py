@@ -1,0 +1,65 @@
+"""Dataset-level analysis behind the figures and the results: seed statistics, the avalanching
+criterion, ramp switch points, and where a curve crosses a level.
+
+Pure xarray/numpy functions of stored datasets (no numba, no simulation), each tested on small
+synthetic cases in tests/test_analysis.py.
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+
+def seed_mean(da: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray]:
+    """Mean over seeds and its standard error, NaN-aware: a seed without a value (no extremes) is left out."""
+    n = da.notnull().sum("seed")
+    mean = da.mean("seed")
+    se = da.std("seed", ddof=1) / np.sqrt(n.where(n > 1))
+    return mean, se
+
+
+def avalanching(ds: xr.Dataset, criterion: int) -> xr.DataArray:
+    """Per path: at least `criterion` successive avalanches (the paper's classification, section 4)."""
+    return ds.longest_streak >= criterion
+
+
+def transition_by_criterion(ds: xr.Dataset, criterion: int) -> xr.DataArray:
+    """The noisy transition: the largest omega at which at least half of the seeds are avalanching."""
+    ok = avalanching(ds, criterion).mean("seed") >= 0.5
+    return ds.omega.where(ok).max("omega")
+
+
+def switch_point(ramp: xr.Dataset) -> xr.DataArray:
+    """Where a ramp path leaves (up) or enters (down) stick-slip: the largest ramp omega whose step holds
+    at least one stop. NaN where no step does (a down ramp that never leaves continuous flow).
+
+    One stop is the least a step can show: a deterministic ramp with short steps holds at most one
+    avalanche per step, and a noise-induced escape from continuous flow sets off a burst of stops, so a
+    higher threshold would not separate the two either.
+    """
+    return ramp.omega.where(ramp.n_avalanches >= 1).max("omega")
+
+
+def hysteresis_width(ramp: xr.Dataset):
+    """Switch-point difference up - down per path, its mean and standard error over seeds, per Delta.
+
+    Returns (mean, se, switch points). NaN where the down ramp never enters stick-slip: then the width
+    exceeds up - min(omega).
+    """
+    sw = switch_point(ramp)
+    width = sw.sel(direction="up") - sw.sel(direction="down")
+    mean, se = seed_mean(width)
+    return mean, se, sw
+
+
+def crossing(x, y, level, log_x=False) -> float | None:
+    """x where y first crosses `level`, by linear interpolation (in log x if asked); None without a crossing."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    s = np.sign(y - level)
+    idx = np.nonzero(s[:-1] * s[1:] <= 0)[0]
+    if not idx.size:
+        return None
+    i = idx[0]
+    u = np.log(x) if log_x else x
+    ux = u[i] + (level - y[i]) * (u[i + 1] - u[i]) / (y[i + 1] - y[i])
+    return float(np.exp(ux) if log_x else ux)

@@ -1,0 +1,71 @@
+"""The analysis behind the figures and the results, on small synthetic datasets with known answers."""
+import math
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.analysis import (avalanching, crossing, hysteresis_width, seed_mean, switch_point,
+                               transition_by_criterion)
+
+
+def test_seed_mean_leaves_out_missing_seeds():
+    da = xr.DataArray([[1.0, 3.0, np.nan], [2.0, 2.0, 2.0]], dims=("omega", "seed"))
+    mean, se = seed_mean(da)
+    assert mean.values.tolist() == [2.0, 2.0]
+    assert se.values[0] == pytest.approx(math.sqrt(2.0) / math.sqrt(2.0))   # std of (1, 3) over sqrt(2 seeds)
+    assert se.values[1] == 0.0
+    one = seed_mean(xr.DataArray([[1.0, np.nan]], dims=("omega", "seed")))[1]
+    assert np.isnan(one.values[0])   # one seed: no standard error
+
+
+def streaks(values):
+    """A noisy-study-like dataset with longest_streak over (omega, seed)."""
+    return xr.Dataset({"longest_streak": (("omega", "seed"), np.array(values, float))},
+                      coords={"omega": [0.1, 0.2, 0.3, 0.4], "seed": [0, 1, 2, 3]})
+
+
+def test_transition_is_the_largest_omega_where_half_the_seeds_avalanche():
+    ds = streaks([[300, 300, 300, 300],    # all avalanching at N = 200
+                  [250, 10, 300, 5],       # half
+                  [300, 10, 5, 5],         # a quarter
+                  [0, 0, 0, 400]])         # a quarter again, at a larger omega
+    assert avalanching(ds, 200).sum().item() == 4 + 2 + 1 + 1
+    assert float(transition_by_criterion(ds, 200)) == 0.2
+    assert float(transition_by_criterion(ds, 10)) == 0.3   # (300, 10, 5, 5): exactly half reach 10
+    assert float(transition_by_criterion(ds, 11)) == 0.2   # ... but only a quarter reach 11
+    assert np.isnan(float(transition_by_criterion(ds, 1000)))
+
+
+def ramp(up, down):
+    n = np.array([up, down], float)[:, :, None]   # (direction, omega, seed=1)
+    return xr.Dataset({"n_avalanches": (("direction", "omega", "seed"), n)},
+                      coords={"direction": ["up", "down"], "omega": [0.1, 0.2, 0.3, 0.4], "seed": [0]})
+
+
+def test_switch_point_is_the_largest_step_with_a_stop():
+    r = ramp(up=[9, 4, 0, 1], down=[7, 0, 0, 0])   # an isolated stop at 0.4 on the way up counts
+    sw = switch_point(r).isel(seed=0)
+    assert float(sw.sel(direction="up")) == 0.4 and float(sw.sel(direction="down")) == 0.1
+    never = switch_point(ramp(up=[3, 0, 0, 0], down=[0, 0, 0, 0])).isel(seed=0)
+    assert np.isnan(float(never.sel(direction="down")))
+
+
+def test_hysteresis_width_per_seed_and_its_mean():
+    n = np.zeros((2, 4, 3))
+    n[0, :3, 0], n[1, :2, 0] = 1, 1   # seed 0: up 0.3, down 0.2 -> 0.1
+    n[0, :2, 1], n[1, :2, 1] = 1, 1   # seed 1: 0.2, 0.2 -> 0
+    n[0, :4, 2], n[1, :1, 2] = 1, 1   # seed 2: 0.4, 0.1 -> 0.3
+    r = xr.Dataset({"n_avalanches": (("direction", "omega", "seed"), n)},
+                   coords={"direction": ["up", "down"], "omega": [0.1, 0.2, 0.3, 0.4], "seed": [0, 1, 2]})
+    mean, se, sw = hysteresis_width(r)
+    assert float(mean) == pytest.approx(0.4 / 3)
+    assert float(se) == pytest.approx(np.std([0.1, 0.0, 0.3], ddof=1) / math.sqrt(3))
+    assert sw.dims == ("direction", "seed")
+
+
+def test_crossing_interpolates_linearly_or_in_log_x():
+    x, y = np.array([1.0, 2.0, 4.0]), np.array([3.0, 1.0, -1.0])
+    assert crossing(x, y, 2.0) == pytest.approx(1.5)
+    assert crossing(x, y, 0.0, log_x=True) == pytest.approx(math.sqrt(8.0))   # halfway in log between 2 and 4
+    assert crossing(x, y, 5.0) is None
