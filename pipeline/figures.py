@@ -1,7 +1,10 @@
 """Figure stages: read datasets from results/, write PNGs to results/figures/. No simulation, no numba.
 
 Each figure is registered with the datasets it reads; `make` regenerates a figure when it is
-missing or older than one of them.
+missing or older than one of them. Model parameters are coordinates of every dataset: where the
+first dataset of a figure sweeps one, the figure is drawn once per parameter set
+(NAME-phi_s=0.85.png), and the other datasets are matched to that set, or left out when they
+hold another one.
 """
 from __future__ import annotations
 
@@ -19,12 +22,13 @@ from .analysis import avalanching, crossing, hysteresis_width, seed_mean, switch
 from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
-FIGURES = {}           # name -> (dataset names, function(datasets, path))
+FIGURES = {}           # name -> (dataset names, model parameters plotted along, function(datasets, path))
+MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 
 
-def figure(name, *inputs):
+def figure(name, *inputs, along=()):
     def register(fn):
-        FIGURES[name] = (inputs, fn)
+        FIGURES[name] = (inputs, along, fn)
         return fn
     return register
 
@@ -42,8 +46,31 @@ def _mark_omega_T(ax, omega_T, label=True):
 
 
 def _params_text(ds):
-    keys = [k for k in ("phi_s", "phi_d", "delta", "Omega0sq_resolved") if k in ds.attrs]
-    return ", ".join(f"{k.replace('_resolved', '')}={float(ds.attrs[k]):.4g}" for k in keys)
+    return ", ".join(f"{k}={float(ds[k]):.4g}" for k in MODEL_KEYS if k in ds.coords and ds[k].ndim == 0)
+
+
+def parameter_sets(ds, along=()) -> list[dict]:
+    """One {parameter: value} per combination of the swept model parameters (not those in `along`)."""
+    dims = [k for k in MODEL_KEYS if k in ds.dims and k not in along]
+    return [dict(zip(dims, values)) for values in np.array(np.meshgrid(*(ds[d].values for d in dims),
+                                                                       indexing="ij")).reshape(len(dims), -1).T] \
+        if dims else [{}]
+
+
+def select(ds, params: dict):
+    """ds at one parameter set, or None when it holds another one (a scalar coordinate that differs)."""
+    for k, value in params.items():
+        if k in ds.dims:
+            if not np.isclose(ds[k].values, value, rtol=0, atol=1e-12).any():
+                return None
+            ds = ds.sel({k: value}, method="nearest")
+        elif k in ds.coords and not np.isclose(float(ds[k]), value, rtol=0, atol=1e-12):
+            return None
+    return ds
+
+
+def _file_name(name, params):
+    return name + "".join(f"-{k}={v:.6g}" for k, v in params.items()) + ".png"
 
 
 @figure("fig1", "deterministic")
@@ -59,14 +86,14 @@ def fig1(data, path):
     a.legend()
     a.set_title("(a) durations of the stick-slip cycle")
     b.plot(ds.omega, ds.phi_r, "C3-", label="$\\varphi_r$")
-    b.axhline(ds.attrs["phi_s"], color="0.5", lw=0.8, ls="--", label="$\\varphi_s$")
-    b.axhline(ds.attrs["phi_d"], color="0.5", lw=0.8, ls=":", label="$\\varphi_d$")
+    b.axhline(float(ds.phi_s), color="0.5", lw=0.8, ls="--", label="$\\varphi_s$")
+    b.axhline(float(ds.phi_d), color="0.5", lw=0.8, ls=":", label="$\\varphi_d$")
     b.set_ylabel("minimum angle of repose $\\varphi_r$ [rad]")
     b.legend()
     b.set_title("(b) minimum angle of repose")
     for ax in (a, b):
         _omega_axis(ax, ds)
-        _mark_omega_T(ax, ds.attrs["omega_T"], label=ax is b)
+        _mark_omega_T(ax, float(ds.omega_T), label=ax is b)
     fig.suptitle(f"Deterministic stick-slip, {_params_text(ds)}", fontsize=9)
     fig.savefig(path, dpi=130)
     plt.close(fig)
@@ -76,7 +103,7 @@ def fig1(data, path):
 def fig2(data, path):
     """Paper Fig. 2: phi_max, phi_min and phi_CF against omega, omega_T marked."""
     ds = data["deterministic"]
-    omega_T = ds.attrs["omega_T"]
+    omega_T = float(ds.omega_T)
     fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
     ax.plot(ds.omega, ds.phi_max, "C3-", label="$\\varphi_{max}$")
     ax.plot(ds.omega, ds.phi_min, "C0-", label="$\\varphi_{min}$")
@@ -84,7 +111,7 @@ def fig2(data, path):
     ax.plot(ds.omega.where(above), ds.phi_CF.where(above), "k-", label="$\\varphi_{CF}$, Eq. (6)")
     ax.plot(ds.omega.where(~above), ds.phi_CF.where(~above), "k:", lw=1,
             label="$\\varphi_{CF}$ below $\\omega_T$ (coexists with stick-slip)")
-    ax.axhline(ds.attrs["phi_s"], color="0.6", lw=0.8, ls="--", label="$\\varphi_s$")
+    ax.axhline(float(ds.phi_s), color="0.6", lw=0.8, ls="--", label="$\\varphi_s$")
     _mark_omega_T(ax, omega_T)
     ax.axvline(PAPER_OMEGA_T, color="C2", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
     ax.set_ylabel("inclination $\\varphi$ [rad]")
@@ -95,7 +122,7 @@ def fig2(data, path):
     plt.close(fig)
 
 
-@figure("omega_T_delta", "omega_T_delta")
+@figure("omega_T_delta", "omega_T_delta", along=("delta",))
 def fig_omega_T_delta(data, path):
     """omega_T against the friction nonlinearity delta: which delta the paper's omega_T needs."""
     ds = data["omega_T_delta"]
@@ -111,8 +138,7 @@ def fig_omega_T_delta(data, path):
     ax.set_xlabel("friction nonlinearity $\\delta$ [1]")
     ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
     ax.legend(fontsize=8)
-    ax.set_title(f"phi_s={ds.attrs['phi_s']:.4g}, phi_d={ds.attrs['phi_d']:.4g}, Omega0sq=1/cos(phi_d)",
-                 fontsize=9)
+    ax.set_title(_params_text(ds), fontsize=9)
     fig.savefig(path, dpi=130)
     plt.close(fig)
 
@@ -127,19 +153,24 @@ def make(results: Path, names=None, only_stale=True) -> list[Path]:
         raise UsageError(f"unknown figure {unknown[0]!r} (known: {', '.join(FIGURES)})")
     written = []
     for name in selected:
-        inputs, fn = FIGURES[name]
+        inputs, along, fn = FIGURES[name]
         paths = [store.dataset_path(results, d) for d in inputs]
         missing = [p for p in paths if not p.exists()]
         if missing:
             if names:
                 raise UsageError(f"figure {name} needs {missing[0]}: run its spec first (drumflow make)")
             continue
-        out = outdir / f"{name}.png"
-        if only_stale and out.exists() and all(out.stat().st_mtime >= p.stat().st_mtime for p in paths):
+        data = {d: store.read(p) for d, p in zip(inputs, paths)}
+        sets = parameter_sets(data[inputs[0]], along)
+        outs = [outdir / (f"{name}.png" if len(sets) == 1 else _file_name(name, params)) for params in sets]
+        newest_input = max(p.stat().st_mtime for p in paths)
+        if only_stale and all(out.exists() and out.stat().st_mtime >= newest_input for out in outs):
             continue
         outdir.mkdir(parents=True, exist_ok=True)
-        fn({d: store.read(p) for d, p in zip(inputs, paths)}, out)
-        written.append(out)
+        for params, out in zip(sets, outs):
+            view = {d: select(ds, params) for d, ds in data.items()}   # the first always matches
+            fn(view, out)
+            written.append(out)
     return written
 
 
@@ -163,10 +194,11 @@ def fig3(data, path):
                                    ("phi_mean", "k.-", "$\\langle\\varphi\\rangle$")):
             mean, se = seed_mean(cell[name])
             _band(ax, ds.omega, mean, se, style, f"{label}, $\\Delta$ = {D:g}", ms=3, lw=1)
-    ax.plot(det.omega, det.phi_max, "C3--", lw=0.9, label="$\\varphi_{max}$, $\\Delta$ = 0")
-    ax.plot(det.omega, det.phi_min, "C0--", lw=0.9, label="$\\varphi_{min}$, $\\Delta$ = 0")
-    ax.plot(det.omega, det.phi_CF, "k--", lw=0.9, label="$\\varphi_{CF}$, Eq. (6)")
-    _mark_omega_T(ax, det.attrs["omega_T"])
+    if det is not None:   # the deterministic study at the same parameters
+        ax.plot(det.omega, det.phi_max, "C3--", lw=0.9, label="$\\varphi_{max}$, $\\Delta$ = 0")
+        ax.plot(det.omega, det.phi_min, "C0--", lw=0.9, label="$\\varphi_{min}$, $\\Delta$ = 0")
+        _mark_omega_T(ax, float(det.omega_T))
+    ax.plot(ds.omega, ds.phi_CF, "k--", lw=0.9, label="$\\varphi_{CF}$, Eq. (6)")
     ax.set_ylabel("inclination $\\varphi$ [rad]")
     _omega_axis(ax, ds)
     ax.legend(fontsize=7, ncol=2)
@@ -216,7 +248,7 @@ def fig_trajectories(data, path):
     for k, ax in enumerate(axes[:, 0]):
         tr = ds.isel(trajectory=k)
         ax.plot(tr.traj_t, tr.traj_phi, "k-", lw=0.8, label="$\\varphi$ [rad]")
-        ax.axhline(ds.attrs["phi_s"], color="0.6", ls="--", lw=0.7)
+        ax.axhline(float(ds.phi_s), color="0.6", ls="--", lw=0.7)
         ax2 = ax.twinx()
         ax2.plot(tr.traj_t, tr.traj_v, "C1-", lw=0.6, label="v")
         ax2.set_ylabel("v [units of $\\sqrt{g/a}$]", color="C1")
@@ -232,10 +264,12 @@ def fig_trajectories(data, path):
 def fig4(data, path):
     """Hysteresis ramps: omega up then down, with and without noise; measured width."""
     ramp, det = data["ramp"], data["deterministic"]
-    omega_T = det.attrs["omega_T"]
+    if "time_per_step" in ramp.dims:   # a ramp-rate sweep: show its slowest ramp
+        ramp = ramp.isel(time_per_step=-1)
+    omega_T = float(det.omega_T) if det is not None else math.nan
     Deltas = list(ramp.Delta.values)
     width, width_se, sw = hysteresis_width(ramp)
-    tau = ramp.attrs["time_per_step"]
+    tau = float(ramp.time_per_step)
     fig, axes = plt.subplots(2, len(Deltas), figsize=(5 * len(Deltas), 6.5), constrained_layout=True,
                              squeeze=False, sharex=True)
     for j, D in enumerate(Deltas):
@@ -247,8 +281,9 @@ def fig4(data, path):
             _band(top, ramp.omega, m, se, style, f"$\\langle\\varphi\\rangle$ {direction}", lw=1)
             m, se = seed_mean(c.n_avalanches / float(tau))
             _band(bottom, ramp.omega, m, se, style, f"avalanches per unit time, {direction}", lw=1)
-        shown = det.omega <= float(ramp.omega.max())
-        top.plot(det.omega.where(shown), det.phi_CF.where(shown), "k:", lw=0.8, label="$\\varphi_{CF}$")
+        if det is not None:
+            shown = det.omega <= float(ramp.omega.max())
+            top.plot(det.omega.where(shown), det.phi_CF.where(shown), "k:", lw=0.8, label="$\\varphi_{CF}$")
         w, e = float(width.sel(Delta=D)), float(width_se.sel(Delta=D))
         up = sw.sel(Delta=D, direction="up")
         if np.isfinite(w):
@@ -273,14 +308,15 @@ def fig4(data, path):
 def fig_ramp_rate(data, path):
     """The deterministic up-ramp switching point against the ramp's slowness."""
     rr, det = data["ramp_rate"], data["deterministic"]
-    omega_T = det.attrs["omega_T"]
+    omega_T = float(det.omega_T) if det is not None else math.nan
     up = switch_point(rr.sel(Delta=0.0).isel(seed=0).sel(direction="up"))
     dw = float(rr.attrs["omega_step"])
     step = dw  # the switch is resolved to one ramp step
     fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
     ax.errorbar(rr.time_per_step, up + step / 2, yerr=step / 2, fmt="ko-", ms=4, capsize=2,
                 label="last up-ramp step with a stop (+ half a step)")
-    ax.axhline(omega_T, color="C3", ls="--", label=f"$\\omega_T$ = {omega_T:.6f}")
+    if math.isfinite(omega_T):
+        ax.axhline(omega_T, color="C3", ls="--", label=f"$\\omega_T$ = {omega_T:.6f}")
     ax.set_xscale("log")
     ax.set_xlabel(f"time per step of $\\Delta\\omega$ = {dw:g}  (ramp rate = $\\Delta\\omega$ / time)")
     ax.set_ylabel("up-ramp switching point $\\omega$")

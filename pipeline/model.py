@@ -49,6 +49,11 @@ def phi_CF_of(omega, phi_d, tan_phi_d, delta, Omega0sq):
     return phi_d + np.arctan(dw2 / (Omega0sq + dw2 * tan_phi_d))
 
 
+def default_Omega0sq(phi_d):
+    """Omega0sq = 1/cos(phi_d), the paper's definition below Eq. (5), used unless a spec gives it."""
+    return 1.0 / np.cos(phi_d)
+
+
 def bridge_rate(Delta, dt):
     """2 / (Delta^2 dt): a Brownian bridge of variance Delta^2 dt between v0 > 0 and v1 > 0 touches 0
     with probability exp(-bridge_rate * v0 * v1)."""
@@ -85,7 +90,7 @@ class Params:
 
     def __post_init__(self):
         if self.Omega0sq is None:
-            object.__setattr__(self, "Omega0sq", 1.0 / math.cos(self.phi_d))
+            object.__setattr__(self, "Omega0sq", float(default_Omega0sq(self.phi_d)))
         validate(self)
 
     @property

@@ -304,16 +304,17 @@ class Spec:
         """Model parameters swept as dataset dimensions, in the order of model.KEYS."""
         return [k for k in model.KEYS if getattr(self.sweep, k) is not None]
 
+    def params_at(self, cell: dict) -> Params:
+        """The parameter set of a cell: [model] values, and the cell's values of the swept parameters."""
+        values = {k: getattr(self.model, k) for k in model.KEYS}
+        values.update({d: float(cell[d]) for d in self.param_dims})
+        return Params(**values)
+
     def param_grid(self) -> list[tuple[tuple[int, ...], Params]]:
         """Every combination of swept model parameters: [(index tuple, Params)], outer dimension first."""
         dims = self.param_dims
-        fixed = {k: getattr(self.model, k) for k in model.KEYS}
-        out = []
-        for idx in itertools.product(*(range(len(getattr(self.sweep, d))) for d in dims)):
-            values = dict(fixed)
-            values.update({d: float(getattr(self.sweep, d)[i]) for d, i in zip(dims, idx)})
-            out.append((idx, Params(**values)))
-        return out
+        return [(idx, self.params_at({d: getattr(self.sweep, d)[i] for d, i in zip(dims, idx)}))
+                for idx in itertools.product(*(range(len(getattr(self.sweep, d))) for d in dims))]
 
     def sections(self) -> dict:
         return {name: getattr(self, name) for name in STUDIES[self.study]}

@@ -76,9 +76,10 @@ def test_dataset_schema_and_cf_attributes(small, project):
     for name, var in {**ds.data_vars, **ds.coords}.items():
         assert "units" in var.attrs and "long_name" in var.attrs, name
     assert ds.regime.attrs["flag_meanings"] == "avalanching continuous"
-    for key in ("phi_s", "phi_d", "delta", "spec_text", "spec_hash", "drumflow_version", "git_commit",
-                "created", "wall_time_s", "omega_T"):
+    for key in ("spec_text", "spec_hash", "drumflow_version", "git_commit", "created", "wall_time_s"):
         assert key in ds.attrs, key
+    for key in ("phi_s", "phi_d", "delta", "Omega0sq", "omega_T"):   # scalar coordinates and a variable
+        assert ds[key].ndim == 0, key
     aval = ds.regime == 0
     assert bool(aval.any()) and bool((~aval).any())
     assert np.all(np.isnan(ds.phi_max.where(~aval, drop=True)))
@@ -86,9 +87,9 @@ def test_dataset_schema_and_cf_attributes(small, project):
     # invariants of the stick-slip cycle
     np.testing.assert_allclose(ds.T, ds.T_av + ds.T_rpr)
     np.testing.assert_allclose(ds.T_rpr.where(aval, drop=True),
-                               ((ds.attrs["phi_s"] - ds.phi_r) / ds.omega).where(aval, drop=True))
-    assert float(ds.omega.where(aval, drop=True).max()) < ds.attrs["omega_T"]
-    assert float(ds.omega.where(~aval, drop=True).min()) > ds.attrs["omega_T"]
+                               ((ds.phi_s - ds.phi_r) / ds.omega).where(aval, drop=True))
+    assert float(ds.omega.where(aval, drop=True).max()) < float(ds.omega_T)
+    assert float(ds.omega.where(~aval, drop=True).min()) > float(ds.omega_T)
 
 
 def test_swept_model_parameter_becomes_a_dimension(project):

@@ -25,6 +25,8 @@ from pipeline.studies import driver
 VALUES = Path(__file__).parent / "regression" / "values.json"
 RECORD = os.environ.get("DRUMFLOW_RECORD_REGRESSION") == "1" and os.environ.get("CI") != "true"
 TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of the model
+# Inputs a dataset echoes as coordinates (attributes before issue 8): the spec's values, not computed ones.
+ECHOED = ("phi_s", "phi_d", "delta", "Omega0sq")
 INLINE = 48                                  # longer arrays are stored as a digest of their hex values
 
 MODEL = "[model]\nphi_s = 0.87\nphi_d = 0.77\ndelta = 0.1\n"
@@ -94,7 +96,8 @@ def numbers(ds: xr.Dataset) -> dict:
     out = {}
     for name in sorted(ds.variables):
         var = ds[name]
-        if name in TIMINGS or var.dtype.kind not in "fiub":
+        if name in TIMINGS or var.dtype.kind not in "fiub" or (name in ECHOED + ("time_per_step",)
+                                                                 and name not in ds.dims):
             continue
         # One canonical order whatever the dimension order: sorted dimension names.
         values = _hex(var.transpose(*sorted(var.dims)).values)

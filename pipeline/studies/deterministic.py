@@ -16,7 +16,7 @@ from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
 from ..schemes import RK4
 from ..spec import round_down
 from ..status import Status, message
-from ..store import cf, label_params
+from ..store import cell_grid, cell_values, cf, label_model
 
 NUMERICS_VERSION = "deterministic-rk4-1"
 FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped approach
@@ -61,61 +61,56 @@ def check_status(spec, cell, out: K.Avalanche):
                         f"{message(out.status)} {where} (t_max={spec.integrator.t_max:g}); raise t_max")
 
 
+OMEGA = ("1", "dimensionless rotation rate of the drum")
+
+
 def build(spec, executor) -> xr.Dataset:
-    grid = spec.param_grid()
-    omega = spec.sweep.omega
     dt = spec.integrator.dt
     cfg = rk4_config(dt, spec.integrator.t_max)
-    cells = [(p.coefficients(), float(w)) for _, p in grid for w in omega]
+    grid = cell_grid(spec, {"omega": cf(spec.sweep.omega, ("omega",), *OMEGA)})
+    cells = [(spec.params_at(c).coefficients(), float(c["omega"])) for c in cell_values(grid)]
     outs = executor.map(avalanche_cell, cells, cfg, label="avalanches")
     for cell, out in zip(cells, outs):
         check_status(spec, cell, out)
 
-    shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + (len(omega),)
-    field = lambda name: np.array([getattr(o, name) for o in outs], dtype=float).reshape(shape)  # noqa: E731
-    T_av, phi_r, phi_max, phi_min, v_min, phi_peak = map(field, ("T_av", "phi_r", "phi_max", "phi_min", "v_min",
-                                                                 "phi_peak"))
-    avalanching = field("stopped").astype(bool)
-    for a in (T_av, phi_r, phi_max, phi_min):
-        a[~avalanching] = np.nan
+    def field(name):
+        return xr.DataArray(np.array([getattr(o, name) for o in outs], dtype=float), dims="cell")
 
-    phi_s = np.array([p.phi_s for _, p in grid]).reshape(shape[:-1] + (1,))
-    T_rpr = rigid_rotation_time(phi_s, phi_r, omega)
-    phi_cf = np.array([p.phi_CF(omega) for _, p in grid]).reshape(shape)
+    stopped = field("stopped").astype(bool)
+    stick_slip = {name: field(name).where(stopped) for name in ("T_av", "phi_r", "phi_max", "phi_min")}
+    level = lambda name: xr.DataArray(grid[name].values, dims="cell")  # noqa: E731  (a value per cell, unlabelled)
+    phi_s = level("phi_s") if "phi_s" in spec.param_dims else spec.model.phi_s
+    T_rpr = rigid_rotation_time(phi_s, stick_slip["phi_r"], level("omega"))
+    phi_cf = xr.DataArray([spec.params_at(c).phi_CF(c["omega"]) for c in cell_values(grid)], dims="cell")
+    regime = xr.where(stopped, REGIME_FLAGS["avalanching"], REGIME_FLAGS["continuous"]).astype(np.int8)
+    ds = grid.assign({
+        "T_av": cf(stick_slip["T_av"], "cell", "1", "avalanche duration", comment="time in units of 1/sqrt(g a)"),
+        "T_rpr": cf(T_rpr, "cell", "1", "duration of the rigid pile rotation"),
+        "T": cf(stick_slip["T_av"] + T_rpr, "cell", "1", "period of the stick-slip cycle, T_av + T_rpr"),
+        "phi_r": cf(stick_slip["phi_r"], "cell", "rad", "minimum angle of repose (angle where the avalanche stops)"),
+        "phi_max": cf(stick_slip["phi_max"], "cell", "rad", "maximum inclination during an avalanche"),
+        "phi_min": cf(stick_slip["phi_min"], "cell", "rad", "minimum inclination during an avalanche"),
+        "phi_CF": cf(phi_cf, "cell", "rad", "continuous-flow inclination, Eq. (6)"),
+        "regime": cf(regime, "cell", "1", "flow regime from rest at phi_s",
+                     flag_values=np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
+                     flag_meanings=" ".join(REGIME_FLAGS)),
+        "v_min": cf(field("v_min"), "cell", "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
+                    comment="velocity in units of sqrt(g/a)"),
+        "phi_peak": cf(field("phi_peak"), "cell", "rad", "largest inclination on the path from rest at phi_s",
+                       comment="above pi/2 the start-up transient of a fast drum leaves the physical "
+                               "domain; regime, phi_CF and the stick-slip observables are unaffected"),
+    }).unstack("cell")
+    ds["omega"].attrs.update(zip(("units", "long_name"), OMEGA))
+    label_model(ds, spec)
 
-    omega_T = np.array(executor.map(
-        omega_T_cell, [(p.coefficients(), omega, v_min.reshape(-1, len(omega))[k])
-                       for k, (_, p) in enumerate(grid)], cfg, label="omega_T roots"))
-
-    dims = (*spec.param_dims, "omega")
-    ds = xr.Dataset(
-        {
-            "T_av": cf(T_av, dims, "1", "avalanche duration", comment="time in units of 1/sqrt(g a)"),
-            "T_rpr": cf(T_rpr, dims, "1", "duration of the rigid pile rotation"),
-            "T": cf(T_av + T_rpr, dims, "1", "period of the stick-slip cycle, T_av + T_rpr"),
-            "phi_r": cf(phi_r, dims, "rad", "minimum angle of repose (angle where the avalanche stops)"),
-            "phi_max": cf(phi_max, dims, "rad", "maximum inclination during an avalanche"),
-            "phi_min": cf(phi_min, dims, "rad", "minimum inclination during an avalanche"),
-            "phi_CF": cf(phi_cf, dims, "rad", "continuous-flow inclination, Eq. (6)"),
-            "regime": cf(np.where(avalanching, REGIME_FLAGS["avalanching"], REGIME_FLAGS["continuous"])
-                         .astype(np.int8), dims, "1", "flow regime from rest at phi_s",
-                         flag_values=np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
-                         flag_meanings=" ".join(REGIME_FLAGS)),
-            "v_min": cf(v_min, dims, "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
-                        comment="velocity in units of sqrt(g/a)"),
-            "phi_peak": cf(phi_peak, dims, "rad", "largest inclination on the path from rest at phi_s",
-                           comment="above pi/2 the start-up transient of a fast drum leaves the physical "
-                                   "domain; regime, phi_CF and the stick-slip observables are unaffected"),
-        },
-        coords={"omega": cf(omega, ("omega",), "1", "dimensionless rotation rate of the drum")},
-    )
-    label_params(ds, spec)
-    omega_T_attrs = dict(units="1", long_name="transition rotation rate to continuous flow",
-                         comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
-    if spec.param_dims:
-        ds["omega_T"] = xr.DataArray(omega_T.reshape(shape[:-1]), dims=spec.param_dims, attrs=omega_T_attrs)
-    else:
-        ds.attrs["omega_T"] = float(omega_T[0])
-    ds.attrs["Omega0sq_resolved"] = float(grid[0][1].Omega0sq) if len(grid) == 1 else "per parameter set"
+    # omega_T per parameter set, from the root of v_min(omega) (a variable over the swept parameters).
+    v_min = ds.v_min.transpose(..., "omega")
+    sets = [{d: v_min[d].values[i] for d, i in zip(spec.param_dims, idx)}
+            for idx in np.ndindex(*v_min.shape[:-1])]
+    omega_T = executor.map(omega_T_cell, [(spec.params_at(s).coefficients(), spec.sweep.omega,
+                                           v_min.sel(s).values) for s in sets], cfg, label="omega_T roots")
+    ds["omega_T"] = cf(np.reshape(omega_T, v_min.shape[:-1]), tuple(spec.param_dims), "1",
+                       "transition rotation rate to continuous flow",
+                       comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
     ds.attrs["integrator"] = f"RK4 (order {RK4.order:g}), dt={dt:g}, events located on the step length"
     return ds

@@ -10,7 +10,7 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..store import cf, label_params
+from ..store import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells
 from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
 NUMERICS_VERSION = "noisy-siem-bridge-3"
@@ -39,33 +39,27 @@ def noisy_cell(cell, integrator, observables, output):
 
 
 def build(spec, executor) -> xr.Dataset:
-    omega, Delta = spec.sweep.omega, spec.sweep.Delta
-    seeds, base_seed = spec.sweep.seeds, spec.sweep.base_seed
-    grid = spec.param_grid()
+    sweep = spec.sweep
+    grid = cell_grid(spec, {
+        "omega": cf(sweep.omega, ("omega",), "1", "dimensionless rotation rate of the drum"),
+        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
+        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
+    })
     wanted = set(spec.output.trajectories)
-    cells = [((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(w), float(D), s, base_seed,
-              _wanted(wanted, w, D, s))
-             for _, p in grid for w in omega for D in Delta for s in range(seeds)]
+    cells = []
+    for c in cell_values(grid):
+        p, w, D, s = spec.params_at(c), float(c["omega"]), float(c["Delta"]), int(c["seed"])
+        cells.append(((p.phi_s, p.phi_d, p.delta, p.Omega0sq), w, D, s, sweep.base_seed, _wanted(wanted, w, D, s)))
     outs = executor.map(noisy_cell, cells, spec.integrator, spec.observables, spec.output, label="paths")
     for status, where, _, _ in outs:
         if status != Status.OK:
             check_status(spec, status, where)
 
-    dims = (*spec.param_dims, "omega", "Delta", "seed")
-    shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + (len(omega), len(Delta), seeds)
-    data = {}
-    for name in STATS:
-        units, long_name = STAT_ATTRS[name]
-        values = np.array([o[2][name] for o in outs]).reshape(shape)
-        data[name] = cf(values, dims, units, long_name)
-    ds = xr.Dataset(data, coords={
-        "omega": cf(omega, ("omega",), "1", "dimensionless rotation rate of the drum"),
-        "Delta": cf(Delta, ("Delta",), "1", "strength of the Langevin force"),
-        "seed": cf(np.arange(seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
-    })
-    label_params(ds, spec)
-    ds["phi_CF"] = cf(np.array([p.phi_CF(omega) for _, p in grid]).reshape(shape[:-2]),
-                      (*spec.param_dims, "omega"), "rad", "continuous-flow inclination, Eq. (6)")
+    ds = grid.assign({name: cf([o[2][name] for o in outs], "cell", *STAT_ATTRS[name]) for name in STATS})
+    ds = ds.unstack("cell")
+    label_model(ds, spec)
+    ds["phi_CF"] = over_cells(spec, {"omega": ds.omega}, lambda p, c: p.phi_CF(c["omega"]))
+    ds["phi_CF"].attrs.update(units="rad", long_name="continuous-flow inclination, Eq. (6)")
     recorded = [(c, o[3]) for c, o in zip(cells, outs) if o[3] is not None]
     if recorded:
         n = max(int(np.sum(np.isfinite(t[:, 0]))) for _, t in recorded)
@@ -77,13 +71,16 @@ def build(spec, executor) -> xr.Dataset:
         ds.coords["traj_omega"] = cf([c[1] for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
         ds.coords["traj_Delta"] = cf([c[2] for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
         ds.coords["traj_seed"] = cf([c[3] for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
+        for d in spec.param_dims:   # with a swept model parameter, a recorded cell is named by it too
+            i = ("phi_s", "phi_d", "delta", "Omega0sq").index(d)
+            ds.coords[f"traj_{d}"] = cf([c[0][i] for c, _ in recorded], ("trajectory",), *PARAM_ATTRS[d])
     obs = spec.observables
     ds.attrs.update({
         "integrator": integrator_note(spec.integrator.dt),
         "extrema_band": obs.extrema_band,
         "cf_duration": obs.cf_duration,
         "avalanche_criterion": obs.avalanche_criterion,
-        "base_seed": base_seed,
+        "base_seed": sweep.base_seed,
         "measured_time": spec.integrator.t_end - spec.integrator.transient,
     })
     return ds

@@ -11,7 +11,7 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..store import cf, label_params
+from ..store import cell_grid, cell_values, cf, label_model
 from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
 
 NUMERICS_VERSION = "ramp-siem-bridge-2"
@@ -42,47 +42,44 @@ def ramp_cell(cell, dt, observables, omegas):
 
 
 def build(spec, executor) -> xr.Dataset:
-    Delta = spec.sweep.Delta
-    seeds, base_seed = spec.sweep.seeds, spec.sweep.base_seed
-    omegas = spec.ramp.omega
+    sweep, omegas = spec.sweep, spec.ramp.omega
     tps = np.atleast_1d(spec.ramp.time_per_step).astype(float)
     swept_tps = np.ndim(spec.ramp.time_per_step) > 0
-    grid = spec.param_grid()
-    cells = [((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(D), s, float(tau), base_seed)
-             for _, p in grid for tau in tps for D in Delta for s in range(seeds)]
-    outs = executor.map(ramp_cell, cells, spec.integrator.dt, spec.observables, omegas,
-                        label="ramp paths")
+    axes = {"time_per_step": cf(tps, ("time_per_step",), "1", "time spent at each ramp step")} if swept_tps else {}
+    axes.update({
+        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
+        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
+    })
+    grid = cell_grid(spec, axes)
+    cells = []
+    for c in cell_values(grid):
+        p = spec.params_at(c)
+        cells.append(((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(c["Delta"]), int(c["seed"]),
+                      float(c.get("time_per_step", tps[0])), sweep.base_seed))
+    outs = executor.map(ramp_cell, cells, spec.integrator.dt, spec.observables, omegas, label="ramp paths")
     for status, where, _ in outs:
         if status != Status.OK:
             check_status(spec, status, where)
 
-    lead = tuple(spec.param_dims) + (("time_per_step",) if swept_tps else ())
-    lead_shape = tuple(len(getattr(spec.sweep, d)) for d in spec.param_dims) + ((len(tps),) if swept_tps else ())
-    arr = np.array([o[2] for o in outs]).reshape(lead_shape + (len(Delta), seeds, 2, len(omegas), len(STATS)))
-    # to (lead..., direction, omega, Delta, seed, stat)
-    n = len(lead_shape)
-    arr = np.moveaxis(arr, (n + 2, n + 3), (n, n + 1))
-    dims = (*lead, "direction", "omega", "Delta", "seed")
-    data = {}
-    for k, name in enumerate(STATS):
-        units, long_name = STAT_ATTRS[name]
-        data[name] = cf(arr[..., k], dims, units, f"{long_name}, per ramp step")
-    ds = xr.Dataset(data, coords={
+    arr = np.array([o[2] for o in outs])   # (cell, direction, omega, stat)
+    dims = ("cell", "direction", "omega")
+    ds = grid.assign({name: cf(arr[..., k], dims, STAT_ATTRS[name][0], f"{STAT_ATTRS[name][1]}, per ramp step")
+                      for k, name in enumerate(STATS)})
+    ds = ds.assign_coords({
         "direction": xr.DataArray(list(DIRECTIONS), dims=("direction",),
                                   attrs={"units": "1", "long_name": "ramp direction (up first, then down)"}),
         "omega": cf(omegas, ("omega",), "1", "rotation rate of the ramp step"),
-        "Delta": cf(Delta, ("Delta",), "1", "strength of the Langevin force"),
-        "seed": cf(np.arange(seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
-    })
-    if swept_tps:
-        ds.coords["time_per_step"] = cf(tps, ("time_per_step",), "1", "time spent at each ramp step")
-    label_params(ds, spec)
+    }).unstack("cell")
+    lead = (*spec.param_dims, *(("time_per_step",) if swept_tps else ()))
+    ds = ds.transpose(*lead, "direction", "omega", "Delta", "seed")
+    if not swept_tps:
+        ds.coords["time_per_step"] = cf(float(tps[0]), (), "1", "time spent at each ramp step")
+    label_model(ds, spec)
     obs = spec.observables
     ds.attrs.update({
         "integrator": integrator_note(spec.integrator.dt),
         "extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration,
-        "base_seed": base_seed,
-        "time_per_step": float(tps[0]) if not swept_tps else "see coordinate",
+        "base_seed": sweep.base_seed,
         "omega_step": float(omegas[1] - omegas[0]) if len(omegas) > 1 else 0.0,
     })
     return ds
