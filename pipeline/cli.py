@@ -1,4 +1,4 @@
-"""Command line: drumflow run | figures | status | make | bench  (also python -m pipeline).
+"""Command line: drumflow run | figures | report | status | make | bench  (also python -m pipeline).
 
 Bad input (a spec error, a missing dataset) is one line on stderr and exit code 2. The figure
 path imports no numba: study drivers are imported only by `run` and `make` when a spec is stale.
@@ -43,6 +43,18 @@ def cmd_make(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from . import report
+
+    if args.check:
+        stale = report.check(args.check, Path(args.results))
+        for name in stale:
+            print(f"{args.check}: report:{name} differs from the datasets (drumflow report {name})")
+        return 1 if stale else 0
+    print("\n\n".join(report.blocks(Path(args.results), args.names or None).values()))
+    return 0
+
+
 def cmd_bench(args) -> int:
     from . import bench
 
@@ -74,6 +86,10 @@ def parser() -> argparse.ArgumentParser:
     m = sub.add_parser("make", help="run every stale spec, then regenerate stale figures")
     parallel(m)
     m.set_defaults(func=cmd_make)
+    rp = sub.add_parser("report", help="result tables from the stored datasets, as markdown (no simulation)")
+    rp.add_argument("names", nargs="*", help="report names (default: every report whose datasets exist)")
+    rp.add_argument("--check", metavar="FILE", help="exit 1 when a report block in FILE differs from the datasets")
+    rp.set_defaults(func=cmd_report)
     b = sub.add_parser("bench", help="kernel throughput, parallel speed-up and the usual alternatives (figures, "
                                      "not pass/fail)")
     b.add_argument("--full", action="store_true",

@@ -13,7 +13,7 @@ LAYERS = [
     {"spec", "kernels", "observables", "runner", "store"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy"},
     {"analysis"},
-    {"figures"},
+    {"figures", "report"},
     {"orchestration"},
     {"bench"},
     {"cli"},
@@ -59,7 +59,7 @@ def test_no_module_imports_one_above_it(path):
 
 
 def test_figure_path_does_not_import_numba():
-    for name in ("analysis", "figures", "store", "spec", "model", "orchestration", "cli"):
+    for name in ("analysis", "figures", "report", "store", "spec", "model", "orchestration", "cli"):
         source = (PACKAGE / f"{name}.py").read_text()
         assert "numba" not in {n.names[0].name.split(".")[0] for n in ast.walk(ast.parse(source))
                                if isinstance(n, ast.Import)} | {

@@ -1,0 +1,191 @@
+"""Result tables, generated from the stored datasets (no simulation): the numbers docs/results.md quotes.
+
+Each table is a block between `<!-- report:NAME -->` and `<!-- /report -->` whose first line names the
+dataset, its spec and its spec hash. `drumflow report` prints every block whose datasets exist;
+`drumflow report --check FILE` fails when a block in FILE differs from the datasets, and the test
+suite runs that check on docs/results.md for every dataset it finds.
+"""
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from . import store
+from .analysis import crossing, hysteresis_width, seed_mean, transition_by_criterion
+from .errors import UsageError
+
+PAPER_OMEGA_T = 0.35   # the caption of the paper's Fig. 2
+CRITERIA = (25, 50, 100, 200)
+REPORTS = {}           # name -> (dataset names, function(datasets) -> markdown lines)
+BLOCK = re.compile(r"<!-- report:(?P<name>[\w-]+) -->\n(?P<body>.*?)<!-- /report -->", re.S)
+
+
+def report(name, *inputs):
+    def register(fn):
+        REPORTS[name] = (inputs, fn)
+        return fn
+    return register
+
+
+def _source(ds) -> str:
+    return f"*From `results/{ds.attrs['spec_name']}.nc` (spec `{Path(ds.attrs['spec_path']).name}`, " \
+           f"hash {ds.attrs['spec_hash']}).*"
+
+
+def _pm(mean, se, digits=4) -> str:
+    mean, se = float(mean), float(se)
+    if not math.isfinite(mean):
+        return "—"
+    return f"{mean:.{digits}f} ± {se:.{digits}f}" if math.isfinite(se) else f"{mean:.{digits}f}"
+
+
+def _first_noisy_Delta(ds) -> float:
+    positive = [float(D) for D in ds.Delta.values if D > 0]
+    return positive[0] if positive else float(ds.Delta.values[0])
+
+
+@report("omega_T", "deterministic")
+def omega_T_table(data):
+    ds = data["deterministic"]
+    lines = ["| parameters | omega_T |", "|---|---|"]
+    for params, value in _over_parameters(ds, "omega_T"):
+        lines.append(f"| {params} | **{value:.10f}** |")
+    return lines
+
+
+def _over_parameters(ds, name):
+    da = ds[name]
+    fixed = ", ".join(f"{k}={float(ds[k]):.4g}" for k in ("phi_s", "phi_d", "delta", "Omega0sq")
+                      if k in ds.coords and ds[k].ndim == 0)
+    if da.ndim == 0:
+        return [(fixed, float(da))]
+    flat = da.stack(set=da.dims)
+    return [(", ".join([*(f"{d}={float(flat[d][i]):.4g}" for d in da.dims), fixed]), float(flat[i]))
+            for i in range(flat.size)]
+
+
+@report("omega_T_delta", "omega_T_delta")
+def omega_T_delta_table(data):
+    ds = data["omega_T_delta"]
+    needed = crossing(ds.delta.values, ds.omega_T.values, PAPER_OMEGA_T, log_x=True)
+    lines = [f"omega_T = {PAPER_OMEGA_T} (the paper's) needs delta ≈ **{needed:.4f}**"
+             if needed is not None else f"no delta in the sweep gives omega_T = {PAPER_OMEGA_T}", "",
+             "| delta | " + " | ".join(f"{d:g}" for d in ds.delta.values) + " |",
+             "|---|" + "---|" * ds.sizes["delta"],
+             "| omega_T | " + " | ".join(f"{w:.4f}" for w in ds.omega_T.values) + " |"]
+    return lines
+
+
+@report("criterion", "fig3")
+def criterion_table(data):
+    ds = data["fig3"]
+    D = _first_noisy_Delta(ds)
+    cell = ds.sel(Delta=D)
+    values = [float(transition_by_criterion(cell, N)) for N in CRITERIA]
+    return [f"Delta = {D:g}, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units; a flowing phase "
+            f"longer than cf_duration = {ds.attrs['cf_duration']:g} breaks a streak.", "",
+            "| N (successive avalanches) | " + " | ".join(str(N) for N in CRITERIA) + " |",
+            "|---|" + "---|" * len(CRITERIA),
+            "| transition omega | " + " | ".join(f"{v:.2f}" for v in values) + " |"]
+
+
+@report("fig3", "fig3")
+def fig3_table(data):
+    ds = data["fig3"]
+    D = _first_noisy_Delta(ds)
+    cell = ds.sel(Delta=D)
+    mx, mx_se = seed_mean(cell.phi_max_mean)
+    mn, mn_se = seed_mean(cell.phi_min_mean)
+    spread, spread_se = seed_mean(cell.phi_max_mean - cell.phi_min_mean)
+    i_max, i_min = int(np.nanargmax(mx.values)), int(np.nanargmin(mn.values))
+    lines = [f"Delta = {D:g}, mean ± s.e. over {ds.sizes['seed']} seeds.", "",
+             "| quantity | omega | value [rad] |", "|---|---|---|",
+             f"| largest <phi_max> | {float(ds.omega[i_max]):.2f} | {_pm(mx[i_max], mx_se[i_max])} |",
+             f"| smallest <phi_min> | {float(ds.omega[i_min]):.2f} | {_pm(mn[i_min], mn_se[i_min])} |"]
+    for w in (0.6, 1.0):
+        if np.isclose(ds.omega, w).any():
+            k = int(np.argmin(abs(ds.omega.values - w)))
+            lines.append(f"| <phi_max - phi_min> | {w:.2f} | {_pm(spread[k], spread_se[k])} |")
+    lines.append(f"| median s.e. of <phi_max> | all | {float(np.nanmedian(mx_se)):.1e} |")
+    lines.append(f"| median s.e. of <phi> | all | {float(np.nanmedian(seed_mean(cell.phi_mean)[1])):.1e} |")
+    return lines
+
+
+@report("hysteresis", "ramp")
+def hysteresis_table(data):
+    ramp = data["ramp"]
+    width, width_se, sw = hysteresis_width(ramp)
+    lines = [f"{ramp.sizes['omega']} steps of {ramp.attrs['omega_step']:.4g}, {float(ramp.time_per_step):g} time "
+             f"units each, {ramp.sizes['seed']} seeds; switch point: the largest omega of a step with a stop.", "",
+             "| Delta | up switch | down switch | width up - down |", "|---|---|---|---|"]
+    for D in ramp.Delta.values:
+        up, up_se = seed_mean(sw.sel(direction="up", Delta=D))
+        down, down_se = seed_mean(sw.sel(direction="down", Delta=D))
+        w, w_se = width.sel(Delta=D), width_se.sel(Delta=D)
+        down_text = _pm(down, down_se, 3) if math.isfinite(float(down)) else "never (stays in continuous flow)"
+        width_text = _pm(w, w_se, 3) if math.isfinite(float(w)) else \
+            f"> {float(up) - float(ramp.omega.min()):.3f}"
+        lines.append(f"| {D:g} | {_pm(up, up_se, 3)} | {down_text} | {width_text} |")
+    return lines
+
+
+@report("ramp_rate", "ramp_rate")
+def ramp_rate_table(data):
+    rr = data["ramp_rate"]
+    from .analysis import switch_point
+
+    up = switch_point(rr.isel(Delta=0, seed=0).sel(direction="up"))
+    return [f"Delta = {float(rr.Delta[0]):g}, steps of {rr.attrs['omega_step']:.4g}.", "",
+            "| time per step | " + " | ".join(f"{t:g}" for t in rr.time_per_step.values) + " |",
+            "|---|" + "---|" * rr.sizes["time_per_step"],
+            "| up switch point | " + " | ".join(f"{float(u):.3f}" for u in up.values) + " |"]
+
+
+@report("accuracy", "accuracy")
+def accuracy_table(data):
+    ds = data["accuracy"]
+    canonical = {"rk4": 0.005, "siem": 1e-3, "siem_nobridge": 1e-3}
+    lines = ["| method | observable | observed order | error at the canonical step |", "|---|---|---|---|"]
+    observables = [v[len("error_"):] for v in ds.data_vars if v.startswith("error_")]   # the study's order
+    for method in ds.method.values:
+        for name in observables:
+            err = ds[f"error_{name}"]
+            order = err.attrs.get(f"observed_order_{method}")
+            row = err.sel({"method": method})
+            at = np.isclose(ds.dt.sel({"method": method}), canonical[str(method)], rtol=1e-9)
+            if order is None and not np.isfinite(row.where(at)).any():
+                continue
+            value = float(row.where(at).max()) if at.any() else math.nan
+            lines.append(f"| {method} | {name} | {f'{order:.2f}' if order is not None else 'unresolved'} | "
+                         f"{f'{value:.1e} (dt = {canonical[str(method)]:g})' if math.isfinite(value) else '—'} |")
+    return lines
+
+
+def blocks(results, names=None) -> dict[str, str]:
+    """name -> block text for every report whose datasets exist in `results` (or the named ones)."""
+    selected = names or list(REPORTS)
+    unknown = [n for n in selected if n not in REPORTS]
+    if unknown:
+        raise UsageError(f"unknown report {unknown[0]!r} (known: {', '.join(REPORTS)})")
+    out = {}
+    for name in selected:
+        inputs, fn = REPORTS[name]
+        paths = [store.dataset_path(results, d) for d in inputs]
+        if not all(p.exists() for p in paths):
+            if names:
+                raise UsageError(f"report {name} needs {next(p for p in paths if not p.exists())}")
+            continue
+        data = {d: store.read(p) for d, p in zip(inputs, paths)}
+        body = "\n".join([_source(data[inputs[0]]), "", *fn(data)])
+        out[name] = f"<!-- report:{name} -->\n{body}\n<!-- /report -->"
+    return out
+
+
+def check(path, results) -> list[str]:
+    """The blocks of the markdown file `path` that differ from the datasets in `results` (names)."""
+    text = Path(path).read_text()
+    current = blocks(results)
+    return [m["name"] for m in BLOCK.finditer(text) if m["name"] in current and m[0] != current[m["name"]]]
