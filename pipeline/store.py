@@ -20,15 +20,18 @@ from .model import default_Omega0sq
 
 
 def git_commit() -> str:
-    """HEAD of the checkout the package runs from ('+dirty' when modified), or 'unknown'."""
+    """HEAD of the checkout the package runs from, '+dirty' when its tracked files outside results/ are
+    modified (datasets and figures are outputs, not code), or 'unknown'."""
     here = Path(__file__).resolve().parent
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                              text=True, timeout=5)
-        if head.returncode != 0:
+        top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=here, capture_output=True, text=True,
+                             timeout=5)
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if top.returncode != 0 or head.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                ":(exclude)results"], cwd=top.stdout.strip(), capture_output=True, text=True,
+                               timeout=5)
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
