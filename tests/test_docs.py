@@ -1,5 +1,6 @@
 """The docs quote the datasets: every report block of docs/results.md equals what `drumflow report`
 makes of the datasets in results/ (those committed; all of them after `make`)."""
+import re
 from pathlib import Path
 
 import pytest
@@ -30,3 +31,16 @@ def test_readme_is_short_and_cites_the_paper():
     readme = (ROOT / "README.md").read_text()
     assert len(readme.splitlines()) <= 150
     assert "Surface flow of rotated granular systems and the impact of macromechanical stochastics" in readme
+
+
+@pytest.mark.parametrize("name", sorted(report.REPORTS))
+def test_report_block_was_made_from_the_current_spec(name):
+    """Checkable without the dataset: the block names the hash of the spec and numerics it came from."""
+    from pipeline.orchestration import numerics_version
+    from pipeline.spec import load
+
+    header = re.search(r"\(spec `(?P<spec>[\w.-]+)`, hash (?P<hash>[0-9a-f]{16})\)", BLOCKS[name])
+    spec = load(ROOT / "experiments" / header["spec"])
+    assert header["hash"] == spec.hash(numerics_version(spec.study)), \
+        f"docs/results.md report:{name} predates the current {header['spec']} or its NUMERICS_VERSION: rerun " \
+        f"make and paste `drumflow report {name}`"
