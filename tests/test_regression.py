@@ -103,8 +103,6 @@ def numbers(ds: xr.Dataset) -> dict:
         values = _hex(var.transpose(*sorted(var.dims)).values)
         out[name] = values if len(values) <= INLINE else "sha256:" + hashlib.sha256(
             " ".join(values).encode()).hexdigest()
-    if "omega_T" in ds.attrs:   # before issue 8 a scalar omega_T was an attribute
-        out["omega_T"] = _hex([ds.attrs["omega_T"]])
     return out
 
 

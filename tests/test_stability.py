@@ -86,7 +86,7 @@ def test_large_noise_leaves_the_domain_and_says_so(Delta):
 
 
 def test_noisy_dt_beyond_the_explicit_limit_is_refused_before_running(project, capsys):
-    text = f"""name = "stiff"
+    text = """name = "stiff"
 study = "noisy"
 [model]
 phi_s = 0.87
