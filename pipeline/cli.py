@@ -14,11 +14,24 @@ from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError
 from .spec import load
 
 
+EXIT_CELLS_FAILED = 3   # the dataset was written, but some of its cells failed (its status variable says which)
+
+
+def _say(line):
+    print(line, flush=True)
+
+
 def cmd_run(args) -> int:
     spec = load(args.spec)
     out = Path(args.out) if args.out else orch.dataset_path(args.results, spec)
-    orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler,
-                  say=lambda line: print(line, flush=True))
+    outcome = orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler, say=_say,
+                            use_cache=not args.no_cache, results=args.results, explicit_out=bool(args.out))
+    return EXIT_CELLS_FAILED if outcome is not None and outcome.failed else 0
+
+
+def cmd_clean(args) -> int:
+    removed, freed = orch.clean(args.experiments, args.results)
+    print(f"removed {removed} stored cells that no spec in {args.experiments} references; freed {freed / 1e6:.2f} MB")
     return 0
 
 
@@ -38,9 +51,9 @@ def cmd_figures(args) -> int:
 
 
 def cmd_make(args) -> int:
-    orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
-              say=lambda line: print(line, flush=True))
-    return 0
+    _, _, failed = orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
+                             say=_say, use_cache=not args.no_cache)
+    return EXIT_CELLS_FAILED if failed else 0
 
 
 def cmd_report(args) -> int:
@@ -71,6 +84,7 @@ def parser() -> argparse.ArgumentParser:
     def parallel(sp):
         sp.add_argument("--workers", type=int, default=None, help="local worker threads (default: all cores)")
         sp.add_argument("--scheduler", default=None, help="address of a running dask.distributed scheduler")
+        sp.add_argument("--no-cache", action="store_true", help="neither read nor write the cell store")
 
     r = sub.add_parser("run", help="compute one spec's dataset (skipped when up to date)")
     r.add_argument("spec")
@@ -83,6 +97,8 @@ def parser() -> argparse.ArgumentParser:
     f.set_defaults(func=cmd_figures)
     s = sub.add_parser("status", help="each spec: up to date, stale or missing")
     s.set_defaults(func=cmd_status)
+    c = sub.add_parser("clean", help="remove stored cells that no spec in experiments/ references")
+    c.set_defaults(func=cmd_clean)
     m = sub.add_parser("make", help="run every stale spec, then regenerate stale figures")
     parallel(m)
     m.set_defaults(func=cmd_make)
@@ -105,6 +121,9 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     try:
         return args.func(args)
+    except orch.Interrupted as e:   # before DrumflowError: an interrupt is not a refusal
+        print(f"drumflow: {e}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except DrumflowError as e:
         print(f"drumflow: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -35,7 +35,7 @@ class RK4Config(NamedTuple):
     dt: float
     t_max: float       # give up (TIME_LIMIT) when neither stop nor fixed point is reached by then
     fp_tol: float      # radius of the fixed-point ball that ends an overdamped approach
-    phi_bound: float   # phi >= phi_bound leaves the domain (DOMAIN_EXIT)
+    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
 
 
 class Avalanche(NamedTuple):
@@ -137,7 +137,7 @@ def avalanche(p, omega, cfg):
 
     Starting from rest with a fast drum (omega >~ 0.9 for the paper's parameters) phi overshoots
     pi/2 before the flow settles; Eq. (4) in sin/cos form is smooth there, so the path goes on,
-    phi_peak reports the overshoot, and only phi >= phi_bound is refused (DOMAIN_EXIT).
+    phi_peak reports the overshoot, and only |phi| >= phi_bound is refused (DOMAIN_EXIT).
     Returns an Avalanche.
     """
     tan_phi_d, dOm, dt = p.tan_phi_d, p.dOm, cfg.dt
@@ -160,7 +160,7 @@ def avalanche(p, omega, cfg):
         if dt * rho > RK4.stability:
             return Avalanche(Status.UNSTABLE, stopped, T_av, phi_r, phi_max, phi_min, nan, phi_peak, rho_max)
         v1, phi1 = rk4_step(v, phi, dt, tan_phi_d, dOm, omega)
-        if not (phi1 < cfg.phi_bound):  # also catches NaN
+        if not (-cfg.phi_bound < phi1 < cfg.phi_bound):  # also catches NaN
             return Avalanche(Status.DOMAIN_EXIT, stopped, T_av, phi_r, phi_max, phi_min, nan, phi1, rho_max)
         phi_peak = max(phi_peak, phi1)
         f1 = drift_at(v1, phi1, tan_phi_d, dOm)
@@ -232,7 +232,7 @@ class NoisyConfig(NamedTuple):
     bridge: bool       # Brownian-bridge stop test (False only to measure what it buys)
     band: float        # Schmitt band half-width about `level`
     tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
-    phi_bound: float
+    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
 
 
 def new_state(phi0, t0=0.0):
@@ -361,7 +361,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 xi += gauss.standard_normal()
             v1 += noise * xi
         phi1 = phi + (omega - v1) * dt
-        if not (phi1 < phi_bound):
+        if not (-phi_bound < phi1 < phi_bound):   # also catches NaN
             status = Status.DOMAIN_EXIT
             break
         stop = False

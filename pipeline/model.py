@@ -143,6 +143,13 @@ class Params:
         return 1.5 * max(at_cf, 2 * math.sqrt(self.dOm))
 
 
+    def max_spectral_rate(self, omega_max) -> float:
+        """Largest spectral radius of the Jacobian of Eqs. (4)-(5) expected on a deterministic path: the
+        relaxation bound above, plus the root of the stiffness at the start (v = 0, phi_s), times 1.5."""
+        k0 = float(restoring_rate(0.0, math.sin(self.phi_s), math.cos(self.phi_s), self.tan_phi_d, self.dOm))
+        return self.max_relaxation_rate(omega_max) + 1.5 * math.sqrt(abs(k0))
+
+
 def validate(p: Params) -> None:
     for key in KEYS:
         value = getattr(p, key)

@@ -2,8 +2,9 @@
 
 Study drivers hand it pure, module-level functions of one cell; it groups cells into chunks
 (tasks), runs them on local threads (the numba kernels release the GIL) or on an existing
-dask.distributed scheduler, and returns the results in cell order. A cell's result never
-depends on the chunking or on the worker count.
+dask.distributed scheduler, and returns the results in cell order. Each finished chunk is handed
+to `on_result` as soon as its task ends, in the calling process, so that it can be stored before
+the next one arrives. A cell's result never depends on the chunking or on the worker count.
 """
 from __future__ import annotations
 
@@ -11,33 +12,52 @@ import os
 import sys
 import time
 
-import dask
 import dask.callbacks
+import dask.threaded
+
+from .errors import UsageError
+
+CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
 
 
 def _run_chunk(func, chunk, const):
     return [func(cell, *const) for cell in chunk]
 
 
-class _Progress(dask.callbacks.Callback):
-    """Task progress on stderr: a live line on a terminal, a line per 10% otherwise (logs, CI)."""
+class Progress:
+    """Cells done of total, elapsed time and an estimate of the time left, on stderr: a live line on a
+    terminal, a line per 10 % otherwise (logs, CI)."""
 
-    def __init__(self, label, total):
-        super().__init__()
-        self.label, self.total, self.done, self.shown = label, total, 0, -1
+    def __init__(self, label, total, show=True):
+        self.label, self.total, self.done, self.shown, self.show = label, total, 0, -1, show
         self.tty = sys.stderr.isatty()
         self.t0 = time.perf_counter()
 
-    def _posttask(self, key, result, dsk, state, worker_id):
-        if not str(key).startswith("_run_chunk"):
+    def advance(self, n):
+        self.done += n
+        if not self.show:
             return
-        self.done += 1
-        pct = 100 * self.done // self.total
+        pct = 100 * self.done // max(self.total, 1)
         if self.tty or pct // 10 > self.shown // 10 or self.done == self.total:
             self.shown = pct
+            elapsed = time.perf_counter() - self.t0
+            left = f", ~{elapsed * (self.total - self.done) / self.done:.0f} s left" if 0 < self.done < self.total else ""
             end = "\n" if not self.tty or self.done == self.total else ""
-            print(f"\r  {self.label}: {pct:3d}% of {self.total} tasks, {time.perf_counter() - self.t0:.1f} s",
+            print(f"\r  {self.label}: {self.done}/{self.total} ({pct:3d}%), {elapsed:.1f} s{left}   ",
                   end=end, file=sys.stderr, flush=True)
+
+
+class _ChunkDone(dask.callbacks.Callback):
+    """Hands each finished chunk of the threaded scheduler to a function (called in the calling thread)."""
+
+    def __init__(self, on_chunk):
+        super().__init__()
+        self.on_chunk = on_chunk
+
+    def _posttask(self, key, result, dsk, state, worker_id):
+        name = key[0] if isinstance(key, tuple) else key
+        if str(name).startswith("chunk-"):
+            self.on_chunk(int(str(name).rsplit("-", 1)[1]), result)
 
 
 class Executor:
@@ -53,9 +73,7 @@ class Executor:
 
     def __enter__(self):
         if self.scheduler:
-            from distributed import Client
-
-            self._client = Client(self.scheduler, set_as_default=False)
+            self._client = connect(self.scheduler)
             self.workers = max(1, sum(self._client.nthreads().values()))
         return self
 
@@ -64,8 +82,12 @@ class Executor:
             self._client.close()
             self._client = None
 
-    def map(self, func, cells, *const, label="cells"):
-        """[func(cell, *const) for cell in cells], computed as dask tasks."""
+    def map(self, func, cells, *const, label="cells", on_result=None):
+        """[func(cell, *const) for cell in cells], computed as dask tasks.
+
+        on_result(indices, results), if given, receives each finished chunk: the positions of its cells
+        in `cells` and their results.
+        """
         cells = list(cells)
         if not cells:
             return []
@@ -73,26 +95,64 @@ class Executor:
         # Interleaved chunks: neighbouring cells (similar omega, similar cost) go to different tasks,
         # which balances the load; results do not depend on the chunking.
         chunks = [cells[k::n_tasks] for k in range(n_tasks)]
-        tasks = [dask.delayed(_run_chunk, pure=False)(func, c, const) for c in chunks]
-        if self.progress:
-            print(f"  {label}: {len(cells)} in {len(tasks)} tasks on {self.workers} "
-                  f"{'workers' if self._client else 'threads'}", file=sys.stderr, flush=True)
-        if self._client is not None:
-            futures = self._client.compute(tasks)
-            if self.progress:
-                from distributed import as_completed
-
-                for done, _ in enumerate(as_completed(futures, loop=self._client.loop), 1):
-                    print(f"\r  [{done}/{len(futures)} tasks]", end="", file=sys.stderr, flush=True)
-                print(file=sys.stderr)
-            results = self._client.gather(futures)
-        else:
-            if self.progress:
-                with _Progress(label, len(tasks)):
-                    results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
-            else:
-                results = dask.compute(*tasks, scheduler="threads", num_workers=self.workers)
         ordered = [None] * len(cells)
-        for k, chunk in enumerate(results):
-            ordered[k::n_tasks] = chunk
+        progress = Progress(label, len(cells), self.progress)
+
+        def finished(k, results):
+            ordered[k::n_tasks] = results
+            progress.advance(len(results))
+            if on_result is not None:
+                on_result(range(k, len(cells), n_tasks), results)
+
+        if self.progress:
+            where = f"{self.workers} workers at {self.scheduler}" if self._client else f"{self.workers} threads"
+            print(f"  {label}: {len(cells)} in {len(chunks)} tasks on {where}", file=sys.stderr, flush=True)
+        if self._client is not None:
+            from distributed import as_completed
+
+            futures = [self._client.submit(_run_chunk, func, c, const, key=f"chunk-{k}-{time.time_ns()}", pure=False)
+                       for k, c in enumerate(chunks)]
+            index = {f.key: k for k, f in enumerate(futures)}
+            try:
+                for future in as_completed(futures, loop=self._client.loop):
+                    finished(index[future.key], future.result())
+            except BaseException:
+                self._client.cancel(futures)
+                raise
+        else:
+            tasks = {f"chunk-{k}": (_run_chunk, func, c, const) for k, c in enumerate(chunks)}
+            with _ChunkDone(finished):
+                dask.threaded.get(tasks, list(tasks), num_workers=self.workers)
         return ordered
+
+
+def connect(address: str):
+    """A distributed.Client for `address`, or a one-line refusal within about CONNECT_TIMEOUT seconds.
+
+    The address is parsed, its host resolved and its port tried first: distributed itself retries a
+    host that does not resolve until its own timeout, and reports it with a traceback.
+    """
+    import socket
+
+    from distributed import Client
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    def refuse(reason):
+        return UsageError(f"--scheduler {address}: cannot reach a dask scheduler there ({reason})")
+
+    try:
+        protocol, location = parse_address(address)
+        if protocol in ("tcp", "tls"):
+            host, port = parse_host_port(location)
+            if port is None:
+                raise refuse("no port given, expected e.g. tcp://host:8786")
+            with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT / 2):
+                pass
+    except UsageError:
+        raise
+    except (OSError, ValueError, TypeError) as e:
+        raise refuse(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+    try:
+        return Client(address, set_as_default=False, timeout=CONNECT_TIMEOUT)
+    except Exception as e:   # distributed raises OSError, TimeoutError and its own comm errors
+        raise refuse(str(e).splitlines()[0] if str(e) else type(e).__name__) from None

@@ -7,6 +7,7 @@ and the constraint, which the CLI prints on one line (exit code 2) before anythi
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -19,12 +20,12 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from . import model
+from . import budget, model
 from .errors import ParameterError, SpecError
 from .model import Params
-from .schemes import SIEM
+from .schemes import RK4, SIEM
 
-FORMAT_VERSION = "2"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
+FORMAT_VERSION = "3"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
 
 
 # ---------------------------------------------------------------- kinds of value and their readers
@@ -70,6 +71,8 @@ def _axis(path, key, value, **bounds):
         start = _number(path, f"{key}.start", value["start"], **bounds)
         stop = _number(path, f"{key}.stop", value["stop"], **bounds)
         num = _number(path, f"{key}.num", value["num"], integer=True, positive=True)
+        if num > budget.MAX_AXIS:
+            raise SpecError(path, f"{key}.num", f"at most {budget.MAX_AXIS:,} values in one axis, got {num:,}")
         if num > 1 and stop <= start:
             raise SpecError(path, f"{key}.stop", f"must be > start ({start}), got {stop}")
         values = np.linspace(start, stop, num)
@@ -118,6 +121,13 @@ def _trajectories(path, key, value):
     return tuple(cells)
 
 
+def _seed(path, key, value):
+    seed = int(_number(path, key, value, integer=True, nonneg=True))
+    if seed >= 2**63:   # stored as a 64-bit integer attribute of the dataset
+        raise SpecError(path, key, f"must be < 2**63, got {seed}")
+    return seed
+
+
 def _pos_or_axis(path, key, value):
     if isinstance(value, (list, dict)):
         return _axis(path, key, value, positive=True)
@@ -128,7 +138,7 @@ REAL = Kind("number", lambda p, k, v: float(_number(p, k, v)))
 POSITIVE = Kind("number > 0", lambda p, k, v: float(_number(p, k, v, positive=True)))
 NONNEGATIVE = Kind("number >= 0", lambda p, k, v: float(_number(p, k, v, nonneg=True)))
 COUNT = Kind("integer > 0", lambda p, k, v: int(_number(p, k, v, integer=True, positive=True)))
-SEED = Kind("integer >= 0", lambda p, k, v: int(_number(p, k, v, integer=True, nonneg=True)))
+SEED = Kind("integer, 0 <= seed < 2**63", lambda p, k, v: _seed(p, k, v))
 AXIS = Kind("list or {start, stop, num} of distinct numbers", _axis)
 POSITIVE_AXIS = Kind("list or {start, stop, num} of distinct numbers > 0",
                      lambda p, k, v: _axis(p, k, v, positive=True))
@@ -306,9 +316,7 @@ class Spec:
 
     def params_at(self, cell: dict) -> Params:
         """The parameter set of a cell: [model] values, and the cell's values of the swept parameters."""
-        values = {k: getattr(self.model, k) for k in model.KEYS}
-        values.update({d: float(cell[d]) for d in self.param_dims})
-        return Params(**values)
+        return _params(self.model, tuple((d, float(cell[d])) for d in self.param_dims))
 
     def param_grid(self) -> list[tuple[tuple[int, ...], Params]]:
         """Every combination of swept model parameters: [(index tuple, Params)], outer dimension first."""
@@ -332,6 +340,14 @@ class Spec:
     def hash(self, numerics_version: str) -> str:
         blob = json.dumps([self.canonical(), numerics_version, FORMAT_VERSION], sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=4096)
+def _params(fixed: Model, swept: tuple) -> Params:
+    """Params of a [model] section with some values swept; built (and validated) once per parameter set."""
+    values = {k: getattr(fixed, k) for k in model.KEYS}
+    values.update(swept)
+    return Params(**values)
 
 
 def _plain(x):
@@ -374,9 +390,11 @@ def load(path) -> Spec:
     """Parse and validate a spec file; raises SpecError."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise SpecError(path, "file", f"cannot be read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise SpecError(path, "file", f"is not UTF-8 text (byte {e.start}: {e.reason}); a spec is TOML in UTF-8") from None
     return parse(text, path)
 
 
@@ -385,6 +403,8 @@ def parse(text: str, path="<spec>") -> Spec:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(path, "toml", f"syntax error: {e}") from None
+    except RecursionError:
+        raise SpecError(path, "toml", "nested too deeply to be a spec") from None
     for k in ("name", "study"):
         if k not in doc:
             raise SpecError(path, k, "missing")
@@ -412,8 +432,22 @@ def parse(text: str, path="<spec>") -> Spec:
 def check(spec: Spec) -> None:
     """Impossible combinations, refused before anything runs."""
     _check_model(spec)
-    {"deterministic": lambda s: None, "noisy": _check_noisy, "ramp": _check_stable,
+    {"deterministic": _check_rk4, "noisy": _check_noisy, "ramp": _check_stable,
      "accuracy": _check_accuracy}[spec.study](spec)
+    budget.check(spec)
+
+
+def rk4_stable_dt(p: Params, omega_max: float) -> float:
+    """A priori bound on a stable RK4 step for one parameter set up to omega_max (Params.max_spectral_rate)."""
+    return RK4.stability / p.max_spectral_rate(omega_max)
+
+
+def _check_rk4(spec: Spec) -> None:
+    stable = min(rk4_stable_dt(p, float(np.max(spec.sweep.omega))) for _, p in spec.param_grid())
+    if spec.integrator.dt > stable:
+        raise SpecError(spec.path, "integrator.dt",
+                        f"dt={spec.integrator.dt:g} cannot be stable: RK4 needs dt * (Jacobian spectral radius) < "
+                        f"{RK4.stability:g}; the largest stable step is {round_down(stable):g} here")
 
 
 def _check_model(spec: Spec) -> None:
@@ -460,6 +494,11 @@ def _check_accuracy(spec: Spec) -> None:
     if spec.param_dims:
         raise SpecError(path, f"sweep.{spec.param_dims[0]}",
                         "the accuracy study takes one parameter set: give it in [model]")
+    stable = rk4_stable_dt(spec.param_grid()[0][1], rk4.omega)
+    if np.max(rk4.dt) > stable:
+        raise SpecError(path, "rk4.dt", f"dt={np.max(rk4.dt):g} cannot be stable: RK4 needs dt * (Jacobian "
+                                        f"spectral radius) < {RK4.stability:g}; the largest stable step is "
+                                        f"{round_down(stable):g} here")
     if rk4.reference_dt >= np.min(rk4.dt):
         raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4.dt):g})")
     p = spec.param_grid()[0][1]

@@ -2,7 +2,8 @@
 
 A dataset is up to date when its stored `spec_hash` (canonical spec + the study's numerics
 version) equals the one its spec gives now. Writes go to a temporary file in the target
-folder, renamed into place once complete.
+folder, renamed into place once complete, with the mode the umask gives. drumflow overwrites
+only its own datasets: any other file at an output path is refused before anything runs.
 """
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ import numpy as np
 import xarray as xr
 
 from . import __version__
+from .errors import UsageError
 from .model import default_Omega0sq
+from .status import Status
 
 
 def git_commit() -> str:
@@ -41,6 +44,11 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
     attrs = {
         "Conventions": "CF-1.10",
         "title": f"drumflow {spec.study} study '{spec.name}'",
+        "institution": "drumflow",
+        "source": f"drumflow {__version__}: {spec.study} study of the minimal model of granular surface flow "
+                  f"(numerics {numerics_version})",
+        "history": f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}: drumflow run {spec.path}",
+        "references": REFERENCE,
         "study": spec.study,
         "spec_name": spec.name,
         "spec_path": spec.path,
@@ -59,13 +67,21 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
 
 
 def write(ds: xr.Dataset, path) -> Path:
-    """Write ds to path atomically: complete file or no file, never a partial one."""
+    """Write ds to path atomically: complete file or no file, never a partial one.
+
+    Coordinates get no _FillValue (CF forbids missing coordinate values); the file gets the mode the
+    umask gives, as any new file would (mkstemp alone makes it 0600).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4")
+        encoding = {name: {"_FillValue": None} for name in ds.coords if ds[name].dtype.kind == "f"}
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -74,33 +90,111 @@ def write(ds: xr.Dataset, path) -> Path:
     return path
 
 
+NETCDF_SIGNATURES = (b"\x89HDF\r\n\x1a\n", b"CDF\x01", b"CDF\x02")
+
+
+def replaceable(path) -> bool:
+    """A regular file drumflow may replace: one of its datasets, or a damaged netCDF file (a truncated or
+    corrupt dataset, which make recomputes). Anything else is somebody's file."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return "drumflow_version" in ds.attrs and "spec_hash" in ds.attrs
+    except Exception:   # not readable as netCDF: replaceable only if it is a damaged one
+        try:
+            with open(path, "rb") as f:
+                return f.read(8).startswith(NETCDF_SIGNATURES)
+        except OSError:
+            return False
+
+
+def check_writable(path, create_parent=True) -> None:
+    """Refuse, before anything runs, an output path that cannot or must not be written.
+
+    The path must be absent or a drumflow dataset, if damaged (never a spec, a device, a FIFO, a folder
+    or a stranger's file); its folder must exist (or be creatable, for the results folder) and take a new
+    file of that name, which also catches read-only folders and names too long for the file system.
+    """
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        if path.is_dir():
+            raise UsageError(f"{path}: is a folder, not a dataset path")
+        if not replaceable(path):
+            raise UsageError(f"{path}: exists and is not a drumflow dataset; drumflow does not overwrite it")
+    parent = path.parent
+    if not parent.is_dir():
+        if parent.exists() or not create_parent:
+            raise UsageError(f"{path}: its folder {parent} does not exist")
+        try:
+            parent.mkdir(parents=True)
+        except OSError as e:
+            raise UsageError(f"{path}: cannot create its folder {parent} ({e.strerror})") from None
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise UsageError(f"{path}: cannot be written ({e.strerror})") from None
+
+
+def remove_stale_temporaries(folder) -> list[Path]:
+    """Remove the temporary files of writes whose process is gone (killed while writing)."""
+    removed = []
+    for tmp in Path(folder).glob(".*.nc.*.tmp"):
+        try:
+            pid = int(tmp.name.rsplit(".", 3)[-3])
+        except (ValueError, IndexError):
+            continue
+        if not _alive(pid):
+            try:
+                tmp.unlink()
+                removed.append(tmp)
+            except OSError:
+                pass
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def dataset_path(results, name: str) -> Path:
     """Where the dataset called `name` lives: RESULTS/<name>.nc (the one place this rule is written)."""
     return Path(results) / f"{name}.nc"
 
 
 def read(path) -> xr.Dataset:
-    """Load a dataset fully into memory (the file is closed on return)."""
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
-
-
-def stored_hash(path) -> str | None:
-    path = Path(path)
-    if not path.exists():
-        return None
+    """Load a dataset fully into memory (the file is closed on return); a corrupt file is a one-line refusal."""
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
-            return ds.attrs.get("spec_hash")
-    except (OSError, ValueError):
-        return None
+            return ds.load()
+    except (OSError, ValueError, KeyError, RuntimeError) as e:
+        raise UsageError(f"{path}: cannot be read ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else 'corrupt'}); run make to recompute it") from None
 
 
 def state(path, spec_hash: str) -> str:
-    """'up to date', 'stale' or 'missing'."""
-    stored = stored_hash(path)
-    if stored is None:
+    """'up to date', 'stale', 'missing', or 'unreadable (reason)' / 'corrupt (reason)'."""
+    path = Path(path)
+    if not path.exists():
         return "missing"
+    if not os.access(path, os.R_OK):
+        return "unreadable (permission denied)"
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            stored = ds.attrs.get("spec_hash")
+    except Exception as e:   # truncated or not netCDF: HDF and netCDF raise OSError, ValueError and others
+        return f"corrupt ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'cannot be opened'})"
+    if stored is None:
+        return "corrupt (no spec_hash attribute: not a drumflow dataset)"
     return "up to date" if stored == spec_hash else "stale"
 
 
@@ -109,6 +203,8 @@ def cf(da: xr.DataArray | np.ndarray, dims, units: str, long_name: str, **attrs)
     return xr.DataArray(da, dims=dims, attrs={"units": units, "long_name": long_name, **attrs})
 
 
+REFERENCE = ("Surface flow of rotated granular systems and the impact of macromechanical stochastics "
+             "(the paper's copy gives no authors or venue; see docs/methods.md)")
 PARAM_ATTRS = {
     "phi_s": ("rad", "maximum angle of repose phi_s"),
     "phi_d": ("rad", "dynamic angle phi_d = arctan(b0)"),
@@ -140,6 +236,13 @@ def over_cells(spec, axes: dict, fn) -> xr.DataArray:
     grid = cell_grid(spec, axes)
     values = [fn(spec.params_at(c), c) for c in cell_values(grid)]
     return grid.assign(value=("cell", np.asarray(values, dtype=float))).unstack("cell")["value"]
+
+
+def status_variable(results) -> xr.DataArray:
+    """Each cell's outcome over 'cell', as CF flags naming every Status."""
+    return cf(np.array([r["status"] for r in results], dtype=np.int8), "cell", "1", "outcome of the cell",
+              flag_values=np.array([s.value for s in Status], dtype=np.int8),
+              flag_meanings=" ".join(s.name.lower() for s in Status))
 
 
 def label_model(ds: xr.Dataset, spec) -> xr.Dataset:

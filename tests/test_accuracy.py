@@ -44,6 +44,7 @@ def accuracy(tmp_path_factory):
     root = tmp_path_factory.mktemp("accuracy")
     spec = write_spec(root, SMALL, "accuracy.toml")
     out = root / "results" / "accuracy.nc"
+    out.parent.mkdir()
     assert main(["run", str(spec), "--out", str(out), "--workers", "2"]) == 0
     return store.read(out), root / "results"
 
@@ -171,5 +172,5 @@ def test_rk4_ladder_beyond_the_stability_limit_is_refused(project, capsys):
     spec = write_spec(project / "experiments", SMALL.replace("dt = [0.04, 0.02, 0.01, 0.005]", "dt = [4.0, 0.01]"))
     assert main(["run", str(spec)]) == 2
     err = capsys.readouterr().err
-    assert "rk4.dt" in err and "dt=4 " in err and "stability" in err
+    assert "rk4.dt" in err and "dt=4 " in err and "cannot be stable" in err
     assert list((project / "results").iterdir()) == []

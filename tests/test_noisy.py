@@ -101,7 +101,7 @@ def test_trajectories_are_stored_when_asked(project):
     assert ds.sizes["trajectory"] == 1
     t = ds.traj_t.isel(trajectory=0).dropna("sample").values
     v = ds.traj_v.isel(trajectory=0).dropna("sample").values
-    assert t[0] >= 50.0 - 1e-9 and t[-1] == pytest.approx(70.0, abs=0.2)
+    assert t[0] >= 50.0 - 1e-9 and t[-2] <= 70.0 <= t[-1]   # the window, and the first sample past it
     gaps = np.diff(t)
     assert np.all(gaps > 0)
     # samples every trajectory_dt while flowing; a longer gap only spans a rest phase (exact corners)

@@ -3,7 +3,8 @@
 Tiny specs of each study run through the CLI; every number they produce (wall-clock timings
 excepted) is compared bit for bit (float.hex) with the values recorded for the study's current
 NUMERICS_VERSION in tests/regression/values.json. A change of the numbers without a version bump
-fails here, and says so. Record the values of a new version (never overwrite an old one) with
+fails here, and says so. Record the values of a new version, or of a variable new to the datasets
+(recorded values are never overwritten), with
 
     DRUMFLOW_RECORD_REGRESSION=1 python -m pytest tests/test_regression.py
 """
@@ -143,6 +144,13 @@ def test_numbers_are_those_recorded_for_the_numerics_version(case, tmp_path):
         pytest.fail(f"no regression values recorded for {case} at NUMERICS_VERSION {version!r}: record them "
                     f"with DRUMFLOW_RECORD_REGRESSION=1 python -m pytest {Path(__file__).name}")
     expected = recorded[case][version]
+    new = sorted(set(got) - set(expected))
+    if new and RECORD:   # a variable added to the dataset: its values join the record; recorded ones never change
+        expected.update({name: got[name] for name in new})
+        VALUES.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
+    assert not new or RECORD, (f"variables {new} of the {study} study have no recorded values for {version!r}: "
+                               f"record them with DRUMFLOW_RECORD_REGRESSION=1 (recorded values never change)")
+    got = {name: value for name, value in got.items() if name in expected}
     assert got == expected, (
         f"the numbers of the {study} study changed, but its NUMERICS_VERSION is still {version!r} "
         f"({_first_difference(expected, got)}). If the change is meant, bump NUMERICS_VERSION in "

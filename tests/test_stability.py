@@ -61,13 +61,21 @@ def test_large_omega_phi_CF_approaches_but_never_reaches_pi_half():
         assert out.status == Status.DOMAIN_EXIT and out.phi_peak >= PHI_BOUND, omega
 
 
-def test_large_omega_deterministic_spec_is_refused_with_the_key(project, capsys):
-    text = SMALL_DETERMINISTIC.replace("omega = { start = 0.02, stop = 0.6, num = 12 }", "omega = [0.5, 10.0]")
+def test_a_cell_that_leaves_the_domain_is_flagged_and_the_others_kept(project, capsys):
+    """omega = 5: the start-up from rest turns the pile past pi. That row is flagged; the others are exact."""
+    text = SMALL_DETERMINISTIC.replace("omega = { start = 0.02, stop = 0.6, num = 12 }", "omega = [0.1, 0.5, 5.0]")
     path = write_spec(project / "experiments", text)
-    assert main(["run", str(path)]) == 2
+    assert main(["run", str(path)]) == 3   # dataset written, some cells failed
     err = capsys.readouterr().err
-    assert "sweep.omega" in err and "omega=10" in err
-    assert list((project / "results").iterdir()) == []
+    assert len([line for line in err.splitlines() if "warning" in line]) == 1 and "omega=5" in err
+    ds = store.read(project / "results" / "det_small.nc")
+    assert ds.status.attrs["flag_meanings"].split()[int(ds.status.sel(omega=5.0))] == "domain_exit"
+    assert (ds.status.sel(omega=[0.1, 0.5]) == Status.OK).all()
+    assert np.isnan(ds.v_min.sel(omega=5.0)) and np.isnan(ds.phi_peak.sel(omega=5.0))
+    for omega in (0.1, 0.5):   # exactly what the kernel gives for that omega alone
+        alone = det(omega, 0.01)
+        assert float(ds.v_min.sel(omega=omega)) == alone.v_min and float(ds.phi_peak.sel(omega=omega)) == alone.phi_peak
+    assert float(ds.T_av.sel(omega=0.1)) == det(0.1, 0.01).T_av
 
 
 @pytest.mark.parametrize("Delta", [1.0, 3.0])

@@ -9,12 +9,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import xarray as xr
 
 from .. import kernels as K
-from ..errors import SpecError
 from ..model import PHI_BOUND
 from ..schemes import SIEM
-from ..status import Status, message
+from ..status import Status
 
 
 def value_key(x: float) -> int:
@@ -81,7 +81,7 @@ class Path:
 
     def statistics(self) -> dict:
         a = self.acc[0]
-        T = a["time"]
+        T = a["time"] if a["time"] > 0 else math.nan   # nothing measured yet: a path that failed in its transient
         mean = a["phi"] / T
         return {
             "phi_mean": mean,
@@ -101,16 +101,6 @@ def integrator_note(dt) -> str:
     return f"{SIEM.summary} (strong order {SIEM.order:g}), dt={dt:g}"
 
 
-def check_status(spec, status, where):
-    """Turn a failed path into a refusal naming the key to change."""
-    if status == Status.UNSTABLE:
-        raise SpecError(spec.path, "integrator.dt",
-                        f"{message(status)} {where}: dt={spec.integrator.dt:g} and dt * 2 delta Omega0sq |v| "
-                        f"cos(phi) > {SIEM.stability:g}; reduce dt")
-    if status == Status.DOMAIN_EXIT:
-        raise SpecError(spec.path, "sweep.Delta", f"{message(status)} {where}: phi reached {PHI_BOUND:.4g}")
-
-
 # CF attributes of the per-path statistics, shared by the noisy and ramp datasets.
 STAT_ATTRS = {
     "phi_mean": ("rad", "time average of phi (rest phases included)"),
@@ -124,3 +114,19 @@ STAT_ATTRS = {
     "longest_streak": ("1", "longest run of successive avalanches (no flowing phase longer than cf_duration)"),
     "longest_flow": ("1", "longest flowing phase (time)"),
 }
+COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk; -1 marks a failed cell
+
+
+def statistics_variables(results, names, extra_dims=(), suffix="") -> dict:
+    """Per-path statistics over 'cell' (and `extra_dims`), NaN where a cell failed; counts encoded as integers."""
+    out = {}
+    failed = np.array([r["status"] != Status.OK for r in results])
+    for name in names:
+        values = np.array([r[name] for r in results], dtype=float)
+        values[failed] = np.nan
+        units, long_name = STAT_ATTRS[name]
+        da = xr.DataArray(values, dims=("cell", *extra_dims), attrs={"units": units, "long_name": long_name + suffix})
+        if name in COUNTS:
+            da.encoding.update(dtype="int32", _FillValue=np.int32(-1))
+        out[name] = da
+    return out

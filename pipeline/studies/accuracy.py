@@ -42,9 +42,11 @@ from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
 from ..status import Status, message
 from ..store import cf
 from ._paths import Path, noisy_config, streams
+from . import Plan
 from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-2"
+STORES_CELLS = False   # its point is to time every run afresh
 SCHEMES = (RK4, SIEM, SIEM_NOBRIDGE)   # the `method` dimension
 METHODS = tuple(s.name for s in SCHEMES)
 RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
@@ -228,11 +230,31 @@ def siem_errors(levels_out, ref, p, siem):
     return rows
 
 
-def build(spec, executor) -> xr.Dataset:
-    p = spec.param_grid()[0][1]
-    rk4, siem = spec.rk4, spec.siem
+def ladder_cell(cell, p: Params, rk4, siem) -> dict:
+    """One run of a ladder: ("rk4", dt) -> an avalanche; ("siem", level, bridge) -> the raw ensembles."""
+    if cell[0] == "rk4":
+        return rk4_cell(cell[1], p, rk4)._asdict()
+    status, out = siem_cell(cell[1:], p, siem)
+    return {"status": int(status), **out}
+
+
+def plan(spec) -> Plan:
+    p, rk4, siem = spec.param_grid()[0][1], spec.rk4, spec.siem
     rk4_dts = sorted(map(float, rk4.dt), reverse=True)
-    rk4_outs = executor.map(rk4_cell, [*rk4_dts, rk4.reference_dt], p, rk4, label="rk4 ladder")
+    cells = [("rk4", dt) for dt in [*rk4_dts, rk4.reference_dt]]
+    cells += [("siem", m, True) for m in [*siem.levels, 1]] + [("siem", m, False) for m in siem.levels]
+    labels = [f"rk4 dt={c[1]:g}" if c[0] == "rk4" else f"{'siem' if c[2] else 'siem_nobridge'} level {c[1]}"
+              for c in cells]
+    # Not stored: the study's point is to time its runs afresh.
+    return Plan(cells, [None] * len(cells), labels, ladder_cell, (p, rk4, siem), "ladder runs")
+
+
+def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
+    p, rk4, siem = plan.const
+    rk4_dts = sorted(map(float, rk4.dt), reverse=True)
+    n_rk4 = len(rk4_dts) + 1
+    rk4_outs = [K.Avalanche(**r) for r in results[:n_rk4]]
+    siem_outs = [(r["status"], r) for r in results[n_rk4:]]
     for out, dt in zip(rk4_outs, [*rk4_dts, rk4.reference_dt]):
         if out.status == Status.UNSTABLE:
             raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} (RK4): {message(out.status)}")
@@ -241,8 +263,7 @@ def build(spec, executor) -> xr.Dataset:
             raise SpecError(spec.path, "rk4.omega", f"omega={rk4.omega:g} must give an avalanche at "
                                                     f"dt={dt:g} ({what}): choose one below omega_T")
     levels = siem.levels
-    cells = [(m, True) for m in [*levels, 1]] + [(m, False) for m in levels]
-    siem_outs = executor.map(siem_cell, cells, p, siem, label="siem ladder")
+    cells = [c[1:] for c in plan.cells[n_rk4:]]
     for (m, bridge), (status, _) in zip(cells, siem_outs):
         if status == Status.STOPPED:
             raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem.flow_omega:g} must be in "

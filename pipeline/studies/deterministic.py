@@ -10,15 +10,15 @@ import numpy as np
 import xarray as xr
 
 from .. import kernels as K
-from ..errors import SpecError
 from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
 from ..schemes import RK4
-from ..spec import round_down
-from ..status import Status, message
-from ..store import cell_grid, cell_values, cf, label_model
+from ..status import Status
+from ..store import cell_grid, cell_values, cf, label_model, status_variable
+from . import Plan
 
 NUMERICS_VERSION = "deterministic-rk4-1"
+STORES_CELLS = False   # a cell costs less than storing it
 FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped approach
 OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step error)
 
@@ -44,39 +44,32 @@ def omega_T_cell(cell, cfg: K.RK4Config):
     return transition_point(criterion, omega, v_min, xtol=OMEGA_T_XTOL)
 
 
-def check_status(spec, cell, out: K.Avalanche):
-    """Turn a kernel failure into a refusal naming the key to change."""
-    coefficients, omega = cell
-    where = f"at omega={omega:g}, delta={coefficients.delta:g}"
-    dt = spec.integrator.dt
-    if out.status == Status.UNSTABLE:
-        raise SpecError(spec.path, "integrator.dt",
-                        f"{message(out.status)} (RK4) {where}: dt={dt:g}, "
-                        f"largest stable step is {round_down(RK4.stability / out.rho_max):g}")
-    if out.status == Status.DOMAIN_EXIT:
-        raise SpecError(spec.path, "sweep.omega",
-                        f"{message(out.status)} {where}: phi reaches {PHI_BOUND:.4g} on the start-up from rest")
-    if out.status == Status.TIME_LIMIT:
-        raise SpecError(spec.path, "integrator.t_max",
-                        f"{message(out.status)} {where} (t_max={spec.integrator.t_max:g}); raise t_max")
+def avalanche_result(cell, cfg: K.RK4Config) -> dict:
+    """One avalanche as a result dict (the form the orchestration stores and assemble reads)."""
+    return avalanche_cell(cell, cfg)._asdict()
 
 
 OMEGA = ("1", "dimensionless rotation rate of the drum")
 
 
-def build(spec, executor) -> xr.Dataset:
-    dt = spec.integrator.dt
-    cfg = rk4_config(dt, spec.integrator.t_max)
+def plan(spec) -> Plan:
     grid = cell_grid(spec, {"omega": cf(spec.sweep.omega, ("omega",), *OMEGA)})
     cells = [(spec.params_at(c).coefficients(), float(c["omega"])) for c in cell_values(grid)]
-    outs = executor.map(avalanche_cell, cells, cfg, label="avalanches")
-    for cell, out in zip(cells, outs):
-        check_status(spec, cell, out)
+    labels = [", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={c['omega']:g}"])
+              for c in cell_values(grid)]
+    # Not stored: a cell costs about 0.1 ms, less than storing it (docs/benchmarks.md).
+    cfg = rk4_config(spec.integrator.dt, spec.integrator.t_max)
+    return Plan(cells, [None] * len(cells), labels, avalanche_result, (cfg,), "avalanches", grid)
+
+
+def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
+    grid, (cfg,) = plan.grid, plan.const
+    ok = xr.DataArray([r["status"] == Status.OK for r in results], dims="cell")
 
     def field(name):
-        return xr.DataArray(np.array([getattr(o, name) for o in outs], dtype=float), dims="cell")
+        return xr.DataArray(np.array([r[name] for r in results], dtype=float), dims="cell").where(ok)
 
-    stopped = field("stopped").astype(bool)
+    stopped = field("stopped") == 1.0
     stick_slip = {name: field(name).where(stopped) for name in ("T_av", "phi_r", "phi_max", "phi_min")}
     level = lambda name: xr.DataArray(grid[name].values, dims="cell")  # noqa: E731  (a value per cell, unlabelled)
     phi_s = level("phi_s") if "phi_s" in spec.param_dims else spec.model.phi_s
@@ -91,7 +84,7 @@ def build(spec, executor) -> xr.Dataset:
         "phi_max": cf(stick_slip["phi_max"], "cell", "rad", "maximum inclination during an avalanche"),
         "phi_min": cf(stick_slip["phi_min"], "cell", "rad", "minimum inclination during an avalanche"),
         "phi_CF": cf(phi_cf, "cell", "rad", "continuous-flow inclination, Eq. (6)"),
-        "regime": cf(regime, "cell", "1", "flow regime from rest at phi_s",
+        "regime": cf(regime, "cell", "1", "flow regime from rest at phi_s (continuous where the cell failed)",
                      flag_values=np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
                      flag_meanings=" ".join(REGIME_FLAGS)),
         "v_min": cf(field("v_min"), "cell", "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
@@ -99,6 +92,7 @@ def build(spec, executor) -> xr.Dataset:
         "phi_peak": cf(field("phi_peak"), "cell", "rad", "largest inclination on the path from rest at phi_s",
                        comment="above pi/2 the start-up transient of a fast drum leaves the physical "
                                "domain; regime, phi_CF and the stick-slip observables are unaffected"),
+        "status": status_variable(results),
     }).unstack("cell")
     ds["omega"].attrs.update(zip(("units", "long_name"), OMEGA))
     label_model(ds, spec)
@@ -112,5 +106,5 @@ def build(spec, executor) -> xr.Dataset:
     ds["omega_T"] = cf(np.reshape(omega_T, v_min.shape[:-1]), tuple(spec.param_dims), "1",
                        "transition rotation rate to continuous flow",
                        comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
-    ds.attrs["integrator"] = f"RK4 (order {RK4.order:g}), dt={dt:g}, events located on the step length"
+    ds.attrs["integrator"] = f"RK4 (order {RK4.order:g}), dt={spec.integrator.dt:g}, events located on the step length"
     return ds

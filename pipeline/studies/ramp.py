@@ -11,23 +11,25 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..store import cell_grid, cell_values, cf, label_model
-from ._paths import STAT_ATTRS, Path, check_status, integrator_note, streams
+from ..store import cell_grid, cell_values, cf, label_model, status_variable
+from . import Plan
+from ._paths import STAT_ATTRS, Path, integrator_note, statistics_variables, streams
 
 NUMERICS_VERSION = "ramp-siem-bridge-2"
+STORES_CELLS = True   # its cells go through the cell store
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
          "longest_flow")
 DIRECTIONS = ("up", "down")
 
 
 def ramp_cell(cell, dt, observables, omegas):
-    """Per-step statistics of one ramp path: array (direction, omega, stat)."""
+    """Result of one ramp path: its status and each statistic as an array (direction, omega)."""
     fields, Delta, seed, time_per_step, base_seed = cell
     p = Params(*fields)
     gauss, unif = streams(base_seed, Delta, seed, time_per_step)
     path = Path(p, Delta, dt, observables.extrema_band, observables.cf_duration, gauss, unif)
-    out = np.full((2, len(omegas), len(STATS)), np.nan)
-    t = 0.0
+    out = np.full((len(STATS), 2, len(omegas)), np.nan)
+    t, status = 0.0, Status.OK
     for d, order in enumerate((range(len(omegas)), range(len(omegas) - 1, -1, -1))):
         for i in order:
             omega = float(omegas[i])
@@ -35,37 +37,48 @@ def ramp_cell(cell, dt, observables, omegas):
             t += time_per_step
             status = path.run(omega, t, float(p.phi_CF(omega)))
             if status != Status.OK:
-                return status, f"at omega={omega:g} ({DIRECTIONS[d]}), Delta={Delta:g}, seed={seed}", out
+                break
             stats = path.statistics()
-            out[d, i] = [stats[k] for k in STATS]
-    return Status.OK, "", out
+            out[:, d, i] = [stats[k] for k in STATS]
+        if status != Status.OK:
+            break
+    return {"status": int(status), **dict(zip(STATS, out))}
 
 
-def build(spec, executor) -> xr.Dataset:
-    sweep, omegas = spec.sweep, spec.ramp.omega
+def _time_per_step(spec):
     tps = np.atleast_1d(spec.ramp.time_per_step).astype(float)
-    swept_tps = np.ndim(spec.ramp.time_per_step) > 0
+    return tps, np.ndim(spec.ramp.time_per_step) > 0
+
+
+def plan(spec) -> Plan:
+    sweep, obs, omegas = spec.sweep, spec.observables, spec.ramp.omega
+    tps, swept_tps = _time_per_step(spec)
     axes = {"time_per_step": cf(tps, ("time_per_step",), "1", "time spent at each ramp step")} if swept_tps else {}
     axes.update({
         "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
         "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
     })
     grid = cell_grid(spec, axes)
-    cells = []
+    cells, what, labels = [], [], []
     for c in cell_values(grid):
         p = spec.params_at(c)
-        cells.append(((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(c["Delta"]), int(c["seed"]),
-                      float(c.get("time_per_step", tps[0])), sweep.base_seed))
-    outs = executor.map(ramp_cell, cells, spec.integrator.dt, spec.observables, omegas, label="ramp paths")
-    for status, where, _ in outs:
-        if status != Status.OK:
-            check_status(spec, status, where)
+        fields, D, s, tau = (p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(c["Delta"]), int(c["seed"]), \
+            float(c.get("time_per_step", tps[0]))
+        cells.append((fields, D, s, tau, sweep.base_seed))
+        what.append({"study": "ramp", "numerics": NUMERICS_VERSION, "params": fields, "Delta": D, "seed": s,
+                     "time_per_step": tau, "base_seed": sweep.base_seed, "omega": omegas.tolist(),
+                     "integrator": {"dt": spec.integrator.dt},
+                     "observables": {"extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration}})
+        labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"time_per_step={tau:g}",
+                                 f"Delta={D:g}", f"seed={s}"]))
+    return Plan(cells, what, labels, ramp_cell, (spec.integrator.dt, obs, omegas), "ramp paths", grid)
 
-    arr = np.array([o[2] for o in outs])   # (cell, direction, omega, stat)
-    dims = ("cell", "direction", "omega")
-    ds = grid.assign({name: cf(arr[..., k], dims, STAT_ATTRS[name][0], f"{STAT_ATTRS[name][1]}, per ramp step")
-                      for k, name in enumerate(STATS)})
-    ds = ds.assign_coords({
+
+def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
+    omegas = spec.ramp.omega
+    tps, swept_tps = _time_per_step(spec)
+    ds = plan.grid.assign(statistics_variables(results, STATS, ("direction", "omega"), ", per ramp step"))
+    ds = ds.assign(status=status_variable(results)).assign_coords({
         "direction": xr.DataArray(list(DIRECTIONS), dims=("direction",),
                                   attrs={"units": "1", "long_name": "ramp direction (up first, then down)"}),
         "omega": cf(omegas, ("omega",), "1", "rotation rate of the ramp step"),
@@ -79,7 +92,7 @@ def build(spec, executor) -> xr.Dataset:
     ds.attrs.update({
         "integrator": integrator_note(spec.integrator.dt),
         "extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration,
-        "base_seed": sweep.base_seed,
+        "base_seed": spec.sweep.base_seed,
         "omega_step": float(omegas[1] - omegas[0]) if len(omegas) > 1 else 0.0,
     })
     return ds

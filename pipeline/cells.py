@@ -1,0 +1,128 @@
+"""The cell store: each finished cell's result, stored durably the moment its task ends.
+
+A cell is the unit of work of a sweep (one noisy path, one ramp path). Its key is the hash of
+everything that determines its numbers: the study and its numerics version, the cell's own values
+(model parameters, omega, Delta, seed, base_seed, ...), the integrator keys and the observable keys
+its kernel reads. Nothing else: not the rest of the grid, nor keys that only figures or the dataset
+read. So a resumed, extended or shrunk sweep recomputes only the cells it has not got.
+
+Storage is SQLite through the standard library's sqlite3: a committed transaction is atomic and
+survives a crash of the process at any instant (no half-written entry), several processes can share
+the file (WAL mode, with a busy timeout), and it needs no dependency. A cell's result is numpy's
+own .npy format (one structured record per cell), read back with allow_pickle=False.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import sqlite3
+import time
+from pathlib import Path
+
+import numpy as np
+
+FILE = Path(".cache") / "cells.sqlite"   # under the results folder
+SCHEMA_VERSION = 2   # of the table and the encoding; a store of another version is emptied, not misread
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS cells (
+    key      TEXT PRIMARY KEY,   -- sha256 of `what`
+    study    TEXT NOT NULL,
+    numerics TEXT NOT NULL,
+    what     TEXT NOT NULL,      -- canonical JSON of everything that determines the cell's numbers
+    result   BLOB NOT NULL,      -- the result, numbers and arrays by name, as one .npy record
+    created  REAL NOT NULL
+)"""
+BATCH = 500   # keys per SELECT (SQLite's default limit on host parameters is 999)
+
+
+def cell_key(what: dict) -> str:
+    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def encode(result: dict) -> bytes:
+    """One .npy record with a field per result (arrays as subarray fields): one header to read per cell."""
+    values = {k: np.asarray(v) for k, v in result.items()}
+    record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
+    for k, v in values.items():
+        record[k] = v
+    buf = io.BytesIO()
+    np.save(buf, record, allow_pickle=False)
+    return buf.getvalue()
+
+
+def decode(blob: bytes) -> dict:
+    record = np.load(io.BytesIO(blob), allow_pickle=False)
+    return {k: (record[k].item() if record[k].ndim == 0 else record[k].copy()) for k in record.dtype.names}
+
+
+class CellStore:
+    """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction)."""
+
+    def __init__(self, results):
+        self.path = Path(results) / FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.db = sqlite3.connect(self.path, timeout=60.0)
+        self.db.execute("PRAGMA journal_mode=WAL")
+        self.db.execute("PRAGMA synchronous=NORMAL")   # in WAL mode: durable against a crash of the process
+        with self.db:
+            if self.db.execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
+                self.db.execute("DROP TABLE IF EXISTS cells")
+                self.db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self.db.execute(SCHEMA)
+
+    def get(self, keys) -> dict[str, dict]:
+        """key -> result for the keys that are stored."""
+        keys, out = list(keys), {}
+        for i in range(0, len(keys), BATCH):
+            chunk = keys[i:i + BATCH]
+            rows = self.db.execute(f"SELECT key, result FROM cells WHERE key IN ({','.join('?' * len(chunk))})",
+                                   chunk)
+            out.update((k, decode(blob)) for k, blob in rows)
+        return out
+
+    def put(self, entries) -> int:
+        """Store (key, study, numerics, what, result) entries in one transaction; returns how many."""
+        now = time.time()
+        rows = [(k, study, numerics, json.dumps(what, sort_keys=True), encode(result), now)
+                for k, study, numerics, what, result in entries]
+        with self.db:
+            self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?)", rows)
+        return len(rows)
+
+    def keys(self) -> set[str]:
+        return {k for (k,) in self.db.execute("SELECT key FROM cells")}
+
+    def delete(self, keys) -> int:
+        keys = list(keys)
+        with self.db:
+            for i in range(0, len(keys), BATCH):
+                chunk = keys[i:i + BATCH]
+                self.db.execute(f"DELETE FROM cells WHERE key IN ({','.join('?' * len(chunk))})", chunk)
+        return len(keys)
+
+    def size(self) -> int:
+        """Bytes on disk, the write-ahead log included."""
+        return sum(p.stat().st_size for p in self.path.parent.glob(self.path.name + "*"))
+
+    def compact(self):
+        self.db.execute("VACUUM")   # in WAL mode it writes to the log, which the checkpoint then truncates
+        self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
+    def close(self):
+        self.db.close()
+
+
+class NoStore:
+    """--no-cache: nothing is read and nothing is written."""
+
+    path = None
+
+    def get(self, keys):
+        return {}
+
+    def put(self, entries):
+        return 0
+
+    def close(self):
+        pass

@@ -1,0 +1,289 @@
+"""Cells as the unit of work: resume, extend, keys that do not change numbers, bad cells, housekeeping."""
+import os
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import netCDF4
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline import cells as cellstore
+from pipeline import store
+from pipeline.cli import main
+from pipeline.status import Status
+
+from .helpers import write_spec
+
+NOISY = """name = "noisy"
+study = "noisy"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[sweep]
+omega = {omega}
+Delta = {Delta}
+seeds = {seeds}
+base_seed = 3
+[integrator]
+dt = {dt}
+t_end = {t_end}
+transient = 10
+[observables]
+avalanche_criterion = {criterion}
+[output]
+trajectories = {trajectories}
+trajectory_t = 5
+"""
+
+
+def noisy(omega="[0.1, 0.3]", Delta="[0.05]", seeds=3, t_end=40, criterion=200, trajectories="[]", dt=2e-3):
+    return NOISY.format(omega=omega, Delta=Delta, seeds=seeds, t_end=t_end, criterion=criterion,
+                        trajectories=trajectories, dt=dt)
+
+
+def cells_line(out: str):
+    m = re.search(r"^cells: (\d+) total, (\d+) cached, (\d+) to compute$", out, re.M)
+    assert m, out
+    return tuple(map(int, m.groups()))
+
+
+def numbers(path):
+    """Data variables and coordinates, without the provenance attributes that differ between runs."""
+    ds = store.read(path)
+    ds.attrs = {}
+    return ds
+
+
+def run(project, capsys, text, *args, name="noisy.toml"):
+    spec = write_spec(project / "experiments", text, name)
+    code = main(["run", str(spec), "--workers", "2", *args])
+    return code, capsys.readouterr()
+
+
+def test_resume_after_an_interrupt_is_bit_identical_to_one_go(project, capsys, monkeypatch):
+    text = noisy(seeds=4)
+    assert run(project, capsys, text, "--no-cache", "--out", str(project / "one_go.nc"))[0] == 0
+    put = cellstore.CellStore.put
+    calls = []
+
+    def interrupt_after_first_chunk(self, entries):
+        n = put(self, entries)
+        calls.append(n)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return n
+
+    with monkeypatch.context() as m:   # scoped: undoing everything would also undo the fixture's chdir
+        m.setattr(cellstore.CellStore, "put", interrupt_after_first_chunk)
+        code, io = run(project, capsys, text)
+    assert code == 130 and f"{calls[0]} cells finished in this run are kept" in io.err
+    code, io = run(project, capsys, text)
+    assert code == 0 and cells_line(io.out) == (8, calls[0], 8 - calls[0])
+    xr.testing.assert_identical(numbers(project / "results" / "noisy.nc"), numbers(project / "one_go.nc"))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_a_killed_run_keeps_its_finished_cells(project, sig):
+    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=8, t_end=300), "noisy.toml")
+    cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--workers", "1"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
+    db = project / "results" / cellstore.FILE
+    deadline = time.time() + 60
+    while time.time() < deadline and p.poll() is None:   # until at least one chunk is stored
+        if db.exists() and _stored(db) > 0:
+            break
+        time.sleep(0.1)
+    t0 = time.time()
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
+    if sig == signal.SIGINT:
+        assert time.time() - t0 < 10 and "kept" in err   # promptly: the tasks that run finish, no new ones start
+    kept = _stored(db)
+    assert kept > 0 and not list((project / "results").glob("*.nc"))
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=project)
+    assert again.returncode == 0, again.stderr
+    total, cached, todo = cells_line(again.stdout)
+    assert total == 32 and cached == kept and todo == 32 - kept
+
+
+def _stored(db):
+    with sqlite3.connect(db, timeout=30) as c:
+        try:
+            return c.execute("SELECT COUNT(*) FROM cells").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
+
+
+def test_extending_computes_only_the_new_cells_and_equals_a_fresh_run(project, capsys):
+    assert cells_line(run(project, capsys, noisy(seeds=2))[1].out) == (4, 0, 4)
+    assert cells_line(run(project, capsys, noisy(seeds=3))[1].out) == (6, 4, 2)                  # more seeds
+    assert cells_line(run(project, capsys, noisy(omega="[0.1, 0.3, 0.5]", seeds=3))[1].out) == (9, 6, 3)
+    extended = noisy(omega="[0.1, 0.3, 0.5]", Delta="[0.0, 0.05]", seeds=3)
+    assert cells_line(run(project, capsys, extended)[1].out) == (18, 9, 9)                          # another Delta
+    assert run(project, capsys, extended, "--no-cache", "--out", str(project / "fresh.nc"))[0] == 0
+    xr.testing.assert_identical(numbers(project / "results" / "noisy.nc"), numbers(project / "fresh.nc"))
+    assert cells_line(run(project, capsys, noisy(omega="[0.3]", seeds=1))[1].out) == (1, 1, 0)      # shrinking
+
+
+def test_keys_that_do_not_change_numbers_only_reassemble(project, capsys):
+    path = project / "results" / "noisy.nc"
+    run(project, capsys, noisy())
+    before = numbers(path)
+    hash_before = store.read(path).attrs["spec_hash"]
+    code, io = run(project, capsys, noisy(criterion=100))          # read by the figures only
+    assert code == 0 and cells_line(io.out) == (6, 6, 0)
+    assert store.read(path).attrs["spec_hash"] != hash_before        # the dataset's content did change
+    assert numbers(path).phi_mean.equals(before.phi_mean)
+    code, io = run(project, capsys, noisy(trajectories="[{ omega = 0.3, Delta = 0.05, seed = 1 }]"))
+    assert cells_line(io.out) == (6, 5, 1)                           # that cell alone, now with its trajectory
+    after = numbers(path)
+    assert after.sizes["trajectory"] == 1
+    for name in ("phi_mean", "phi_std", "n_avalanches", "phi_max_mean"):   # recording changes no number
+        assert after[name].equals(before[name]), name
+    assert cells_line(run(project, capsys, noisy())[1].out) == (6, 6, 0)   # a stored trajectory serves without
+
+
+def test_a_noisy_cell_that_leaves_the_domain_is_flagged_and_the_others_kept(project, capsys):
+    # at dt = 1e-3 this Delta = 1 path reaches pi at t ~ 15 (tests/test_stability.py)
+    code, io = run(project, capsys, noisy(omega="[0.3]", Delta="[0.05, 1.0]", seeds=1, t_end=60, dt=1e-3))
+    assert code == 3
+    warnings = [line for line in io.err.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "domain_exit" in warnings[0] and "Delta=1" in warnings[0]
+    path = project / "results" / "noisy.nc"
+    ds = store.read(path)
+    assert int(ds.status.sel(Delta=1.0, omega=0.3, seed=0)) == Status.DOMAIN_EXIT
+    assert int(ds.status.sel(Delta=0.05, omega=0.3, seed=0)) == Status.OK
+    assert np.isnan(float(ds.phi_mean.sel(Delta=1.0, omega=0.3, seed=0)))
+    assert np.isfinite(float(ds.phi_mean.sel(Delta=0.05, omega=0.3, seed=0)))
+    raw = xr.open_dataset(path, mask_and_scale=False)
+    assert raw.n_avalanches.dtype.kind == "i" and int(raw.n_avalanches.sel(Delta=1.0, omega=0.3, seed=0)) == -1
+    assert ds.status.attrs["flag_meanings"].split() == [s.name.lower() for s in Status]
+
+
+def test_make_carries_on_after_a_failed_cell_and_exits_3(project, capsys):
+    exp = project / "experiments"
+    write_spec(exp, noisy(omega="[0.3]", Delta="[0.05, 1.0]", seeds=1, t_end=60, dt=1e-3), "a.toml")
+    write_spec(exp, noisy(seeds=1).replace('name = "noisy"', 'name = "b"'), "b.toml")
+    assert main(["make", "--workers", "2"]) == 3
+    assert (project / "results" / "noisy.nc").exists() and (project / "results" / "b.nc").exists()
+
+
+def test_clean_removes_cells_no_spec_references(project, capsys):
+    run(project, capsys, noisy(seeds=3))
+    run(project, capsys, noisy(seeds=1))   # the spec now needs 2 of the 6 stored cells
+    assert main(["clean"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"removed 4 stored cells .* freed \d+\.\d\d MB", out), out
+    assert _stored(project / "results" / cellstore.FILE) == 2
+
+
+def test_no_cache_neither_reads_nor_writes_the_store(project, capsys):
+    code, io = run(project, capsys, noisy(), "--no-cache")
+    assert code == 0 and cells_line(io.out) == (6, 0, 6)
+    assert not (project / "results" / ".cache").exists()
+
+
+def test_two_makes_at_once_compute_each_cell_once(project):
+    write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3]", seeds=4, t_end=100), "noisy.toml")
+    cmd = [sys.executable, "-m", "pipeline", "make", "--workers", "1"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    computed = [cells_line(out)[2] for out, _ in outs if "cells:" in out]
+    assert computed == [12], outs   # one of them computed everything, the other reused it
+    assert any("another run" in out or "up to date" in out for out, _ in outs)
+    store.read(project / "results" / "noisy.nc")
+
+
+def test_files_a_colleague_and_cf_accept(project, capsys):
+    old = os.umask(0o022)
+    try:
+        run(project, capsys, noisy())
+    finally:
+        os.umask(old)
+    path = project / "results" / "noisy.nc"
+    assert path.stat().st_mode & 0o777 == 0o644
+    with netCDF4.Dataset(path) as nc:
+        for name in ("omega", "Delta", "seed", "phi_s"):
+            assert "_FillValue" not in nc[name].ncattrs(), name
+        assert "Surface flow of rotated granular systems" in nc.references
+        assert nc.history and nc.source.startswith("drumflow")
+
+
+def test_outputs_that_are_not_drumflow_datasets_are_never_overwritten(project, capsys):
+    spec = write_spec(project / "experiments", noisy(), "noisy.toml")
+    text = spec.read_text()
+    fifo = project / "pipe"
+    os.mkfifo(fifo)
+    for out, words in ((spec, "not a drumflow dataset"), (fifo, "not a drumflow dataset"),
+                       (project / "results", "is a folder"), (project / "nowhere" / "x.nc", "does not exist"),
+                       (project / ("x" * 250 + ".nc"), "cannot be written")):
+        assert main(["run", str(spec), "--out", str(out)]) == 2, out
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and words in err, err
+    assert spec.read_text() == text and not list((project / "results").glob("*"))
+
+
+def test_stale_temporaries_of_a_killed_write_are_removed(project, capsys):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    litter = project / "results" / f".noisy.nc.{dead.pid}.abc123.tmp"
+    litter.write_bytes(b"half a file")
+    run(project, capsys, noisy())
+    assert not litter.exists()
+
+
+def test_corrupt_and_unreadable_datasets_are_named_so(project, capsys):
+    run(project, capsys, noisy())
+    path = project / "results" / "noisy.nc"
+    path.write_bytes(path.read_bytes()[:2000])   # truncated
+    main(["status"])
+    assert "corrupt" in capsys.readouterr().out
+    os.rename(path, project / "results" / "deterministic.nc")
+    assert main(["figures", "fig1"]) == 2
+    assert "cannot be read" in capsys.readouterr().err
+    os.rename(project / "results" / "deterministic.nc", path)
+    assert main(["make", "--workers", "2"]) == 0   # make recomputes it
+    store.read(path)
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "notaurl"])
+def test_an_unreachable_scheduler_is_one_line_within_seconds(project, address):
+    spec = write_spec(project / "experiments", noisy(), "noisy.toml")
+    t0 = time.time()
+    p = subprocess.run([sys.executable, "-m", "pipeline", "run", str(spec), "--scheduler", address],
+                       capture_output=True, text=True, cwd=project, timeout=60)
+    assert p.returncode == 2 and time.time() - t0 < 20
+    assert len(p.stderr.strip().splitlines()) == 1 and address in p.stderr, p.stderr
+
+
+def test_a_distributed_run_stores_cells_as_they_complete_and_resumes(project, capsys, monkeypatch):
+    from distributed import LocalCluster
+
+    text = noisy(seeds=4)
+    put = cellstore.CellStore.put
+    calls = []
+
+    def interrupt_after_first_chunk(self, entries):
+        calls.append(put(self, entries))
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return calls[-1]
+
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+        with monkeypatch.context() as m:
+            m.setattr(cellstore.CellStore, "put", interrupt_after_first_chunk)
+            code, io = run(project, capsys, text, "--scheduler", cluster.scheduler_address)
+        assert code == 130
+        code, io = run(project, capsys, text, "--scheduler", cluster.scheduler_address)
+        assert code == 0 and cells_line(io.out) == (8, calls[0], 8 - calls[0])
+    assert run(project, capsys, text, "--no-cache", "--out", str(project / "local.nc"))[0] == 0
+    xr.testing.assert_identical(numbers(project / "results" / "noisy.nc"), numbers(project / "local.nc"))
