@@ -173,6 +173,112 @@ def _shortened(spec, t_end):
     return replace(spec, integrator=replace(spec.integrator, t_end=t_end))
 
 
+def _synthetic_noisy_result(rng) -> dict:
+    """A result shaped like a noisy cell's (the store's cost does not depend on the values)."""
+    from .studies._paths import STAT_ATTRS
+
+    return {"status": 0, **{name: float(rng.random()) for name in STAT_ATTRS}}
+
+
+def store_costs(spec, rounds=ROUNDS):
+    """Per cell: seconds to key, encode and store a noisy cell (in chunks, as a run stores them), bytes."""
+    import tempfile
+
+    from . import cells as cellstore
+    from .studies import noisy as noisy_study
+
+    plan = noisy_study.plan(spec)
+    rng = np.random.default_rng(0)
+    results = [_synthetic_noisy_result(rng) for _ in plan.cells]
+    chunk = max(1, len(plan.cells) // 32)
+    best, size = math.inf, 0
+    for _ in range(rounds):
+        with tempfile.TemporaryDirectory() as tmp:
+            cells = cellstore.CellStore(tmp)
+            start = time.perf_counter()
+            for i in range(0, len(results), chunk):
+                cells.put([(cellstore.cell_key(w), "noisy", noisy_study.NUMERICS_VERSION, w, r)
+                           for w, r in zip(plan.what[i:i + chunk], results[i:i + chunk])])
+            best = min(best, (time.perf_counter() - start) / len(results))
+            cells.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            size = cells.size() / len(results)
+            cells.close()
+    return best, size
+
+
+def canonical_cell_seconds(spec, n=4):
+    """Seconds of one canonical noisy cell on one core (mean over n omegas across the sweep)."""
+    from .studies import noisy as noisy_study
+
+    plan = noisy_study.plan(spec)
+    picks = [plan.cells[i] for i in np.linspace(0, len(plan.cells) - 1, n).astype(int)]
+    noisy_study.noisy_cell(plan.cells[0][:-1] + (None,), spec.integrator._replace(t_end=1.0, transient=0.5)
+                           if hasattr(spec.integrator, "_replace") else replace(spec.integrator, t_end=1.0,
+                                                                                transient=0.5), spec.observables)
+    start = time.perf_counter()
+    for cell in picks:
+        noisy_study.noisy_cell(cell, *plan.const)
+    return (time.perf_counter() - start) / n
+
+
+ASSEMBLY = """
+import resource, sys, time, json, numpy as np
+from dataclasses import replace
+from pipeline import cells as cellstore, orchestration
+from pipeline.bench import _synthetic_noisy_result
+from pipeline.runner import Executor
+from pipeline.spec import load
+from pipeline.studies import noisy
+spec = load(sys.argv[1])
+spec = replace(spec, sweep=replace(spec.sweep, Delta=np.linspace(0.01, 0.2, 20)), output=replace(spec.output, trajectories=()))
+plan = noisy.plan(spec)
+rng = np.random.default_rng(0)
+cells = cellstore.CellStore(sys.argv[2])
+for i in range(0, len(plan.cells), 1000):
+    cells.put([(cellstore.cell_key(w), "noisy", noisy.NUMERICS_VERSION, w, _synthetic_noisy_result(rng))
+               for w in plan.what[i:i + 1000]])
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+start = time.perf_counter()
+with Executor(workers=1, progress=False) as ex:
+    out = orchestration.compute(spec, ex, cells, say=lambda line: None)
+print(json.dumps({"cells": out.total, "cached": out.cached, "seconds": time.perf_counter() - start,
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "base_mb": base / 1024}))
+"""
+
+
+def assembly_from_store(experiments):
+    """A 32,000-cell dataset (the Fig. 3 grid with 20 Delta) assembled from a full store, in a fresh process."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        p = subprocess.run([sys.executable, "-c", ASSEMBLY, str(experiments / "fig3.toml"), tmp],
+                           capture_output=True, text=True, check=True)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def deterministic_cell_costs(experiments):
+    """Seconds per deterministic cell: computing it, and keying, encoding and storing it."""
+    import tempfile
+
+    from . import cells as cellstore
+    from .studies import deterministic as det
+
+    spec = load(experiments / "deterministic.toml")
+    plan = det.plan(spec)
+    det.avalanche_result(plan.cells[0], *plan.const)
+    compute, results = best_of(lambda: [det.avalanche_result(c, *plan.const) for c in plan.cells])
+    what = [{"study": "deterministic", "cell": list(c[0]) + [c[1]]} for c in plan.cells]
+    with tempfile.TemporaryDirectory() as tmp:
+        cells = cellstore.CellStore(tmp)
+        put, _ = best_of(lambda: cells.put([(cellstore.cell_key(w), "deterministic", det.NUMERICS_VERSION, w,
+                                              {k: float(v) for k, v in r.items()}) for w, r in zip(what, results)]))
+        cells.close()
+    return compute / len(plan.cells), put / len(plan.cells)
+
+
 def report(experiments: Path, full: bool, out=print):
     rows = []
 
@@ -226,5 +332,20 @@ def report(experiments: Path, full: bool, out=print):
     row("2 workers", f"{times[2]:.2f} s", "target < 60 s (canonical)" if full else "")
     row("speed-up 1 -> 2 workers (median of paired rounds)", f"{speedup:.2f}x",
         f"target >= 1.8 (rounds: {lo:.2f} .. {hi:.2f})")
+
+    out("the cell store (results/.cache/cells.sqlite)")
+    per_cell, size = store_costs(fig3)
+    cell = canonical_cell_seconds(fig3)
+    row("store a canonical Fig. 3 cell (key, encode, commit in chunks)", f"{1e6 * per_cell:.0f} us/cell")
+    row("compute a canonical Fig. 3 cell (one core, 4 omegas)", f"{cell:.3f} s/cell")
+    row("store overhead / compute", f"{100 * per_cell / cell:.3f} %", "target < 2 %")
+    row("bytes per stored cell", f"{size:.0f} B")
+    det_compute, det_put = deterministic_cell_costs(experiments)
+    row("deterministic cell: compute / store", f"{1e6 * det_compute:.0f} / {1e6 * det_put:.0f} us",
+        "stored only if storing is cheaper")
+    a = assembly_from_store(experiments)
+    row(f"assemble {a['cells']} cells (100 omega x 20 Delta x 16 seeds) from the store", f"{a['seconds']:.2f} s",
+        "target < 10 s")
+    row("peak memory of that process", f"{a['peak_mb']:.0f} MB", f"(before assembly: {a['base_mb']:.0f} MB)")
     return rows
 

@@ -9,10 +9,11 @@ read. So a resumed, extended or shrunk sweep recomputes only the cells it has no
 Storage is SQLite through the standard library's sqlite3: a committed transaction is atomic and
 survives a crash of the process at any instant (no half-written entry), several processes can share
 the file (WAL mode, with a busy timeout), and it needs no dependency. A cell's result is numpy's
-own .npy format (one structured record per cell), read back with allow_pickle=False.
+own .npy format (one structured record per cell), read back without unpickling anything.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -51,8 +52,29 @@ def encode(result: dict) -> bytes:
     return buf.getvalue()
 
 
+@functools.lru_cache(maxsize=1024)
+def _npy_header(prefix: bytes):
+    """(dtype, offset) of a .npy header, parsed by numpy's own reader, or None for a header version it
+    reads only through np.load. Cells of a study share their header, and parsing it (a literal_eval)
+    was 80 % of the time of assembling a large dataset."""
+    f = io.BytesIO(prefix)
+    version = np.lib.format.read_magic(f)
+    readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    if version not in readers:
+        return None
+    _, _, dtype = readers[version](f)
+    return dtype, f.tell()
+
+
 def decode(blob: bytes) -> dict:
-    record = np.load(io.BytesIO(blob), allow_pickle=False)
+    blob = bytes(blob)
+    major = blob[6]   # .npy: magic (6 bytes), version (2), header length (2 bytes in 1.0, 4 after), header
+    length = int.from_bytes(blob[8:10], "little") + 10 if major == 1 else int.from_bytes(blob[8:12], "little") + 12
+    header = _npy_header(blob[:length])
+    if header is None or header[0].hasobject:
+        record = np.load(io.BytesIO(blob), allow_pickle=False)[()]
+    else:
+        record = np.frombuffer(blob, dtype=header[0], count=1, offset=header[1])[0]
     return {k: (record[k].item() if record[k].ndim == 0 else record[k].copy()) for k in record.dtype.names}
 
 

@@ -287,3 +287,20 @@ def test_a_distributed_run_stores_cells_as_they_complete_and_resumes(project, ca
         assert code == 0 and cells_line(io.out) == (8, calls[0], 8 - calls[0])
     assert run(project, capsys, text, "--no-cache", "--out", str(project / "local.nc"))[0] == 0
     xr.testing.assert_identical(numbers(project / "results" / "noisy.nc"), numbers(project / "local.nc"))
+
+
+def test_a_damaged_numba_cache_is_recompiled_with_a_warning(project, tmp_path):
+    """A process killed while numba writes its cache leaves truncated files; the next runs must still work."""
+    spec = write_spec(project / "experiments", noisy(omega="[0.3]", seeds=1), "noisy.toml")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--no-cache", "--force"]
+    assert subprocess.run(cmd, capture_output=True, text=True, cwd=project, env=env).returncode == 0
+    damaged = list((tmp_path / "numba").rglob("*.nbc"))
+    assert damaged
+    for f in damaged:
+        f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=project, env=env)
+    assert again.returncode == 0 and "Traceback" not in again.stderr, again.stderr
+    assert "numba cache" in again.stderr and "compiling afresh" in again.stderr
+    third = subprocess.run(cmd, capture_output=True, text=True, cwd=project, env=env)
+    assert third.returncode == 0 and "numba cache" not in third.stderr   # the damaged files were replaced
