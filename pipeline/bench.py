@@ -1,6 +1,8 @@
 """drumflow bench: kernel throughput against its floor, parallel speed-up, and the alternatives a user would write.
 
-Reports, in one run (figures, not pass/fail; the targets are printed beside them):
+Reports, in one run (figures, not pass/fail; the targets are printed beside them), also:
+  - the cell store's overhead per canonical cell against its compute, bytes per cell, and the time
+    and peak memory of assembling 32,000 cells from a full store;
   - the noisy kernel's nanoseconds per flowing step against a floor loop that does only the model
     arithmetic and the normal draw (target: within 1.3x), and steps per second per core;
   - the speed-up from 1 to 2 workers on a full omega x seed sweep (target: at least 1.8x);
@@ -212,9 +214,7 @@ def canonical_cell_seconds(spec, n=4):
 
     plan = noisy_study.plan(spec)
     picks = [plan.cells[i] for i in np.linspace(0, len(plan.cells) - 1, n).astype(int)]
-    noisy_study.noisy_cell(plan.cells[0][:-1] + (None,), spec.integrator._replace(t_end=1.0, transient=0.5)
-                           if hasattr(spec.integrator, "_replace") else replace(spec.integrator, t_end=1.0,
-                                                                                transient=0.5), spec.observables)
+    noisy_study.noisy_cell(plan.cells[0], replace(spec.integrator, t_end=1.0, transient=0.5), spec.observables)
     start = time.perf_counter()
     for cell in picks:
         noisy_study.noisy_cell(cell, *plan.const)
@@ -237,12 +237,11 @@ cells = cellstore.CellStore(sys.argv[2])
 for i in range(0, len(plan.cells), 1000):
     cells.put([(cellstore.cell_key(w), "noisy", noisy.NUMERICS_VERSION, w, _synthetic_noisy_result(rng))
                for w in plan.what[i:i + 1000]])
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 start = time.perf_counter()
 with Executor(workers=1, progress=False) as ex:
     out = orchestration.compute(spec, ex, cells, say=lambda line: None)
 print(json.dumps({"cells": out.total, "cached": out.cached, "seconds": time.perf_counter() - start,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "base_mb": base / 1024}))
+                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
@@ -346,6 +345,6 @@ def report(experiments: Path, full: bool, out=print):
     a = assembly_from_store(experiments)
     row(f"assemble {a['cells']} cells (100 omega x 20 Delta x 16 seeds) from the store", f"{a['seconds']:.2f} s",
         "target < 10 s")
-    row("peak memory of that process", f"{a['peak_mb']:.0f} MB", f"(before assembly: {a['base_mb']:.0f} MB)")
+    row("peak memory of that process (imports and filling the store included)", f"{a['peak_mb']:.0f} MB")
     return rows
 
