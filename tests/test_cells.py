@@ -278,7 +278,9 @@ def test_a_distributed_run_stores_cells_as_they_complete_and_resumes(project, ca
             raise KeyboardInterrupt
         return calls[-1]
 
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp", host="127.0.0.1",
+                      dashboard_address=None) as cluster:   # a real loopback TCP scheduler
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         with monkeypatch.context() as m:
             m.setattr(cellstore.CellStore, "put", interrupt_after_first_chunk)
             code, io = run(project, capsys, text, "--scheduler", cluster.scheduler_address)
