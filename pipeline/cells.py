@@ -81,8 +81,14 @@ def decode(blob: bytes) -> dict:
 class CellStore:
     """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction)."""
 
-    def __init__(self, results):
+    def __init__(self, results, readonly=False):
         self.path = Path(results) / FILE
+        if readonly:   # a dry run: nothing is created or written
+            # Without a write-ahead log every cell is in the main file, and 'immutable' opens it without
+            # creating the -shm file that a read of a WAL database otherwise makes.
+            wal = self.path.with_name(self.path.name + "-wal").exists()
+            self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True, timeout=60.0)
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlite3.connect(self.path, timeout=60.0)
         self.db.execute("PRAGMA journal_mode=WAL")

@@ -1,4 +1,4 @@
-"""Command line: drumflow run | figures | report | status | make | bench  (also python -m pipeline).
+"""Command line: drumflow run | make | status | figures | report | log | show | diff | clean | bench (also python -m pipeline).
 
 Bad input (a spec error, a missing dataset) is one line on stderr and exit code 2. The figure
 path imports no numba: study drivers are imported only by `run` and `make` when a spec is stale.
@@ -6,27 +6,68 @@ path imports no numba: study drivers are imported only by `run` and `make` when 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
+from . import __version__
 from . import orchestration as orch
 from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError
-from .spec import load
+from .spec import load, named
 
 
 EXIT_CELLS_FAILED = 3   # the dataset was written, but some of its cells failed (its status variable says which)
 
 
 def _say(line):
-    print(line, flush=True)
+    """Print a line; when stdout is a closed pipe (drumflow run ... | head), go on without it: the run
+    must finish and write its dataset, not end with nothing written."""
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:
+        sys.stdout = open(os.devnull, "w")
 
 
 def cmd_run(args) -> int:
-    spec = load(args.spec)
+    spec = named(load(args.spec, tuple(args.set)), args.name)
     out = Path(args.out) if args.out else orch.dataset_path(args.results, spec)
     outcome = orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler, say=_say,
                             use_cache=not args.no_cache, results=args.results, explicit_out=bool(args.out))
     return EXIT_CELLS_FAILED if outcome is not None and outcome.failed else 0
+
+
+def cmd_log(args) -> int:
+    from . import tracking
+
+    runs = tracking.history(args.results, args.name)
+    if not runs:
+        print(f"no runs recorded in {Path(args.results) / tracking.HISTORY}" + (f" for {args.name}" if args.name else ""))
+        return 0
+    print(tracking.log_table(runs))
+    return 0
+
+
+def _dataset(results, name_or_path):
+    from . import api
+
+    return api.open(name_or_path, results)
+
+
+def cmd_show(args) -> int:
+    from . import tracking
+
+    ds = _dataset(args.results, args.dataset)
+    print(tracking.show(ds, args.dataset))
+    return 0
+
+
+def cmd_diff(args) -> int:
+    from . import tracking
+
+    a, b = _dataset(args.results, args.a), _dataset(args.results, args.b)
+    print(f"A = {args.a}, B = {args.b}")
+    print("\n".join(tracking.diff(a, b)))
+    return 0
 
 
 def cmd_clean(args) -> int:
@@ -36,21 +77,35 @@ def cmd_clean(args) -> int:
 
 
 def cmd_status(args) -> int:
+    from . import store, tracking
+    from .spec import FORMAT_VERSION
+
+    behind = 0
     for spec in orch.specs_in(args.experiments):
         out = orch.dataset_path(args.results, spec)
-        print(f"{spec.path}: {orch.state(spec, out)} ({out})")
-    return 0
+        st = orch.state(spec, out)
+        behind += st != "up to date"
+        print(f"{spec.path}: {st} ({out})")
+        if args.verbose and st == "stale":
+            for line in tracking.why_stale(store.read(out).attrs, spec, orch.numerics_version(spec.study),
+                                           FORMAT_VERSION):
+                print(f"    {line}")
+    return 1 if args.check and behind else 0
 
 
 def cmd_figures(args) -> int:
     from . import figures
 
-    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False):
+    formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
+    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats):
         print(f"{path}: written")
     return 0
 
 
 def cmd_make(args) -> int:
+    if args.dry_run:
+        orch.dry_run(args.experiments, args.results, say=_say)
+        return 0
     _, _, failed = orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
                              say=_say, use_cache=not args.no_cache)
     return EXIT_CELLS_FAILED if failed else 0
@@ -76,41 +131,63 @@ def cmd_bench(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="drumflow", description=__doc__.splitlines()[0])
-    p.add_argument("--experiments", default="experiments", help="folder of spec files (default: experiments)")
-    p.add_argument("--results", default="results", help="folder of datasets and figures (default: results)")
+    # Global options are accepted before or after the verb: each subparser takes them too, with a
+    # default that does not override a value given before the verb.
+    # (argparse shares a parent's actions with its children, so the main parser gets its own copy.)
+    def global_options(default):
+        g = argparse.ArgumentParser(add_help=False)
+        g.add_argument("--experiments", default=default or "experiments",
+                       help="folder of spec files (default: experiments)")
+        g.add_argument("--results", default=default or "results", help="folder of datasets and figures (default: results)")
+        return g
+
+    common = global_options(argparse.SUPPRESS)
+    p = argparse.ArgumentParser(prog="drumflow", description=__doc__.splitlines()[0], parents=[global_options(None)])
+    p.add_argument("--version", action="version", version=f"drumflow {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
+
+    def verb(name, help, func):
+        sp = sub.add_parser(name, help=help, parents=[common])
+        sp.set_defaults(func=func)
+        return sp
 
     def parallel(sp):
         sp.add_argument("--workers", type=int, default=None, help="local worker threads (default: all cores)")
         sp.add_argument("--scheduler", default=None, help="address of a running dask.distributed scheduler")
         sp.add_argument("--no-cache", action="store_true", help="neither read nor write the cell store")
 
-    r = sub.add_parser("run", help="compute one spec's dataset (skipped when up to date)")
+    r = verb("run", "compute one spec's dataset (skipped when up to date)", cmd_run)
     r.add_argument("spec")
     r.add_argument("--out", help="dataset path (default: RESULTS/<name>.nc)")
     r.add_argument("--force", action="store_true", help="recompute even when up to date")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec key (dotted, TOML value), e.g. --set integrator.dt=5e-4; repeatable")
+    r.add_argument("--name", help="the dataset's name (default: the spec's; NAME-set-HASH with --set)")
     parallel(r)
-    r.set_defaults(func=cmd_run)
-    f = sub.add_parser("figures", help="regenerate figures from stored datasets (no simulation)")
+    f = verb("figures", "regenerate figures from stored datasets (no simulation)", cmd_figures)
     f.add_argument("names", nargs="*", help="figure names (default: every figure whose datasets exist)")
-    f.set_defaults(func=cmd_figures)
-    s = sub.add_parser("status", help="each spec: up to date, stale or missing")
-    s.set_defaults(func=cmd_status)
-    c = sub.add_parser("clean", help="remove stored cells that no spec in experiments/ references")
-    c.set_defaults(func=cmd_clean)
-    m = sub.add_parser("make", help="run every stale spec, then regenerate stale figures")
+    f.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: png)")
+    s = verb("status", "each spec: up to date, stale, missing or corrupt", cmd_status)
+    s.add_argument("-v", "--verbose", action="store_true", help="for a stale dataset, the keys that changed")
+    s.add_argument("--check", action="store_true", help="exit 1 when any dataset is not up to date")
+    verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
+    m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)
+    m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")
     parallel(m)
-    m.set_defaults(func=cmd_make)
-    rp = sub.add_parser("report", help="result tables from the stored datasets, as markdown (no simulation)")
+    lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
+    lg.add_argument("name", nargs="?", help="only the runs of this dataset")
+    sh = verb("show", "a dataset's provenance, effective spec, dimensions and variables", cmd_show)
+    sh.add_argument("dataset", help="a dataset name (results/NAME.nc) or path")
+    df = verb("diff", "spec keys and largest differences between two datasets", cmd_diff)
+    df.add_argument("a")
+    df.add_argument("b")
+    rp = verb("report", "result tables from the stored datasets, as markdown (no simulation)", cmd_report)
     rp.add_argument("names", nargs="*", help="report names (default: every report whose datasets exist)")
     rp.add_argument("--check", metavar="FILE", help="exit 1 when a report block in FILE differs from the datasets")
-    rp.set_defaults(func=cmd_report)
-    b = sub.add_parser("bench", help="kernel throughput, parallel speed-up and the usual alternatives (figures, "
-                                     "not pass/fail)")
+    b = verb("bench", "kernel throughput, parallel speed-up and the usual alternatives (figures, not pass/fail)",
+             cmd_bench)
     b.add_argument("--full", action="store_true",
                    help="time the canonical Fig. 3 dataset, two rounds on 1 and 2 workers (about 7 minutes)")
-    b.set_defaults(func=cmd_bench)
     return p
 
 

@@ -1,13 +1,15 @@
 """Figure stages: read datasets from results/, write PNGs to results/figures/. No simulation, no numba.
 
-Each figure is registered with the datasets it reads; `make` regenerates a figure when it is
-missing or older than one of them. Model parameters are coordinates of every dataset: where the
+Each figure is registered with the canonical datasets it reads and draws every dataset of its study;
+`make` regenerates a figure when its inputs' content or the figure code changed. Model parameters are coordinates of every dataset: where the
 first dataset of a figure sweeps one, the figure is drawn once per parameter set
 (NAME-phi_s=0.85.png), and the other datasets are matched to that set, or left out when they
 hold another one.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from pathlib import Path
 
@@ -16,19 +18,33 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
 
 from . import store  # noqa: E402
 from .analysis import avalanching, crossing, hysteresis_width, seed_mean, switch_point, transition_by_criterion  # noqa: E402,E501
 from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
-FIGURES = {}           # name -> (dataset names, model parameters plotted along, function(datasets, path))
+FIGURES = {}           # name -> (dataset names, model parameters plotted along, function(datasets) -> Figure)
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 
 
-def figure(name, *inputs, along=()):
+DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
+# The canonical datasets the figures are written for, and their studies: a dataset of another name gets
+# the figures of its study, in results/figures/NAME/.
+STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
+            "ramp_rate": "ramp", "accuracy": "accuracy"}
+REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
+FORMATS = ("png", "pdf", "svg")
+STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
+
+
+def figure(name, *inputs, along=(), requires=()):
+    """Register fn(datasets) -> matplotlib Figure (or None: nothing to draw) under `name`; `inputs` are
+    canonical dataset names, the first the one the figure is drawn for."""
     def register(fn):
         FIGURES[name] = (inputs, along, fn)
+        REQUIRES[name] = requires
         return fn
     return register
 
@@ -69,12 +85,17 @@ def select(ds, params: dict):
     return ds
 
 
+def _as(stem: Path, fmt: str) -> Path:
+    """stem.fmt (not with_suffix: a stem like fig1-phi_s=0.85 has a dot of its own)."""
+    return stem.parent / f"{stem.name}.{fmt}"
+
+
 def _file_name(name, params):
     return name + "".join(f"-{k}={v:.6g}" for k, v in params.items()) + ".png"
 
 
 @figure("fig1", "deterministic")
-def fig1(data, path):
+def fig1(data):
     """Paper Fig. 1: (a) T_av, T_rpr, T against omega; (b) phi_r against omega."""
     ds = data["deterministic"]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
@@ -95,12 +116,11 @@ def fig1(data, path):
         _omega_axis(ax, ds)
         _mark_omega_T(ax, float(ds.omega_T), label=ax is b)
     fig.suptitle(f"Deterministic stick-slip, {_params_text(ds)}", fontsize=9)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
 @figure("fig2", "deterministic")
-def fig2(data, path):
+def fig2(data):
     """Paper Fig. 2: phi_max, phi_min and phi_CF against omega, omega_T marked."""
     ds = data["deterministic"]
     omega_T = float(ds.omega_T)
@@ -118,12 +138,11 @@ def fig2(data, path):
     _omega_axis(ax, ds)
     ax.legend(fontsize=8)
     ax.set_title(f"Extremes of the inclination, {_params_text(ds)}", fontsize=9)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
-@figure("omega_T_delta", "omega_T_delta", along=("delta",))
-def fig_omega_T_delta(data, path):
+@figure("omega_T_delta", "omega_T_delta", along=("delta",), requires=("delta",))
+def fig_omega_T_delta(data):
     """omega_T against the friction nonlinearity delta: which delta the paper's omega_T needs."""
     ds = data["omega_T_delta"]
     fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
@@ -139,38 +158,126 @@ def fig_omega_T_delta(data, path):
     ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
     ax.legend(fontsize=8)
     ax.set_title(_params_text(ds), fontsize=9)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
-def make(results: Path, names=None, only_stale=True) -> list[Path]:
-    """Write the named figures (default: all whose datasets exist). Returns the paths written."""
+def code_hash() -> str:
+    """Of the code that draws the figures: editing it makes every figure stale."""
+    from . import analysis
+
+    return hashlib.sha256(Path(__file__).read_bytes() + Path(analysis.__file__).read_bytes()).hexdigest()[:16]
+
+
+def png_stamp(path) -> str | None:
+    """The drumflow stamp in a PNG's text chunks (None: none, or not a PNG)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return None
+    if not data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return None
+    i = 8
+    while i + 8 <= len(data):   # PNG chunks: length, type, data, CRC
+        length, kind = int.from_bytes(data[i:i + 4], "big"), data[i + 4:i + 8]
+        if kind == b"tEXt":
+            key, _, value = data[i + 8:i + 8 + length].partition(b"\0")
+            if key.decode("latin-1") == STAMP_KEY:
+                return value.decode("latin-1")
+        if kind == b"IEND":
+            break
+        i += 12 + length
+    return None
+
+
+def _datasets(results):
+    """name -> (path, study) of every readable drumflow dataset in results/."""
+    out = {}
+    for path in sorted(Path(results).glob("*.nc")):
+        try:
+            with xr.open_dataset(path, engine="netcdf4") as ds:
+                if "study" in ds.attrs and "spec_hash" in ds.attrs:
+                    out[path.stem] = (path, ds.attrs["study"])
+        except Exception:   # corrupt or foreign: status and make deal with it
+            continue
+    return out
+
+
+def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
+    """(figure, dataset, output folder) for every figure a dataset in results/ gets: the canonical dataset of
+    a figure gets it in results/figures/; any other dataset of the figure's study in results/figures/NAME/.
+    planned: {name: study} of datasets about to be made (a dry run), counted as if they were there."""
     results = Path(results)
-    outdir = results / "figures"
-    selected = names or list(FIGURES)
-    unknown = [n for n in selected if n not in FIGURES]
+    found = {**{n: (store.dataset_path(results, n), st) for n, st in (planned or {}).items()}, **_datasets(results)}
+    out = []
+    for name, (inputs, _, _) in FIGURES.items():
+        if names and name not in names:
+            continue
+        if inputs[0] in found:
+            out.append((name, inputs[0], results / "figures"))
+        for dname, (path, study) in found.items():
+            if dname in STUDY_OF or study != STUDY_OF[inputs[0]]:
+                continue
+            if REQUIRES[name] and path.exists():
+                with xr.open_dataset(path, engine="netcdf4") as ds:
+                    if not all(d in ds.dims for d in REQUIRES[name]):
+                        continue
+            out.append((name, dname, results / "figures" / dname))
+    return out
+
+
+def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=False, changing=()) -> list[Path]:
+    """Write the figures of every dataset in results/ (or the named figures). Returns the paths written.
+
+    A figure is stale when its PNG is missing or its stamp differs: the stamp holds the spec hash of each
+    input dataset (their content) and the hash of the figure code. dry_run: return what would be written,
+    counting datasets named in `changing` as about to change.
+    """
+    results = Path(results)
+    unknown = [n for n in (names or ()) if n not in FIGURES]
     if unknown:
         raise UsageError(f"unknown figure {unknown[0]!r} (known: {', '.join(FIGURES)})")
-    written = []
-    for name in selected:
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        raise UsageError(f"--format {bad[0]}: must be one of {', '.join(FORMATS)}")
+    chosen = targets(results, names, changing if dry_run else None)
+    if names:
+        for name in names:
+            if not any(t[0] == name for t in chosen):
+                needed = store.dataset_path(results, FIGURES[name][0][0])
+                if needed.exists():
+                    store.read(needed)   # there, but unreadable: say why
+                raise UsageError(f"figure {name} needs {needed}: run its spec first (drumflow make)")
+    code, written = code_hash(), []
+    for name, dname, outdir in chosen:
         inputs, along, fn = FIGURES[name]
-        paths = [store.dataset_path(results, d) for d in inputs]
-        missing = [p for p in paths if not p.exists()]
-        if missing:
-            if names:
-                raise UsageError(f"figure {name} needs {missing[0]}: run its spec first (drumflow make)")
+        if dry_run and not store.dataset_path(results, dname).exists():   # about to be made
+            written.append(outdir / f"{name}.png")
             continue
-        data = {d: store.read(p) for d, p in zip(inputs, paths)}
+        data = {inputs[0]: store.read(store.dataset_path(results, dname))}
+        for secondary in inputs[1:]:   # the canonical dataset of the other study, when there is one
+            path = store.dataset_path(results, secondary)
+            data[secondary] = store.read(path) if path.exists() else None
+        stamp = hashlib.sha256(json.dumps([code, name, *(ds.attrs.get("spec_hash") if ds is not None else None
+                                                          for ds in data.values())]).encode()).hexdigest()[:16]
         sets = parameter_sets(data[inputs[0]], along)
-        outs = [outdir / (f"{name}.png" if len(sets) == 1 else _file_name(name, params)) for params in sets]
-        newest_input = max(p.stat().st_mtime for p in paths)
-        if only_stale and all(out.exists() and out.stat().st_mtime >= newest_input for out in outs):
+        stems = [outdir / (name if len(sets) == 1 else _file_name(name, params)[:-4]) for params in sets]
+        if only_stale and not (set(inputs) & set(changing)) and dname not in changing and all(
+                png_stamp(_as(stem, "png")) == stamp for stem in stems):
             continue
-        outdir.mkdir(parents=True, exist_ok=True)
-        for params, out in zip(sets, outs):
-            view = {d: select(ds, params) for d, ds in data.items()}   # the first always matches
-            fn(view, out)
-            written.append(out)
+        for params, stem in zip(sets, stems):
+            if dry_run:
+                written += [_as(stem, f) for f in formats]
+                continue
+            view = {d: (select(ds, params) if ds is not None else None) for d, ds in data.items()}
+            fig = fn(view)
+            if fig is None:
+                continue
+            outdir.mkdir(parents=True, exist_ok=True)
+            for f in formats:
+                out = _as(stem, f)
+                fig.savefig(out, dpi=DPI.get(name, 130), metadata={STAMP_KEY: stamp} if f == "png" else None)
+                written.append(out)
+            plt.close(fig)
     return written
 
 
@@ -182,7 +289,7 @@ def _band(ax, x, mean, se, style, label, **kw):
 
 
 @figure("fig3", "fig3", "deterministic")
-def fig3(data, path):
+def fig3(data):
     """Paper Fig. 3: <phi_max>, <phi_min>, <phi> against omega with noise; deterministic curves beside."""
     ds, det = data["fig3"], data["deterministic"]
     Deltas = [D for D in ds.Delta.values if D > 0] or list(ds.Delta.values)
@@ -205,12 +312,11 @@ def fig3(data, path):
     ax.set_title(f"Noisy minimal model: mean $\\pm$ s.e. over {ds.sizes['seed']} seeds, "
                  f"{ds.attrs['measured_time']:g} time units each; extrema band $\\pm${ds.attrs['extrema_band']:g}",
                  fontsize=8)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
 @figure("criterion", "fig3")
-def fig_criterion(data, path):
+def fig_criterion(data):
     """How the noisy transition point moves with the avalanching criterion."""
     ds = data["fig3"]
     D = [x for x in ds.Delta.values if x > 0][0] if (ds.Delta > 0).any() else ds.Delta.values[0]
@@ -233,16 +339,15 @@ def fig_criterion(data, path):
     b.set_xlabel("criterion N (successive avalanches)")
     b.set_ylabel("transition: largest $\\omega$ with half the seeds avalanching")
     b.set_title(f"measured time {ds.attrs['measured_time']:g} per path", fontsize=8)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
 @figure("trajectories", "fig3")
-def fig_trajectories(data, path):
+def fig_trajectories(data):
     """The trajectories a spec asked for: phi(t) and v(t)."""
     ds = data["fig3"]
     if "traj_t" not in ds:
-        return
+        return None
     n = ds.sizes["trajectory"]
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n), constrained_layout=True, squeeze=False)
     for k, ax in enumerate(axes[:, 0]):
@@ -256,12 +361,11 @@ def fig_trajectories(data, path):
         ax.set_title(f"$\\omega$ = {float(tr.traj_omega):g}, $\\Delta$ = {float(tr.traj_Delta):g}, "
                      f"seed {int(tr.traj_seed)}", fontsize=8)
     axes[-1, 0].set_xlabel("time [units of $1/\\sqrt{ga}$]")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 @figure("fig4", "ramp", "deterministic")
-def fig4(data, path):
+def fig4(data):
     """Hysteresis ramps: omega up then down, with and without noise; measured width."""
     ramp, det = data["ramp"], data["deterministic"]
     if "time_per_step" in ramp.dims:   # a ramp-rate sweep: show its slowest ramp
@@ -300,12 +404,11 @@ def fig4(data, path):
         _omega_axis(bottom, ramp)
     fig.suptitle(f"Ramps: {tau:g} time units per step of {ramp.attrs['omega_step']:.4g}, "
                  f"{ramp.sizes['seed']} seeds; mean $\\pm$ s.e.", fontsize=9)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
-@figure("ramp_rate", "ramp_rate", "deterministic")
-def fig_ramp_rate(data, path):
+@figure("ramp_rate", "ramp_rate", "deterministic", requires=("time_per_step",))
+def fig_ramp_rate(data):
     """The deterministic up-ramp switching point against the ramp's slowness."""
     rr, det = data["ramp_rate"], data["deterministic"]
     omega_T = float(det.omega_T) if det is not None else math.nan
@@ -323,8 +426,7 @@ def fig_ramp_rate(data, path):
     ax.legend(fontsize=8)
     ax.set_title("$\\Delta$ = 0: up-ramp switching point against the time per ramp step\n"
                  "(limited by the step height and by the O(dt) error of the first-order kernel)", fontsize=8)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig
 
 
 # ------------------------------------------------------------------------ accuracy study
@@ -353,7 +455,7 @@ def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
 
 
 @figure("accuracy", "accuracy")
-def fig_accuracy(data, path):
+def fig_accuracy(data):
     """Work-precision diagrams: error against run time for every integrator, with observed orders."""
     ds = data["accuracy"]
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
@@ -372,5 +474,4 @@ def fig_accuracy(data, path):
                 "phi_var: relative error against the Ornstein-Uhlenbeck variance", fontsize=8)
     for ax in (a, b, c):
         ax.legend(fontsize=7)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    return fig

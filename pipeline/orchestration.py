@@ -7,6 +7,7 @@ has to be computed.
 """
 from __future__ import annotations
 
+import datetime as _dt
 import fcntl
 import sys
 import time
@@ -16,20 +17,20 @@ from typing import NamedTuple
 
 import xarray as xr
 
-from . import budget, store
+from . import budget, store, tracking
 from . import cells as cellstore
 from .errors import DrumflowError, SpecError, UsageError
-from .spec import Spec, load
+from .spec import FORMAT_VERSION, Spec, load
 from .status import Status, message
 
 
 class Interrupted(DrumflowError):
     """Ctrl-C during a run: what was finished is kept in the cell store."""
 
-    def __init__(self, kept: int, where):
+    def __init__(self, kept: int, where, total=0, cached=0):
         super().__init__(f"interrupted: {kept} cells finished in this run are kept in {where}; "
                          f"run again to continue")
-        self.kept = kept
+        self.kept, self.total, self.cached = kept, total, cached
 
 
 class Outcome(NamedTuple):
@@ -110,7 +111,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
         executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label, on_result=finished)
     except KeyboardInterrupt:   # the store says what was kept: an interrupt may land after a commit
         kept = len(cells.get(keys[i] for i in todo if keys[i] is not None))
-        raise Interrupted(kept, cells.path or "nowhere (--no-cache)") from None
+        raise Interrupted(kept, cells.path or "nowhere (--no-cache)", len(results), len(results) - len(todo)) from None
     failed = {}
     for label, r in zip(plan.labels, results):
         if r["status"] != Status.OK:
@@ -150,6 +151,12 @@ def lock(results, name):
         yield
 
 
+def stores_cells(spec: Spec) -> bool:
+    from .studies import driver
+
+    return driver(spec.study).STORES_CELLS
+
+
 def open_cells(results, use_cache=True):
     if not use_cache:
         return cellstore.NoStore()
@@ -163,10 +170,8 @@ def open_cells(results, use_cache=True):
 def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=False, say=print,
              use_cache=True, results="results", explicit_out=False) -> Outcome | None:
     """Compute spec's dataset into `out` unless it is up to date. Returns the Outcome, or None when it was
-    up to date. Everything that can be checked is checked before anything runs."""
-    from .runner import Executor
-    from .studies import driver
-
+    up to date. Everything that can be checked is checked before anything runs. Every run that computes
+    is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
     out = Path(out)
     store.check_writable(out, create_parent=not explicit_out)
     store.remove_stale_temporaries(out.parent)
@@ -174,8 +179,21 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     if not force and state(spec, out) == "up to date":
         say(f"{out}: up to date (spec hash {spec.hash(version)}), nothing recomputed")
         return None
-    use_cache = use_cache and driver(spec.study).STORES_CELLS
+    use_cache = use_cache and stores_cells(spec)
     cells = open_cells(results, use_cache)
+    log, say = _tee(results, spec.name, say)
+    try:
+        return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells)
+    finally:
+        cells.close()
+        log.close()
+
+
+def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells):
+    from .runner import Executor
+
+    record = dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
+                  numerics_version=version, scheduler=scheduler, overrides=list(spec.overrides))
     try:
         with lock(results, spec.name) if use_cache else _nothing():
             if not force and state(spec, out) == "up to date":   # another drumflow just made it
@@ -183,15 +201,69 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
                 return None
             say(f"{out}: computing {spec.study} study '{spec.name}' from {spec.path}")
             with Executor(workers=workers, scheduler=scheduler, progress=not quiet) as ex:
+                record["workers"] = ex.workers
                 outcome = compute(spec, ex, cells, say)
             store.write(outcome.dataset, out)
-    finally:
-        cells.close()
-    warn_failures(outcome.failed)
+    except Interrupted as e:
+        tracking.record_run(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
+                            cells_failed=0, wall_time_s=None, exit_status=130)
+        raise
     n_failed = sum(map(len, outcome.failed.values()))
-    say(f"{out}: written in {outcome.wall_time:.2f} s" + (f"; {n_failed} cells failed (status variable)"
-                                                          if n_failed else ""))
+    tracking.record_run(results, **record, cells_total=outcome.total, cells_cached=outcome.cached,
+                        cells_computed=outcome.computed, cells_failed=n_failed,
+                        wall_time_s=round(outcome.wall_time, 3), exit_status=3 if n_failed else 0)
+    warn_failures(outcome.failed)
+    rate = f", {outcome.computed / outcome.wall_time:.3g} cells/s" if outcome.computed and outcome.wall_time else ""
+    say(f"{out}: written in {outcome.wall_time:.2f} s{rate}" + (f"; {n_failed} cells failed (status variable)"
+                                                                 if n_failed else ""))
     return outcome
+
+
+def _tee(results, name, say):
+    """A log file RESULTS/logs/NAME-TIME.log, and a `say` that writes each line there too."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    path = Path(results) / "logs" / f"{name}-{stamp}.log"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(path, "a")
+
+    def tee(line):
+        say(line)
+        log.write(line + "\n")
+        log.flush()
+    return log, tee
+
+
+def dry_run(experiments, results, say=print) -> list:
+    """What make would do and why, computing and writing nothing. Returns the stale (spec, path) pairs."""
+    from . import figures
+    from .studies import driver
+
+    todo = stale(specs_in(experiments), results)
+    for spec, out in todo:
+        st = state(spec, out)
+        reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
+                                                                  numerics_version(spec.study), FORMAT_VERSION)
+        plan = driver(spec.study).plan(spec)
+        keys = [cellstore.cell_key(w) for w in plan.what if w is not None]
+        db = Path(results) / cellstore.FILE
+        cached = 0
+        if keys and db.exists():
+            ro = cellstore.CellStore(results, readonly=True)
+            cached = len(ro.get(keys))
+            ro.close()
+        per_cell = tracking.seconds_per_cell(results, spec.name)
+        to_compute = len(plan.cells) - cached
+        eta = f"~{per_cell * to_compute:.0f} s from the run history" if per_cell is not None else "no estimate"
+        say(f"would run {spec.path} -> {out}: {len(plan.cells)} cells, {cached} cached, {to_compute} to compute, "
+            f"{eta}")
+        for reason in reasons:
+            say(f"    {reason}")
+    for path in figures.make(results, only_stale=True, dry_run=True,
+                             changing={spec.name: spec.study for spec, _ in todo}):
+        say(f"would write {path}")
+    if not todo:
+        say("nothing to compute")
+    return todo
 
 
 @contextmanager

@@ -64,23 +64,26 @@ class Executor:
     """Where cells run: `workers` local threads, or the dask scheduler at `scheduler`."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, tasks_per_worker: int = 16):
+                 progress: bool = True, tasks_per_worker: int = 16, client=None):
         self.workers = workers or os.cpu_count() or 1
-        self.scheduler = scheduler
+        self.scheduler = scheduler or (client.scheduler.address if client is not None else None)
         self.progress = progress
         self.tasks_per_worker = tasks_per_worker
-        self._client = None
+        self._client, self._own_client = client, False   # a client handed in is the caller's to close
 
     def __enter__(self):
-        if self.scheduler:
-            self._client = connect(self.scheduler)
+        if self._client is None and self.scheduler:
+            self._client, self._own_client = connect(self.scheduler), True
+        if self._client is not None:
             self.workers = max(1, sum(self._client.nthreads().values()))
+            if self.progress and self._client.dashboard_link:
+                print(f"  dask dashboard: {self._client.dashboard_link}", file=sys.stderr, flush=True)
         return self
 
     def __exit__(self, *exc):
-        if self._client is not None:
+        if self._client is not None and self._own_client:
             self._client.close()
-            self._client = None
+        self._client = None
 
     def map(self, func, cells, *const, label="cells", on_result=None):
         """[func(cell, *const) for cell in cells], computed as dask tasks.

@@ -308,6 +308,7 @@ class Spec:
     ramp: Ramp | None = None
     rk4: RK4Ladder | None = None
     siem: SiemLadder | None = None
+    overrides: tuple = ()              # the --set KEY=VALUE overrides applied on top of `text`
 
     @property
     def param_dims(self) -> list[str]:
@@ -350,6 +351,70 @@ def _params(fixed: Model, swept: tuple) -> Params:
     return Params(**values)
 
 
+def apply_overrides(doc: dict, overrides, path) -> dict:
+    """The TOML document with dotted-key overrides KEY=VALUE applied, VALUE in TOML syntax ("5e-4",
+    "[0.1, 0.2]", "{ start = 0.1, stop = 1, num = 10 }", '"name"'). The result is validated like a file."""
+    import copy
+
+    doc = copy.deepcopy(doc)
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*", key):
+            raise SpecError(path, f"--set {item}", "must be KEY=VALUE with a dotted key, e.g. integrator.dt=5e-4")
+        try:
+            parsed = tomllib.loads(f"value = {value.strip()}")["value"]
+        except tomllib.TOMLDecodeError as e:
+            raise SpecError(path, f"--set {key}", f"the value is not TOML ({e}); quote strings: name='\"x\"'") from None
+        *tables, last = key.split(".")
+        target = doc
+        for t in tables:
+            target = target.setdefault(t, {})
+            if not isinstance(target, dict):
+                raise SpecError(path, f"--set {key}", f"{t} is not a table")
+        target[last] = parsed
+    return doc
+
+
+def named(spec: Spec, name: str | None = None) -> Spec:
+    """The spec under `name`; without one, an overridden spec gets its own name, NAME-set-HASH, so that it
+    never replaces the canonical dataset."""
+    import dataclasses
+
+    if name is None:
+        if not spec.overrides:
+            return spec
+        name = f"{spec.name}-set-{hashlib.sha256(json.dumps(list(spec.overrides)).encode()).hexdigest()[:8]}"
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
+        raise SpecError(spec.path, "--name", "must be letters, digits, '_', '-', '.' (it names results/<name>.nc)")
+    return dataclasses.replace(spec, name=name)
+
+
+def to_toml(spec: Spec) -> str:
+    """The effective spec (every key, defaults filled in, overrides applied) as TOML text that parses back to it."""
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, float):
+            return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else "nan")
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return str(v)
+
+    canon = spec.canonical()
+    lines = [f"name = {json.dumps(spec.name)}", f"study = {json.dumps(spec.study)}"]
+    for section, table in canon.items():
+        if section == "study":
+            continue
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {value(v)}" for k, v in table.items() if v is not None]
+    return "\n".join(lines) + "\n"
+
+
 def _plain(x):
     if isinstance(x, TrajectoryCell):
         return x._asdict()
@@ -386,8 +451,8 @@ def read_section(path, name: str, table, cls):
     return cls(**values)
 
 
-def load(path) -> Spec:
-    """Parse and validate a spec file; raises SpecError."""
+def load(path, overrides=()) -> Spec:
+    """Parse and validate a spec file, with dotted-key overrides ["integrator.dt=5e-4", ...]; raises SpecError."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -395,16 +460,17 @@ def load(path) -> Spec:
         raise SpecError(path, "file", f"cannot be read ({e.strerror})") from None
     except UnicodeDecodeError as e:
         raise SpecError(path, "file", f"is not UTF-8 text (byte {e.start}: {e.reason}); a spec is TOML in UTF-8") from None
-    return parse(text, path)
+    return parse(text, path, overrides)
 
 
-def parse(text: str, path="<spec>") -> Spec:
+def parse(text: str, path="<spec>", overrides=()) -> Spec:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SpecError(path, "toml", f"syntax error: {e}") from None
     except RecursionError:
         raise SpecError(path, "toml", "nested too deeply to be a spec") from None
+    doc = apply_overrides(doc, overrides, path)
     for k in ("name", "study"):
         if k not in doc:
             raise SpecError(path, k, "missing")
@@ -422,7 +488,7 @@ def parse(text: str, path="<spec>") -> Spec:
         if section not in doc and required:
             raise SpecError(path, section, "missing section")
         sections[section] = read_section(path, section, doc.get(section, {}), cls)
-    spec = Spec(str(path), text, name, study, **sections)
+    spec = Spec(str(path), text, name, study, **sections, overrides=tuple(overrides))
     check(spec)
     return spec
 

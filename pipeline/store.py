@@ -8,6 +8,7 @@ only its own datasets: any other file at an output path is refused before anythi
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import os
 import subprocess
 import tempfile
@@ -41,6 +42,8 @@ def git_commit() -> str:
 
 
 def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
+    from .spec import to_toml
+
     attrs = {
         "Conventions": "CF-1.10",
         "title": f"drumflow {spec.study} study '{spec.name}'",
@@ -53,6 +56,9 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
         "spec_name": spec.name,
         "spec_path": spec.path,
         "spec_text": spec.text,
+        "spec_effective": to_toml(spec),
+        "spec_overrides": "; ".join(spec.overrides),
+        "spec_canonical": json.dumps(spec.canonical(), sort_keys=True),
         "spec_hash": spec.hash(numerics_version),
         "numerics_version": numerics_version,
         "drumflow_version": __version__,

@@ -129,7 +129,7 @@ def test_interrupted_write_leaves_nothing(small, project, monkeypatch):
 
     monkeypatch.setattr(xr.Dataset, "to_netcdf", boom)
     assert main(["run", str(small)]) == 130
-    assert list((project / "results").iterdir()) == []
+    assert not [p for p in (project / "results").iterdir() if p.name != "logs"]   # the run's log, and nothing else
 
 
 def test_netcdf_round_trip(small, project):

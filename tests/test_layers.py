@@ -13,9 +13,9 @@ LAYERS = [
     {"spec", "kernels", "observables", "runner", "store", "cells"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy"},
     {"analysis"},
-    {"figures", "report"},
+    {"figures", "report", "tracking"},
     {"orchestration"},
-    {"bench"},
+    {"bench", "api"},
     {"cli"},
     {"__main__"},
 ]
