@@ -134,15 +134,21 @@ def parser() -> argparse.ArgumentParser:
     # Global options are accepted before or after the verb: each subparser takes them too, with a
     # default that does not override a value given before the verb.
     # (argparse shares a parent's actions with its children, so the main parser gets its own copy.)
-    def global_options(default):
+    def global_options(suppress):
+        def default(value):
+            return argparse.SUPPRESS if suppress else value
+
         g = argparse.ArgumentParser(add_help=False)
-        g.add_argument("--experiments", default=default or "experiments",
-                       help="folder of spec files (default: experiments)")
-        g.add_argument("--results", default=default or "results", help="folder of datasets and figures (default: results)")
+        g.add_argument("--experiments", default=default("experiments"), help="folder of spec files (default: experiments)")
+        g.add_argument("--results", default=default("results"), help="folder of datasets and figures (default: results)")
+        g.add_argument("--workers", type=int, default=default(None), help="local worker threads (default: all cores)")
+        g.add_argument("--scheduler", default=default(None), help="address of a running dask.distributed scheduler")
+        g.add_argument("--no-cache", action="store_true", default=default(False),
+                       help="neither read nor write the cell store")
         return g
 
-    common = global_options(argparse.SUPPRESS)
-    p = argparse.ArgumentParser(prog="drumflow", description=__doc__.splitlines()[0], parents=[global_options(None)])
+    common = global_options(suppress=True)
+    p = argparse.ArgumentParser(prog="drumflow", description=__doc__.splitlines()[0], parents=[global_options(False)])
     p.add_argument("--version", action="version", version=f"drumflow {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -151,11 +157,6 @@ def parser() -> argparse.ArgumentParser:
         sp.set_defaults(func=func)
         return sp
 
-    def parallel(sp):
-        sp.add_argument("--workers", type=int, default=None, help="local worker threads (default: all cores)")
-        sp.add_argument("--scheduler", default=None, help="address of a running dask.distributed scheduler")
-        sp.add_argument("--no-cache", action="store_true", help="neither read nor write the cell store")
-
     r = verb("run", "compute one spec's dataset (skipped when up to date)", cmd_run)
     r.add_argument("spec")
     r.add_argument("--out", help="dataset path (default: RESULTS/<name>.nc)")
@@ -163,7 +164,6 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec key (dotted, TOML value), e.g. --set integrator.dt=5e-4; repeatable")
     r.add_argument("--name", help="the dataset's name (default: the spec's; NAME-set-HASH with --set)")
-    parallel(r)
     f = verb("figures", "regenerate figures from stored datasets (no simulation)", cmd_figures)
     f.add_argument("names", nargs="*", help="figure names (default: every figure whose datasets exist)")
     f.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: png)")
@@ -173,7 +173,6 @@ def parser() -> argparse.ArgumentParser:
     verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
     m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)
     m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")
-    parallel(m)
     lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
     lg.add_argument("name", nargs="?", help="only the runs of this dataset")
     sh = verb("show", "a dataset's provenance, effective spec, dimensions and variables", cmd_show)

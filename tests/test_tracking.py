@@ -165,6 +165,7 @@ def test_cli_conventions(project, noisy_spec, capsys):
     assert main(["run", str(noisy_spec), "--results", str(other)]) == 0          # after the verb
     assert main(["--results", str(other), "status"]) == 0                        # before it
     assert "up to date" in capsys.readouterr().out
+    assert main(["--workers", "1", "--results", str(other), "run", str(noisy_spec), "--force"]) == 0
     assert (other / "noisy.nc").exists()
 
 
