@@ -13,7 +13,7 @@ from ..model import Params
 from ..status import Status
 from ..store import cell_grid, cell_values, cf, label_model, status_variable
 from . import Plan
-from ._paths import STAT_ATTRS, Path, integrator_note, statistics_variables, streams
+from ._paths import Path, integrator_note, statistics_variables, streams
 
 NUMERICS_VERSION = "ramp-siem-bridge-2"
 STORES_CELLS = True   # its cells go through the cell store
