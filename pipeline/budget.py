@@ -58,6 +58,11 @@ def estimate(spec) -> Estimate:
         cells = params * len(spec.sweep.omega)
         steps = cells * min(spec.integrator.t_max, 100.0) / spec.integrator.dt   # an avalanche ends within ~100
         return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
+    if spec.study == "schemes":   # a sweep over omega, then ~40 root iterations, per (scheme, dt)
+        cells = params * len(spec.integrator.schemes) * len(spec.integrator.dt)
+        steps = params * len(spec.integrator.schemes) * (len(spec.sweep.omega) + 40) * \
+            float(np.sum(min(spec.integrator.t_max, 100.0) / spec.integrator.dt))
+        return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
     if spec.study == "noisy":
         cells = params * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
         steps = cells * spec.integrator.t_end / spec.integrator.dt

@@ -33,7 +33,7 @@ DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
 # The canonical datasets the figures are written for, and their studies: a dataset of another name gets
 # the figures of its study, in results/figures/NAME/.
 STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
-            "ramp_rate": "ramp", "accuracy": "accuracy"}
+            "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes"}
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
@@ -426,6 +426,28 @@ def fig_ramp_rate(data):
     ax.legend(fontsize=8)
     ax.set_title("$\\Delta$ = 0: up-ramp switching point against the time per ramp step\n"
                  "(limited by the step height and by the O(dt) error of the first-order kernel)", fontsize=8)
+    return fig
+
+
+@figure("omega_T_scheme", "omega_T_scheme")
+def fig_omega_T_scheme(data):
+    """omega_T against the step for each deterministic scheme: which one gives the paper's 0.35, and where."""
+    ds = data["omega_T_scheme"]
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    for k, scheme in enumerate(ds.scheme.values):
+        w = ds.omega_T.sel(scheme=scheme)
+        ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=str(scheme))
+        at = crossing(ds.dt.values, w.values, PAPER_OMEGA_T, log_x=True)
+        if at is not None:
+            ax.axvline(at, color=f"C{k}", ls=":", lw=0.8)
+            ax.annotate(f"dt $\\approx$ {at:.3f}", (at, PAPER_OMEGA_T), xytext=(4, -14), textcoords="offset points",
+                        fontsize=8, color=f"C{k}")
+    ax.axhline(PAPER_OMEGA_T, color="0.4", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
+    ax.set_xscale("log")
+    ax.set_xlabel("time step dt [units of $1/\\sqrt{ga}$]")
+    ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"$\\omega_T$ of each integrator against its step; {_params_text(ds)}", fontsize=9)
     return fig
 
 

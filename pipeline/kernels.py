@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from . import model, schemes, status
-from .schemes import RK4, SIEM
+from .schemes import EULER, RK4, SIEM
 from .status import Status
 
 JIT = dict(cache=True, nogil=True)
@@ -32,10 +32,13 @@ bridge_rate = njit(**JIT)(model.bridge_rate)
 # Deterministic avalanche: RK4 along the chi = 1 flow from (0, phi_s), events on the step length.
 
 class RK4Config(NamedTuple):
+    """How a deterministic avalanche is integrated (the name stays for RK4, the default scheme)."""
+
     dt: float
     t_max: float       # give up (TIME_LIMIT) when neither stop nor fixed point is reached by then
     fp_tol: float      # radius of the fixed-point ball that ends an overdamped approach
     phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
+    scheme: int = 0    # index into schemes.DETERMINISTIC: 0 rk4, 1 explicit Euler, 2 semi-implicit Euler
 
 
 class Avalanche(NamedTuple):
@@ -92,6 +95,16 @@ def rk4_step(v, phi, h, tan_phi_d, dOm, omega):
 
 
 @njit(**JIT)
+def step(scheme, v, phi, h, tan_phi_d, dOm, omega):
+    """One step of length h of the chosen deterministic scheme; each is smooth in h, so events located on
+    the step length carry the scheme's own order."""
+    if scheme == 0:
+        return rk4_step(v, phi, h, tan_phi_d, dOm, omega)
+    v1 = v + h * drift_at(v, phi, tan_phi_d, dOm)
+    return v1, phi + h * (omega - (v if scheme == 1 else v1))
+
+
+@njit(**JIT)
 def event_value(kind, v, phi, tan_phi_d, dOm, omega):
     if kind == EV_STOP:
         return v
@@ -101,21 +114,21 @@ def event_value(kind, v, phi, tan_phi_d, dOm, omega):
 
 
 @njit(**JIT)
-def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega):
-    """Root s in (0, s1] of g(RK4 step of length s from (v0, phi0)), given g0*g1 <= 0.
+def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=0):
+    """Root s in (0, s1] of g(step of length s from (v0, phi0)), given g0*g1 <= 0.
 
-    The RK4 step is a smooth function of its length, so the root carries the scheme's own
+    The step is a smooth function of its length, so the root carries the scheme's own
     order (no separate interpolant). Illinois false position: superlinear and bracketing.
     Returns (s, v(s), phi(s)).
     """
     a, ga = 0.0, g0
     b, gb = s1, g1
-    vb, phib = rk4_step(v0, phi0, b, tan_phi_d, dOm, omega)
+    vb, phib = step(scheme, v0, phi0, b, tan_phi_d, dOm, omega)
     for _ in range(80):
         if gb == 0.0 or abs(b - a) <= 1e-15 * s1:
             break
         c = b - gb * (b - a) / (gb - ga)
-        vc, phic = rk4_step(v0, phi0, c, tan_phi_d, dOm, omega)
+        vc, phic = step(scheme, v0, phi0, c, tan_phi_d, dOm, omega)
         gc = event_value(kind, vc, phic, tan_phi_d, dOm, omega)
         if gc * gb < 0.0:
             a, ga = b, gb
@@ -140,7 +153,8 @@ def avalanche(p, omega, cfg):
     phi_peak reports the overshoot, and only |phi| >= phi_bound is refused (DOMAIN_EXIT).
     Returns an Avalanche.
     """
-    tan_phi_d, dOm, dt = p.tan_phi_d, p.dOm, cfg.dt
+    tan_phi_d, dOm, dt, scheme = p.tan_phi_d, p.dOm, cfg.dt, cfg.scheme
+    stability = RK4.stability if scheme == 0 else EULER.stability
     phi_fp = phi_CF_of(omega, p.phi_d, tan_phi_d, p.delta, p.Omega0sq)
     nan = np.nan
     T_av = nan
@@ -157,9 +171,9 @@ def avalanche(p, omega, cfg):
     while t < cfg.t_max:
         rho = spectral_bound(v, phi, tan_phi_d, dOm)
         rho_max = max(rho_max, rho)
-        if dt * rho > RK4.stability:
+        if dt * rho > stability:
             return Avalanche(Status.UNSTABLE, stopped, T_av, phi_r, phi_max, phi_min, nan, phi_peak, rho_max)
-        v1, phi1 = rk4_step(v, phi, dt, tan_phi_d, dOm, omega)
+        v1, phi1 = step(scheme, v, phi, dt, tan_phi_d, dOm, omega)
         if not (-cfg.phi_bound < phi1 < cfg.phi_bound):  # also catches NaN
             return Avalanche(Status.DOMAIN_EXIT, stopped, T_av, phi_r, phi_max, phi_min, nan, phi1, rho_max)
         phi_peak = max(phi_peak, phi1)
@@ -167,20 +181,20 @@ def avalanche(p, omega, cfg):
         # Does the step contain the first minimum of v? Then it ends there.
         s_end, v_end, phi_end, at_min = dt, v1, phi1, False
         if past_vmax and f0 < 0.0 and f1 >= 0.0:
-            s_end, v_end, phi_end = locate_event(EV_VEXT, v, phi, f0, dt, f1, tan_phi_d, dOm, omega)
+            s_end, v_end, phi_end = locate_event(EV_VEXT, v, phi, f0, dt, f1, tan_phi_d, dOm, omega, scheme)
             at_min = True
         elif f0 > 0.0 and f1 <= 0.0:
             past_vmax = True
         if not stopped:
             g0, g1 = v - omega, v_end - omega
             if g0 < 0.0 and g1 >= 0.0 and math.isnan(phi_max):
-                s, vs, phis = locate_event(EV_PHI, v, phi, g0, s_end, g1, tan_phi_d, dOm, omega)
+                s, vs, phis = locate_event(EV_PHI, v, phi, g0, s_end, g1, tan_phi_d, dOm, omega, scheme)
                 phi_max = phis
             elif g0 > 0.0 and g1 <= 0.0 and not math.isnan(phi_max) and math.isnan(phi_min):
-                s, vs, phis = locate_event(EV_PHI, v, phi, g0, s_end, g1, tan_phi_d, dOm, omega)
+                s, vs, phis = locate_event(EV_PHI, v, phi, g0, s_end, g1, tan_phi_d, dOm, omega, scheme)
                 phi_min = phis
             if v > 0.0 and v_end <= 0.0:
-                s, vs, phis = locate_event(EV_STOP, v, phi, v, s_end, v_end, tan_phi_d, dOm, omega)
+                s, vs, phis = locate_event(EV_STOP, v, phi, v, s_end, v_end, tan_phi_d, dOm, omega, scheme)
                 T_av, phi_r, stopped = t + s, phis, True
         if at_min:
             return Avalanche(Status.OK, stopped, T_av, phi_r, phi_max, phi_min, v_end, phi_peak, rho_max)

@@ -79,6 +79,21 @@ def omega_T_delta_table(data):
     return lines
 
 
+@report("omega_T_scheme", "omega_T_scheme")
+def omega_T_scheme_table(data):
+    ds = data["omega_T_scheme"]
+    lines = ["| dt | " + " | ".join(str(s) for s in ds.scheme.values) + " |", "|---|" + "---|" * ds.sizes["scheme"]]
+    for dt in ds.dt.values:
+        lines.append(f"| {dt:g} | " + " | ".join(f"{float(ds.omega_T.sel(scheme=s, dt=dt)):.4f}" for s in ds.scheme.values)
+                     + " |")
+    lines.append("")
+    for s in ds.scheme.values:
+        at = crossing(ds.dt.values, ds.omega_T.sel(scheme=s).values, PAPER_OMEGA_T, log_x=True)
+        lines.append(f"- {s}: " + (f"omega_T = {PAPER_OMEGA_T} at dt ≈ **{at:.3f}**" if at is not None
+                                   else f"omega_T = {PAPER_OMEGA_T} at no step of the ladder"))
+    return lines
+
+
 @report("criterion", "fig3")
 def criterion_table(data):
     ds = data["fig3"]

@@ -20,6 +20,12 @@ class Scheme(NamedTuple):
 # reaches 2.78 on the negative real axis and 2.83 on the imaginary one.
 RK4 = Scheme("rk4", 4.0, 4.0, 2.5,
              "classical Runge-Kutta, fixed step, events located on the step length")
+# Explicit Euler, the scheme a paper of its era may have used: |1 + dt lambda| < 1 on the negative real
+# axis up to 2, and never on the imaginary one (it anti-damps the oscillation about phi_CF).
+EULER = Scheme("euler", 1.0, 1.0, 2.0, "explicit Euler, fixed step, events located on the step length")
+# Semi-implicit Euler: v first, then phi with the new v (the deterministic part of siem).
+SEMI_IMPLICIT_EULER = Scheme("semi_implicit_euler", 1.0, 1.0, 2.0,
+                             "semi-implicit Euler (v, then phi with the new v), events located on the step length")
 # The explicit update of v is stable while dt * (relaxation rate of v) < 2 (|1 - dt rate| <= 1).
 SIEM = Scheme("siem", 1.0, 1.0, 2.0,
               "semi-implicit Euler-Maruyama with Brownian-bridge stop detection")
@@ -27,4 +33,5 @@ SIEM = Scheme("siem", 1.0, 1.0, 2.0,
 SIEM_NOBRIDGE = Scheme("siem_nobridge", 1.0, 0.5, 2.0,
                        "semi-implicit Euler-Maruyama, stops detected at the samples only")
 
-SCHEMES = {s.name: s for s in (RK4, SIEM, SIEM_NOBRIDGE)}
+SCHEMES = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, SIEM_NOBRIDGE)}
+DETERMINISTIC = (RK4, EULER, SEMI_IMPLICIT_EULER)   # the choices of [integrator] scheme, by their code 0, 1, 2

@@ -146,6 +146,28 @@ NONNEGATIVE_AXIS = Kind("list or {start, stop, num} of distinct numbers >= 0",
                         lambda p, k, v: _axis(p, k, v, nonneg=True))
 POSITIVE_OR_AXIS = Kind("number > 0, or a list or {start, stop, num} of them (then a dimension)", _pos_or_axis)
 LEVELS = Kind("list of distinct integers > 1", _levels)
+
+
+def _choice(path, key, value):
+    from .schemes import DETERMINISTIC
+
+    names = [s.name for s in DETERMINISTIC]
+    if value not in names:
+        raise SpecError(path, key, f"must be one of {', '.join(names)}, got {value!r}")
+    return value
+
+
+def _choices(path, key, value):
+    if not isinstance(value, list) or not value:
+        raise SpecError(path, key, "must be a non-empty list of scheme names")
+    out = tuple(_choice(path, f"{key}[{i}]", v) for i, v in enumerate(value))
+    if len(set(out)) != len(out):
+        raise SpecError(path, key, "schemes must be distinct")
+    return out
+
+
+SCHEME = Kind("rk4, euler (explicit) or semi_implicit_euler", _choice)
+SCHEMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)", _choices)
 TRAJECTORIES = Kind("list of tables {omega, Delta, seed}, each in the sweep", _trajectories)
 
 
@@ -213,7 +235,17 @@ class RampSweep(ModelAxes):
 
 @dataclass(frozen=True)
 class DeterministicIntegrator:
-    dt: float = key(5e-3, kind=POSITIVE, doc="RK4 step")
+    dt: float = key(5e-3, kind=POSITIVE, doc="step of the scheme")
+    t_max: float = key(1e4, kind=POSITIVE, doc="give up when neither stop nor fixed point is reached by then")
+    scheme: str = key("rk4", kind=SCHEME, doc="the integrator: rk4 (order 4), euler or semi_implicit_euler (order 1)")
+
+
+@dataclass(frozen=True)
+class SchemesIntegrator:
+    """The integrators and steps to compare (the schemes study: omega_T against dt for each scheme)."""
+
+    schemes: tuple = key(kind=SCHEMES, doc="the schemes to compare")
+    dt: np.ndarray = key(kind=POSITIVE_AXIS, doc="the steps")
     t_max: float = key(1e4, kind=POSITIVE, doc="give up when neither stop nor fixed point is reached by then")
 
 
@@ -288,6 +320,8 @@ STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
              "integrator": (RampIntegrator, False), "observables": (Observables, False)},
     "accuracy": {"model": (Model, False), "sweep": (ModelAxes, False), "rk4": (RK4Ladder, True),
                  "siem": (SiemLadder, True)},
+    "schemes": {"model": (Model, False), "sweep": (DeterministicSweep, False),
+                "integrator": (SchemesIntegrator, True)},
 }
 
 
@@ -499,21 +533,34 @@ def check(spec: Spec) -> None:
     """Impossible combinations, refused before anything runs."""
     _check_model(spec)
     {"deterministic": _check_rk4, "noisy": _check_noisy, "ramp": _check_stable,
-     "accuracy": _check_accuracy}[spec.study](spec)
+     "accuracy": _check_accuracy, "schemes": _check_schemes}[spec.study](spec)
     budget.check(spec)
 
 
-def rk4_stable_dt(p: Params, omega_max: float) -> float:
-    """A priori bound on a stable RK4 step for one parameter set up to omega_max (Params.max_spectral_rate)."""
-    return RK4.stability / p.max_spectral_rate(omega_max)
+def rk4_stable_dt(p: Params, omega_max: float, scheme=RK4) -> float:
+    """A priori bound on a stable step of a deterministic scheme for one parameter set up to omega_max
+    (Params.max_spectral_rate)."""
+    return scheme.stability / p.max_spectral_rate(omega_max)
+
+
+def _check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str) -> None:
+    from .schemes import SCHEMES as BY_NAME
+
+    scheme = BY_NAME[scheme_name]
+    stable = min(rk4_stable_dt(p, float(np.max(spec.sweep.omega)), scheme) for _, p in spec.param_grid())
+    if dt > stable:
+        raise SpecError(spec.path, key, f"dt={dt:g} cannot be stable: {scheme.name} needs dt * (Jacobian spectral "
+                                        f"radius) < {scheme.stability:g}; the largest stable step is "
+                                        f"{round_down(stable):g} here")
 
 
 def _check_rk4(spec: Spec) -> None:
-    stable = min(rk4_stable_dt(p, float(np.max(spec.sweep.omega))) for _, p in spec.param_grid())
-    if spec.integrator.dt > stable:
-        raise SpecError(spec.path, "integrator.dt",
-                        f"dt={spec.integrator.dt:g} cannot be stable: RK4 needs dt * (Jacobian spectral radius) < "
-                        f"{RK4.stability:g}; the largest stable step is {round_down(stable):g} here")
+    _check_deterministic_step(spec, spec.integrator.scheme, spec.integrator.dt, "integrator.dt")
+
+
+def _check_schemes(spec: Spec) -> None:
+    for name in spec.integrator.schemes:
+        _check_deterministic_step(spec, name, float(np.max(spec.integrator.dt)), "integrator.dt")
 
 
 def _check_model(spec: Spec) -> None:

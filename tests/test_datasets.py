@@ -109,6 +109,6 @@ def test_omega_T_is_a_variable_and_attribute_types_do_not_depend_on_the_spec(pro
 
 
 TEXT = ("integrator", "Conventions", "title", "institution", "source", "history", "references", "study",
-        "spec_effective", "spec_overrides", "spec_canonical", "spec_name", "spec_path", "spec_text", "spec_hash",
+        "spec_effective", "spec_overrides", "spec_canonical", "integrator_scheme", "spec_name", "spec_path", "spec_text", "spec_hash",
         "numerics_version", "drumflow_version", "git_commit", "created")
 REFERENCE_TYPES = {**dict.fromkeys(TEXT, "U"), **dict.fromkeys(("wall_time_s", "integrator_dt", "integrator_t_max"), "f")}

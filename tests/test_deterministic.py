@@ -7,7 +7,7 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 from scipy.special import ellipk
 
-from pipeline.schemes import RK4
+from pipeline.schemes import EULER, RK4, SEMI_IMPLICIT_EULER
 from pipeline.status import Status
 
 from .helpers import avalanche as run
@@ -131,3 +131,27 @@ def test_step_beyond_stability_is_reported():
     r = run(0.1, dt=3.0)
     assert r.status == Status.UNSTABLE
     assert 3.0 * r.rho_max > RK4.stability
+
+
+# The first-order schemes of the schemes study, against the same reference: (scheme, observable, declared, band).
+EULER_AGAINST_SCIPY = [
+    (EULER, "T_av", EULER.order, (-0.25, 0.25)),
+    (EULER, "phi_r", EULER.order, (-0.25, 0.25)),
+    (SEMI_IMPLICIT_EULER, "T_av", SEMI_IMPLICIT_EULER.order, (-0.25, 0.25)),
+    (SEMI_IMPLICIT_EULER, "phi_r", SEMI_IMPLICIT_EULER.order, (-0.25, 0.25)),
+]
+
+
+@pytest.mark.parametrize("scheme, key, declared, band", EULER_AGAINST_SCIPY,
+                         ids=[f"{s.name}-{k}" for s, k, *_ in EULER_AGAINST_SCIPY])
+def test_first_order_schemes_have_their_declared_order(scheme, key, declared, band):
+    from pipeline.model import Params
+    from pipeline.studies import deterministic as D
+
+    omega, p = 0.15, Params(PHI_S, PHI_D, 0.1)
+    ref = reference_avalanche(omega)
+    dts = np.array([4e-3, 2e-3, 1e-3, 5e-4])
+    err = np.array([abs(getattr(D.avalanche_cell((p.coefficients(), omega), D.rk4_config(dt, 1e4, scheme.name)), key)
+                        - ref[key]) for dt in dts])
+    order = observed_order(dts, err)
+    assert declared + band[0] < order < declared + band[1], (scheme.name, key, err, order)

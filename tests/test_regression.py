@@ -66,6 +66,14 @@ CASES = {
         [integrator]
         dt = 2e-3
         """),
+    # omega_T of each deterministic scheme at two steps
+    "schemes": ("schemes", MODEL + """
+        [sweep]
+        omega = { start = 0.1, stop = 0.6, num = 6 }
+        [integrator]
+        schemes = ["rk4", "euler", "semi_implicit_euler"]
+        dt = [0.01, 0.04]
+        """),
     # one short ladder of each integrator, with and without the bridge
     "accuracy": ("accuracy", MODEL + """
         [rk4]

@@ -91,7 +91,7 @@ def test_defaults_are_filled_in_and_read_by_attribute(tmp_path):
     spec = load(write_spec(tmp_path, SMALL_DETERMINISTIC.replace("dt = 0.01\n", "")))
     assert spec.integrator.dt == 5e-3 and spec.integrator.t_max == 1e4   # declared defaults
     assert spec.sweep.omega.shape == (12,) and spec.sweep.delta is None and spec.param_dims == []
-    assert spec.canonical()["integrator"] == {"dt": 5e-3, "t_max": 1e4}
+    assert spec.canonical()["integrator"] == {"dt": 5e-3, "t_max": 1e4, "scheme": "rk4"}
 
 
 def test_hash_sees_every_value_but_no_formatting(tmp_path):

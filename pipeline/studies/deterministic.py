@@ -12,7 +12,7 @@ import xarray as xr
 from .. import kernels as K
 from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
-from ..schemes import RK4
+from ..schemes import SCHEMES
 from ..status import Status
 from ..store import cell_grid, cell_values, cf, label_model, status_variable
 from . import Plan
@@ -23,8 +23,11 @@ FP_TOL = 1e-7           # radius of the fixed-point ball that ends an overdamped
 OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step error)
 
 
-def rk4_config(dt, t_max) -> K.RK4Config:
-    return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND)
+def rk4_config(dt, t_max, scheme="rk4") -> K.RK4Config:
+    """The kernel's configuration for a scheme named in schemes.DETERMINISTIC (default RK4)."""
+    from ..schemes import DETERMINISTIC
+
+    return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND, [s.name for s in DETERMINISTIC].index(scheme))
 
 
 def avalanche_cell(cell, cfg: K.RK4Config) -> K.Avalanche:
@@ -58,7 +61,7 @@ def plan(spec) -> Plan:
     labels = [", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={c['omega']:g}"])
               for c in cell_values(grid)]
     # Not stored: a cell costs about 0.1 ms, less than storing it (docs/benchmarks.md).
-    cfg = rk4_config(spec.integrator.dt, spec.integrator.t_max)
+    cfg = rk4_config(spec.integrator.dt, spec.integrator.t_max, spec.integrator.scheme)
     return Plan(cells, [None] * len(cells), labels, avalanche_result, (cfg,), "avalanches", grid)
 
 
@@ -106,5 +109,6 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     ds["omega_T"] = cf(np.reshape(omega_T, v_min.shape[:-1]), tuple(spec.param_dims), "1",
                        "transition rotation rate to continuous flow",
                        comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
-    ds.attrs["integrator"] = f"RK4 (order {RK4.order:g}), dt={spec.integrator.dt:g}, events located on the step length"
+    scheme = SCHEMES[spec.integrator.scheme]
+    ds.attrs["integrator"] = f"{scheme.summary} (order {scheme.order:g}), dt={spec.integrator.dt:g}"
     return ds

@@ -1,0 +1,59 @@
+"""Schemes study: omega_T against the step for each deterministic integrator (paper section 3, Fig. 2).
+
+Where does the paper's omega_T ~ 0.35 come from? The printed model gives 0.2271 with RK4, converged.
+A paper of its era may have integrated with explicit Euler at a coarse step; this study puts every
+scheme on a step ladder. Each cell is one (scheme, dt): the omega sweep of the deterministic study at
+that step, and the root of v_min(omega) found from its sign change (observables.transition_point).
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from ..schemes import SCHEMES
+from ..status import Status
+from ..store import cf, label_model, status_variable
+from . import Plan
+from .deterministic import OMEGA_T_XTOL, avalanche_cell, omega_T_cell, rk4_config
+
+NUMERICS_VERSION = "schemes-1"
+STORES_CELLS = False   # a cell is a few deterministic sweeps, cheaper than a run's bookkeeping
+
+
+def scheme_cell(cell, omega, t_max) -> dict:
+    """omega_T of one (coefficients, scheme, dt), or a failure status."""
+    coefficients, scheme, dt = cell
+    cfg = rk4_config(dt, t_max, scheme)
+    outs = [avalanche_cell((coefficients, float(w)), cfg) for w in omega]
+    bad = [o.status for o in outs if o.status != Status.OK]
+    if bad:
+        return {"status": int(bad[0]), "omega_T": np.nan}
+    v_min = np.array([o.v_min for o in outs])
+    return {"status": int(Status.OK), "omega_T": float(omega_T_cell((coefficients, omega, v_min), cfg))}
+
+
+def plan(spec) -> Plan:
+    p = spec.param_grid()[0][1]
+    integ = spec.integrator
+    cells = [(p.coefficients(), s, float(dt)) for s in integ.schemes for dt in integ.dt]
+    labels = [f"scheme={s}, dt={dt:g}" for _, s, dt in cells]
+    return Plan(cells, [None] * len(cells), labels, scheme_cell, (spec.sweep.omega, integ.t_max), "schemes x dt")
+
+
+def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
+    integ = spec.integrator
+    shape = (len(integ.schemes), len(integ.dt))
+    ds = xr.Dataset(
+        {"omega_T": cf(np.array([r["omega_T"] for r in results]).reshape(shape), ("scheme", "dt"), "1",
+                       "transition rotation rate to continuous flow",
+                       comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: none, or a failed run"),
+         },
+        coords={"scheme": xr.DataArray(list(integ.schemes), dims="scheme",
+                                       attrs={"units": "1", "long_name": "deterministic integrator"}),
+                "dt": cf(np.asarray(integ.dt, float), ("dt",), "1", "time step")})
+    flags = status_variable(results)
+    ds["status"] = cf(flags.values.reshape(shape), ("scheme", "dt"), "1", "outcome of the cell",
+                      flag_values=flags.attrs["flag_values"], flag_meanings=flags.attrs["flag_meanings"])
+    label_model(ds, spec)
+    ds.attrs["integrator"] = "; ".join(f"{s}: {SCHEMES[s].summary} (order {SCHEMES[s].order:g})" for s in integ.schemes)
+    return ds
