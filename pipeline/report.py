@@ -94,6 +94,31 @@ def omega_T_scheme_table(data):
     return lines
 
 
+@report("readings", "deterministic", "reading_Omega0sq", "reading_degrees", "reading_delta", "omega_T_scheme",
+        "omega_T_delta")
+def readings_table(data):
+    """One row per reading of the paper tested for its omega_T = 0.35, each from its dataset."""
+    det, om, deg, dl = (data[k] for k in ("deterministic", "reading_Omega0sq", "reading_degrees", "reading_delta"))
+    euler = crossing(data["omega_T_scheme"].dt.values, data["omega_T_scheme"].omega_T.sel(scheme="euler").values,
+                     PAPER_OMEGA_T, log_x=True)
+    needed = crossing(data["omega_T_delta"].delta.values, data["omega_T_delta"].omega_T.values, PAPER_OMEGA_T,
+                      log_x=True)
+    rows = [
+        ("as printed: phi_s = 0.87, phi_d = 0.77, delta = 0.1, Omega0sq = 1/cos(phi_d), RK4", "deterministic",
+         f"{float(det.omega_T):.4f}"),
+        ("Omega0sq = 1.4, as the paper rounds it", "reading_Omega0sq", f"{float(om.omega_T.sel(Omega0sq=1.4)):.4f}"),
+        ("phi_s, phi_d exactly 50° and 44°", "reading_degrees", f"{float(deg.omega_T):.4f}"),
+        ("the quoted 0.1 as delta Omega0sq (the coefficient of v^2 in Eq. 4)", "reading_delta",
+         f"{float(dl.omega_T):.4f}"),
+        ("the paper's criterion: phi_max, phi_min of the avalanche cease to exist", "deterministic",
+         f"{float(det.omega_T):.4f} (the same: an avalanche's extremes exist as long as avalanches stop)"),
+        ("explicit Euler at a coarse step", "omega_T_scheme",
+         f"0.35 at dt ≈ {euler:.3f}" if euler is not None else "never 0.35 on the ladder"),
+        ("delta as a free parameter", "omega_T_delta", f"0.35 at delta ≈ {needed:.4f}" if needed is not None else "—"),
+    ]
+    return ["| reading | dataset | omega_T |", "|---|---|---|"] + [f"| {r} | `{d}` | {v} |" for r, d, v in rows]
+
+
 @report("criterion", "fig3")
 def criterion_table(data):
     ds = data["fig3"]
