@@ -58,6 +58,11 @@ def estimate(spec) -> Estimate:
         cells = params * len(spec.sweep.omega)
         steps = cells * min(spec.integrator.t_max, 100.0) / spec.integrator.dt   # an avalanche ends within ~100
         return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
+    if spec.study == "continuous_ramp":   # the ramp runs up to omega_T, (omega_T - omega0) / epsilon in time
+        cells = len(spec.ramp.epsilon)
+        steps = float(np.sum(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
+            / spec.integrator.dt
+        return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
     if spec.study == "schemes":   # a sweep over omega, then ~40 root iterations, per (scheme, dt)
         cells = params * len(spec.integrator.schemes) * len(spec.integrator.dt)
         steps = params * len(spec.integrator.schemes) * (len(spec.sweep.omega) + 40) * \

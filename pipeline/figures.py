@@ -33,7 +33,8 @@ DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
 # The canonical datasets the figures are written for, and their studies: a dataset of another name gets
 # the figures of its study, in results/figures/NAME/.
 STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
-            "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes"}
+            "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes",
+            "ramp_continuous": "continuous_ramp"}
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
@@ -448,6 +449,25 @@ def fig_omega_T_scheme(data):
     ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
     ax.legend(fontsize=8)
     ax.set_title(f"$\\omega_T$ of each integrator against its step; {_params_text(ds)}", fontsize=9)
+    return fig
+
+
+@figure("ramp_continuous", "ramp_continuous")
+def fig_ramp_continuous(data):
+    """The continuous deterministic up-ramp: omega_T minus the switching point against the ramp rate."""
+    ds = data["ramp_continuous"]
+    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    ax.loglog(ds.epsilon, ds.gap, "ko", ms=5, label="$\\omega_T$ - switching point (RK4, continuous ramp)")
+    power = ds.gap.attrs.get("fitted_power")
+    if power is not None:
+        e = ds.epsilon.values
+        slope, intercept = np.polyfit(np.log(e), np.log(ds.gap.values), 1)
+        ax.loglog(e, np.exp(intercept) * e ** slope, "C3-", lw=0.9, label=f"fit: $\\propto \\epsilon^{{{power:.2f}}}$")
+    ax.set_xlabel("ramp rate $\\epsilon$ = d$\\omega$/dt")
+    ax.set_ylabel("$\\omega_T$ - switching point")
+    ax.legend(fontsize=8)
+    ax.set_title(f"$\\omega(t) = {ds.attrs['omega0']:g} + \\epsilon t$, $\\Delta$ = 0; $\\omega_T$ = "
+                 f"{float(ds.omega_T):.6f}", fontsize=9)
     return fig
 
 

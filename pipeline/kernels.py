@@ -77,19 +77,22 @@ def spectral_bound(v, phi, tan_phi_d, dOm):
 
 
 @njit(**JIT)
-def rk4_step(v, phi, h, tan_phi_d, dOm, omega):
-    """One classical Runge-Kutta step (order 4) of Eqs. (4)-(5) with chi = 1 and no noise."""
+def rk4_step(v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
+    """One classical Runge-Kutta step (order 4) of Eqs. (4)-(5) with chi = 1 and no noise.
+
+    The drum turns at omega + eps t (a continuous ramp; eps = 0, the default, adds exact zeros).
+    """
     k1v = drift_at(v, phi, tan_phi_d, dOm)
-    k1p = omega - v
+    k1p = omega + eps * t - v
     v2 = v + 0.5 * h * k1v
     k2v = drift_at(v2, phi + 0.5 * h * k1p, tan_phi_d, dOm)
-    k2p = omega - v2
+    k2p = omega + eps * (t + 0.5 * h) - v2
     v3 = v + 0.5 * h * k2v
     k3v = drift_at(v3, phi + 0.5 * h * k2p, tan_phi_d, dOm)
-    k3p = omega - v3
+    k3p = omega + eps * (t + 0.5 * h) - v3
     v4 = v + h * k3v
     k4v = drift_at(v4, phi + h * k3p, tan_phi_d, dOm)
-    k4p = omega - v4
+    k4p = omega + eps * (t + h) - v4
     return (v + h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0,
             phi + h * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0)
 
@@ -206,6 +209,61 @@ def avalanche(p, omega, cfg):
             # Inside a small ball around the stable fixed point (overdamped approach).
             return Avalanche(Status.OK, stopped, T_av, phi_r, phi_max, phi_min, v_low, phi_peak, rho_max)
     return Avalanche(Status.TIME_LIMIT, stopped, T_av, phi_r, phi_max, phi_min, nan, phi_peak, rho_max)
+
+
+class RampSwitch(NamedTuple):
+    """Where a continuous deterministic up-ramp leaves stick-slip."""
+
+    status: int           # a Status
+    switch_omega: float   # omega + eps t at the last stop: the avalanche after it never stops
+    avalanches: int       # stops on the way
+
+
+@njit(**JIT)
+def ramp_switch(p, omega0, eps, cfg, omega_max):
+    """An up-ramp omega(t) = omega0 + eps t from rest at phi_s, integrated with RK4 (deterministic).
+
+    Each avalanche starts at rest at phi_s and runs until v returns to 0 (located on the step length)
+    or passes its first minimum with v > 0: then, the drum only turning faster, it flows on, and the
+    omega of the last stop is the switching point. Rest phases are exact: phi rises by the integral
+    of omega(t) up to phi_s.
+    """
+    tan_phi_d, dOm, dt = p.tan_phi_d, p.dOm, cfg.dt
+    t, last, n = 0.0, np.nan, 0
+    while omega0 + eps * t < omega_max and t < cfg.t_max:
+        v, phi = 0.0, p.phi_s
+        past_max, f0 = False, drift_at(v, phi, tan_phi_d, dOm)
+        while True:
+            if dt * spectral_bound(v, phi, tan_phi_d, dOm) > RK4.stability:
+                return RampSwitch(Status.UNSTABLE, last, n)
+            v1, phi1 = rk4_step(v, phi, dt, tan_phi_d, dOm, omega0, t, eps)
+            if not (-cfg.phi_bound < phi1 < cfg.phi_bound):
+                return RampSwitch(Status.DOMAIN_EXIT, last, n)
+            f1 = drift_at(v1, phi1, tan_phi_d, dOm)
+            if v > 0.0 and v1 <= 0.0:   # the stop, on the step length (bisection: v(s) is monotone here)
+                a, b = 0.0, dt
+                for _ in range(60):
+                    c = 0.5 * (a + b)
+                    if rk4_step(v, phi, c, tan_phi_d, dOm, omega0, t, eps)[0] > 0.0:
+                        a = c
+                    else:
+                        b = c
+                phi = rk4_step(v, phi, b, tan_phi_d, dOm, omega0, t, eps)[1]
+                t += b
+                last, n = omega0 + eps * t, n + 1
+                break
+            if past_max and f0 < 0.0 and f1 >= 0.0 and v1 > 0.0:
+                return RampSwitch(Status.OK, last, n)
+            if f0 > 0.0 and f1 <= 0.0:
+                past_max = True
+            v, phi, f0 = v1, phi1, f1
+            t += dt
+            if omega0 + eps * t >= omega_max or t >= cfg.t_max:
+                return RampSwitch(Status.TIME_LIMIT, last, n)
+        w = omega0 + eps * t   # rest: phi + w tau + eps tau^2 / 2 = phi_s
+        tau = (p.phi_s - phi) * 2.0 / (w + math.sqrt(w * w + 2.0 * eps * (p.phi_s - phi)))
+        t += tau
+    return RampSwitch(Status.TIME_LIMIT, last, n)
 
 
 # ---------------------------------------------------------------------------------------------

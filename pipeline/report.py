@@ -119,6 +119,19 @@ def readings_table(data):
     return ["| reading | dataset | omega_T |", "|---|---|---|"] + [f"| {r} | `{d}` | {v} |" for r, d, v in rows]
 
 
+@report("ramp_continuous", "ramp_continuous")
+def ramp_continuous_table(data):
+    ds = data["ramp_continuous"]
+    lines = ["| epsilon | switching point | omega_T - switch | / epsilon | stops |", "|---|---|---|---|---|"]
+    for e in ds.epsilon.values:
+        c = ds.sel(epsilon=e)
+        lines.append(f"| {e:g} | {float(c.switch_omega):.6f} | {float(c.gap):.3e} | {float(c.gap) / e:.1f} | "
+                     f"{int(c.avalanches)} |")
+    power = ds.gap.attrs.get("fitted_power")
+    return lines + ["", f"omega_T = {float(ds.omega_T):.10f}; fitted power of epsilon: **{power:.2f}**"
+                    if power is not None else "no power fitted"]
+
+
 @report("criterion", "fig3")
 def criterion_table(data):
     ds = data["fig3"]

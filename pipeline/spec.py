@@ -309,6 +309,21 @@ class SiemLadder:
     variance_t: float = key(1024.0, kind=POSITIVE, doc="measured time, after a transient of a tenth of it")
 
 
+@dataclass(frozen=True)
+class ContinuousRamp:
+    """A deterministic up-ramp omega(t) = omega0 + epsilon t, integrated with RK4."""
+
+    omega0: float = key(0.15, kind=POSITIVE, doc="rotation rate at t = 0, below omega_T")
+    epsilon: np.ndarray = key(kind=POSITIVE_AXIS, doc="ramp rates d(omega)/dt")
+    omega_max: float = key(0.5, kind=POSITIVE, doc="give up when the ramp passes this rotation rate")
+
+
+@dataclass(frozen=True)
+class ContinuousRampIntegrator:
+    dt: float = key(5e-3, kind=POSITIVE, doc="RK4 step")
+    t_max: float = key(1e8, kind=POSITIVE, doc="give up at this time (a slow ramp takes (omega_T - omega0) / epsilon)")
+
+
 # Which sections each study takes: name -> (dataclass, required). A missing [sweep] is refused by the
 # first of its required keys, which names what to add.
 STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
@@ -322,6 +337,8 @@ STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
                  "siem": (SiemLadder, True)},
     "schemes": {"model": (Model, False), "sweep": (DeterministicSweep, False),
                 "integrator": (SchemesIntegrator, True)},
+    "continuous_ramp": {"model": (Model, False), "sweep": (ModelAxes, False), "ramp": (ContinuousRamp, True),
+                        "integrator": (ContinuousRampIntegrator, False)},
 }
 
 
@@ -533,7 +550,7 @@ def check(spec: Spec) -> None:
     """Impossible combinations, refused before anything runs."""
     _check_model(spec)
     {"deterministic": _check_rk4, "noisy": _check_noisy, "ramp": _check_stable,
-     "accuracy": _check_accuracy, "schemes": _check_schemes}[spec.study](spec)
+     "accuracy": _check_accuracy, "schemes": _check_schemes, "continuous_ramp": _check_continuous_ramp}[spec.study](spec)
     budget.check(spec)
 
 
@@ -556,6 +573,17 @@ def _check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str)
 
 def _check_rk4(spec: Spec) -> None:
     _check_deterministic_step(spec, spec.integrator.scheme, spec.integrator.dt, "integrator.dt")
+
+
+def _check_continuous_ramp(spec: Spec) -> None:
+    if spec.param_dims:
+        raise SpecError(spec.path, f"sweep.{spec.param_dims[0]}", "the continuous ramp takes one parameter set")
+    if spec.ramp.omega0 >= spec.ramp.omega_max:
+        raise SpecError(spec.path, "ramp.omega0", f"must be below omega_max ({spec.ramp.omega_max:g})")
+    stable = rk4_stable_dt(spec.param_grid()[0][1], spec.ramp.omega_max)
+    if spec.integrator.dt > stable:
+        raise SpecError(spec.path, "integrator.dt", f"dt={spec.integrator.dt:g} cannot be stable: the largest stable "
+                                                    f"step is {round_down(stable):g} here")
 
 
 def _check_schemes(spec: Spec) -> None:

@@ -12,7 +12,7 @@ LAYERS = [
     {"model"},
     {"spec", "kernels", "observables", "runner", "store", "cells"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
-     "studies.schemes"},
+     "studies.schemes", "studies.continuous_ramp"},
     {"analysis"},
     {"figures", "report", "tracking"},
     {"orchestration"},

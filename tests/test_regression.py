@@ -74,6 +74,11 @@ CASES = {
         schemes = ["rk4", "euler", "semi_implicit_euler"]
         dt = [0.01, 0.04]
         """),
+    # a continuous deterministic up-ramp, two rates
+    "continuous_ramp": ("continuous_ramp", MODEL + """
+        [ramp]
+        epsilon = [1e-3, 3e-4]
+        """),
     # one short ladder of each integrator, with and without the bridge
     "accuracy": ("accuracy", MODEL + """
         [rk4]

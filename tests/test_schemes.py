@@ -58,3 +58,24 @@ def test_the_deterministic_study_takes_a_scheme(project, scheme):
     assert main(["run", str(spec)]) == 0
     ds = store.read(project / "results" / "det_small.nc")
     assert scheme.replace("_", "-").split("-")[0] in ds.attrs["integrator"].lower()
+
+
+def test_a_continuous_deterministic_ramp_switches_at_omega_T_minus_a_gap_linear_in_epsilon(project):
+    """omega(t) = 0.15 + epsilon t with RK4: the last stop approaches omega_T, the gap falling as epsilon^1."""
+    text = """name = "ramp_continuous"
+study = "continuous_ramp"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[ramp]
+epsilon = [1e-3, 3e-4, 1e-4, 3e-5]
+"""
+    spec = write_spec(project / "experiments", text)
+    assert main(["run", str(spec), "--workers", "2"]) == 0
+    ds = store.read(project / "results" / "ramp_continuous.nc")
+    assert float(ds.omega_T) == pytest.approx(0.2271484, abs=1e-6)
+    assert np.all(np.diff(ds.switch_omega.values) > 0) and np.all(ds.switch_omega < ds.omega_T)
+    assert 0.9 < ds.gap.attrs["fitted_power"] < 1.1
+    # the stops: about (omega_T - 0.15) / (epsilon * period), more the slower the ramp
+    assert np.all(np.diff(ds.avalanches.values) > 0)

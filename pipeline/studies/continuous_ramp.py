@@ -1,0 +1,63 @@
+"""Continuous ramp: the deterministic up-ramp omega(t) = omega0 + epsilon t, integrated with RK4.
+
+Issue 12's loose end: the stepped ramps (the ramp study) switch below omega_T. Here the switching
+point is the omega of the last stop, as a function of the ramp rate epsilon; its gap to omega_T is
+fitted as a power of epsilon.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import xarray as xr
+
+from .. import kernels as K
+from ..observables import observed_order
+from ..status import Status
+from ..store import cf, label_model, status_variable
+from . import Plan
+from .deterministic import omega_T_cell, rk4_config
+
+NUMERICS_VERSION = "continuous-ramp-rk4-1"
+STORES_CELLS = False   # a few cells, each a single deterministic path
+
+
+def ramp_cell(cell, omega0, omega_max, dt, t_max) -> dict:
+    coefficients, eps = cell
+    out = K.ramp_switch(coefficients, omega0, eps, rk4_config(dt, t_max), omega_max)
+    return {"status": int(out.status), "switch_omega": out.switch_omega, "avalanches": float(out.avalanches)}
+
+
+def plan(spec) -> Plan:
+    p, ramp = spec.param_grid()[0][1], spec.ramp
+    cells = [(p.coefficients(), float(e)) for e in ramp.epsilon]
+    labels = [f"epsilon={e:g}" for _, e in cells]
+    return Plan(cells, [None] * len(cells), labels, ramp_cell,
+                (ramp.omega0, ramp.omega_max, spec.integrator.dt, spec.integrator.t_max), "ramps")
+
+
+def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
+    p, dt = spec.param_grid()[0][1], spec.integrator.dt
+    cfg = rk4_config(dt, spec.integrator.t_max)
+    grid = np.linspace(spec.ramp.omega0, spec.ramp.omega_max, 20)
+    v_min = np.array([K.avalanche(p.coefficients(), float(w), cfg).v_min for w in grid])
+    omega_T = float(omega_T_cell((p.coefficients(), grid, v_min), cfg))
+    ok = np.array([r["status"] == Status.OK for r in results])
+    switch = np.where(ok, [r["switch_omega"] for r in results], np.nan)
+    eps = np.asarray(spec.ramp.epsilon, float)
+    gap = omega_T - switch
+    power = observed_order(eps, gap)
+    ds = xr.Dataset({
+        "switch_omega": cf(switch, ("epsilon",), "1", "up-ramp switching point: omega at the last stop"),
+        "gap": cf(gap, ("epsilon",), "1", "omega_T minus the switching point",
+                  **({"fitted_power": power} if math.isfinite(power) else {})),
+        "avalanches": cf(np.where(ok, [r["avalanches"] for r in results], np.nan), ("epsilon",), "1",
+                         "stops on the ramp"),
+        "omega_T": cf(omega_T, (), "1", "transition rotation rate (RK4, the same step)"),
+        "status": status_variable(results).rename({"cell": "epsilon"}),
+    }, coords={"epsilon": cf(eps, ("epsilon",), "1", "ramp rate d(omega)/dt")})
+    ds["avalanches"].encoding.update(dtype="int32", _FillValue=np.int32(-1))
+    label_model(ds, spec)
+    ds.attrs.update({"integrator": f"RK4, dt={dt:g}, stops located on the step length",
+                     "omega0": spec.ramp.omega0, "omega_max": spec.ramp.omega_max})
+    return ds
