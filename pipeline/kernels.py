@@ -98,13 +98,13 @@ def rk4_step(v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
 
 
 @njit(**JIT)
-def step(scheme, v, phi, h, tan_phi_d, dOm, omega):
-    """One step of length h of the chosen deterministic scheme; each is smooth in h, so events located on
-    the step length carry the scheme's own order."""
+def step(scheme, v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
+    """One step of length h of the chosen deterministic scheme, the drum at omega + eps t; each is smooth
+    in h, so events located on the step length carry the scheme's own order."""
     if scheme == 0:
-        return rk4_step(v, phi, h, tan_phi_d, dOm, omega)
+        return rk4_step(v, phi, h, tan_phi_d, dOm, omega, t, eps)
     v1 = v + h * drift_at(v, phi, tan_phi_d, dOm)
-    return v1, phi + h * (omega - (v if scheme == 1 else v1))
+    return v1, phi + h * (omega + eps * t - (v if scheme == 1 else v1))
 
 
 @njit(**JIT)
@@ -117,7 +117,7 @@ def event_value(kind, v, phi, tan_phi_d, dOm, omega):
 
 
 @njit(**JIT)
-def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=0):
+def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=0, t=0.0, eps=0.0):
     """Root s in (0, s1] of g(step of length s from (v0, phi0)), given g0*g1 <= 0.
 
     The step is a smooth function of its length, so the root carries the scheme's own
@@ -126,12 +126,12 @@ def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=0):
     """
     a, ga = 0.0, g0
     b, gb = s1, g1
-    vb, phib = step(scheme, v0, phi0, b, tan_phi_d, dOm, omega)
+    vb, phib = step(scheme, v0, phi0, b, tan_phi_d, dOm, omega, t, eps)
     for _ in range(80):
         if gb == 0.0 or abs(b - a) <= 1e-15 * s1:
             break
         c = b - gb * (b - a) / (gb - ga)
-        vc, phic = step(scheme, v0, phi0, c, tan_phi_d, dOm, omega)
+        vc, phic = step(scheme, v0, phi0, c, tan_phi_d, dOm, omega, t, eps)
         gc = event_value(kind, vc, phic, tan_phi_d, dOm, omega)
         if gc * gb < 0.0:
             a, ga = b, gb
@@ -240,16 +240,9 @@ def ramp_switch(p, omega0, eps, cfg, omega_max):
             if not (-cfg.phi_bound < phi1 < cfg.phi_bound):
                 return RampSwitch(Status.DOMAIN_EXIT, last, n)
             f1 = drift_at(v1, phi1, tan_phi_d, dOm)
-            if v > 0.0 and v1 <= 0.0:   # the stop, on the step length (bisection: v(s) is monotone here)
-                a, b = 0.0, dt
-                for _ in range(60):
-                    c = 0.5 * (a + b)
-                    if rk4_step(v, phi, c, tan_phi_d, dOm, omega0, t, eps)[0] > 0.0:
-                        a = c
-                    else:
-                        b = c
-                phi = rk4_step(v, phi, b, tan_phi_d, dOm, omega0, t, eps)[1]
-                t += b
+            if v > 0.0 and v1 <= 0.0:   # the stop, on the step length
+                s, _, phi = locate_event(EV_STOP, v, phi, v, dt, v1, tan_phi_d, dOm, omega0, 0, t, eps)
+                t += s
                 last, n = omega0 + eps * t, n + 1
                 break
             if past_max and f0 < 0.0 and f1 >= 0.0 and v1 > 0.0:

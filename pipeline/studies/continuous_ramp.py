@@ -16,7 +16,7 @@ from ..observables import observed_order
 from ..status import Status
 from ..store import cf, label_model, status_variable
 from . import Plan
-from .deterministic import omega_T_cell, rk4_config
+from .deterministic import omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "continuous-ramp-rk4-1"
 STORES_CELLS = False   # a few cells, each a single deterministic path
@@ -38,10 +38,8 @@ def plan(spec) -> Plan:
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     p, dt = spec.param_grid()[0][1], spec.integrator.dt
-    cfg = rk4_config(dt, spec.integrator.t_max)
     grid = np.linspace(spec.ramp.omega0, spec.ramp.omega_max, 20)
-    v_min = np.array([K.avalanche(p.coefficients(), float(w), cfg).v_min for w in grid])
-    omega_T = float(omega_T_cell((p.coefficients(), grid, v_min), cfg))
+    _, omega_T = omega_T_of_sweep(p.coefficients(), grid, rk4_config(dt, spec.integrator.t_max))
     ok = np.array([r["status"] == Status.OK for r in results])
     switch = np.where(ok, [r["switch_omega"] for r in results], np.nan)
     eps = np.asarray(spec.ramp.epsilon, float)

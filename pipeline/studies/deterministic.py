@@ -47,6 +47,17 @@ def omega_T_cell(cell, cfg: K.RK4Config):
     return transition_point(criterion, omega, v_min, xtol=OMEGA_T_XTOL)
 
 
+def omega_T_of_sweep(coefficients, omega, cfg: K.RK4Config) -> tuple[int, float]:
+    """(status, omega_T) for one parameter set: the avalanches of the grid `omega`, then the root of v_min
+    from their sign change. A failed avalanche anywhere gives its status and NaN."""
+    outs = [avalanche_cell((coefficients, float(w)), cfg) for w in omega]
+    bad = [o.status for o in outs if o.status != Status.OK]
+    if bad:
+        return int(bad[0]), np.nan
+    v_min = np.array([o.v_min for o in outs])
+    return int(Status.OK), float(omega_T_cell((coefficients, np.asarray(omega, float), v_min), cfg))
+
+
 def avalanche_result(cell, cfg: K.RK4Config) -> dict:
     """One avalanche as a result dict (the form the orchestration stores and assemble reads)."""
     return avalanche_cell(cell, cfg)._asdict()
@@ -60,7 +71,7 @@ def plan(spec) -> Plan:
     cells = [(spec.params_at(c).coefficients(), float(c["omega"])) for c in cell_values(grid)]
     labels = [", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={c['omega']:g}"])
               for c in cell_values(grid)]
-    # Not stored: a cell costs about 0.1 ms, less than storing it (docs/benchmarks.md).
+    # Not stored: computing a cell costs about as much as storing it (120 vs 123 us, docs/benchmarks.md).
     cfg = rk4_config(spec.integrator.dt, spec.integrator.t_max, spec.integrator.scheme)
     return Plan(cells, [None] * len(cells), labels, avalanche_result, (cfg,), "avalanches", grid)
 

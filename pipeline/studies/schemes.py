@@ -11,10 +11,9 @@ import numpy as np
 import xarray as xr
 
 from ..schemes import SCHEMES
-from ..status import Status
 from ..store import cf, label_model, status_variable
 from . import Plan
-from .deterministic import OMEGA_T_XTOL, avalanche_cell, omega_T_cell, rk4_config
+from .deterministic import OMEGA_T_XTOL, omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "schemes-1"
 STORES_CELLS = False   # a cell is a few deterministic sweeps, cheaper than a run's bookkeeping
@@ -23,13 +22,8 @@ STORES_CELLS = False   # a cell is a few deterministic sweeps, cheaper than a ru
 def scheme_cell(cell, omega, t_max) -> dict:
     """omega_T of one (coefficients, scheme, dt), or a failure status."""
     coefficients, scheme, dt = cell
-    cfg = rk4_config(dt, t_max, scheme)
-    outs = [avalanche_cell((coefficients, float(w)), cfg) for w in omega]
-    bad = [o.status for o in outs if o.status != Status.OK]
-    if bad:
-        return {"status": int(bad[0]), "omega_T": np.nan}
-    v_min = np.array([o.v_min for o in outs])
-    return {"status": int(Status.OK), "omega_T": float(omega_T_cell((coefficients, omega, v_min), cfg))}
+    status, omega_T = omega_T_of_sweep(coefficients, omega, rk4_config(dt, t_max, scheme))
+    return {"status": status, "omega_T": omega_T}
 
 
 def plan(spec) -> Plan:
