@@ -12,7 +12,7 @@ from pipeline.cli import main
 
 from .helpers import SMALL_DETERMINISTIC, write_spec
 
-PROVENANCE = ("created", "wall_time_s", "git_commit")
+PROVENANCE = ("created", "wall_time_s", "git_commit", "history")   # differ from run to run by design
 
 
 @pytest.fixture
