@@ -77,34 +77,43 @@ def spectral_bound(v, phi, tan_phi_d, dOm):
 
 
 @njit(**JIT)
-def rk4_step(v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
+def rk4_step(v, phi, h, tan_phi_d, dOm, omega, omega_mid, omega_end):
     """One classical Runge-Kutta step (order 4) of Eqs. (4)-(5) with chi = 1 and no noise.
 
-    The drum turns at omega + eps t (a continuous ramp; eps = 0, the default, adds exact zeros).
+    omega, omega_mid, omega_end: the drum's rotation rate at the start, the middle and the end of the
+    step (all the same but on a continuous ramp), so a constant drum does no ramp arithmetic.
     """
     k1v = drift_at(v, phi, tan_phi_d, dOm)
-    k1p = omega + eps * t - v
+    k1p = omega - v
     v2 = v + 0.5 * h * k1v
     k2v = drift_at(v2, phi + 0.5 * h * k1p, tan_phi_d, dOm)
-    k2p = omega + eps * (t + 0.5 * h) - v2
+    k2p = omega_mid - v2
     v3 = v + 0.5 * h * k2v
     k3v = drift_at(v3, phi + 0.5 * h * k2p, tan_phi_d, dOm)
-    k3p = omega + eps * (t + 0.5 * h) - v3
+    k3p = omega_mid - v3
     v4 = v + h * k3v
     k4v = drift_at(v4, phi + h * k3p, tan_phi_d, dOm)
-    k4p = omega + eps * (t + h) - v4
+    k4p = omega_end - v4
     return (v + h * (k1v + 2.0 * k2v + 2.0 * k3v + k4v) / 6.0,
             phi + h * (k1p + 2.0 * k2p + 2.0 * k3p + k4p) / 6.0)
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def step(scheme, v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
     """One step of length h of the chosen deterministic scheme, the drum at omega + eps t; each is smooth
-    in h, so events located on the step length carry the scheme's own order."""
+    in h, so events located on the step length carry the scheme's own order.
+
+    Inlined at numba's level: holding three schemes, it was not inlined by LLVM, and the RK4 avalanche
+    sweep ran 1.29x slower than before the schemes (1.09x inlined, measured side by side)."""
+    w = omega
+    if eps != 0.0:   # a continuous ramp: omega + eps t at the stages
+        w = omega + eps * t
     if scheme == 0:
-        return rk4_step(v, phi, h, tan_phi_d, dOm, omega, t, eps)
+        if eps == 0.0:
+            return rk4_step(v, phi, h, tan_phi_d, dOm, w, w, w)
+        return rk4_step(v, phi, h, tan_phi_d, dOm, w, omega + eps * (t + 0.5 * h), omega + eps * (t + h))
     v1 = v + h * drift_at(v, phi, tan_phi_d, dOm)
-    return v1, phi + h * (omega + eps * t - (v if scheme == 1 else v1))
+    return v1, phi + h * (w - (v if scheme == 1 else v1))
 
 
 @njit(**JIT)
@@ -236,7 +245,7 @@ def ramp_switch(p, omega0, eps, cfg, omega_max):
         while True:
             if dt * spectral_bound(v, phi, tan_phi_d, dOm) > RK4.stability:
                 return RampSwitch(Status.UNSTABLE, last, n)
-            v1, phi1 = rk4_step(v, phi, dt, tan_phi_d, dOm, omega0, t, eps)
+            v1, phi1 = step(0, v, phi, dt, tan_phi_d, dOm, omega0, t, eps)
             if not (-cfg.phi_bound < phi1 < cfg.phi_bound):
                 return RampSwitch(Status.DOMAIN_EXIT, last, n)
             f1 = drift_at(v1, phi1, tan_phi_d, dOm)
