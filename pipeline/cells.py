@@ -34,6 +34,7 @@ CREATE TABLE IF NOT EXISTS cells (
     result   BLOB NOT NULL,      -- the result, numbers and arrays by name, as one .npy record
     created  REAL NOT NULL
 )"""
+TIMEOUT = 60.0   # seconds a process waits for another one's lock on the store
 BATCH = 500   # keys per SELECT (SQLite's default limit on host parameters is 999)
 
 
@@ -87,17 +88,40 @@ class CellStore:
             # Without a write-ahead log every cell is in the main file, and 'immutable' opens it without
             # creating the -shm file that a read of a WAL database otherwise makes.
             wal = self.path.with_name(self.path.name + "-wal").exists()
-            self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True, timeout=60.0)
+            self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True, timeout=TIMEOUT)
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(self.path, timeout=60.0)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")   # in WAL mode: durable against a crash of the process
-        with self.db:
-            if self.db.execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
-                self.db.execute("DROP TABLE IF EXISTS cells")
-                self.db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-            self.db.execute(SCHEMA)
+        self.db = sqlite3.connect(self.path, timeout=TIMEOUT)
+        self._initialise()
+
+    def _initialise(self):
+        """WAL mode and the table, retried while another process holds the lock. SQLite answers
+        'database is locked' at once, without waiting out the busy timeout, when two connections set up
+        a new file together (the journal-mode switch, or a read that would have to become a write), so
+        the busy timeout alone lost 5 races in 100 between two `make`s started at the same instant."""
+        deadline = time.monotonic() + TIMEOUT
+        while True:
+            try:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                self.db.execute("PRAGMA synchronous=NORMAL")   # in WAL mode: durable against a crash of the process
+                self.db.isolation_level = None
+                self.db.execute("BEGIN IMMEDIATE")   # the write lock first, so the check and the reset are one step
+                try:
+                    if self.db.execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
+                        self.db.execute("DROP TABLE IF EXISTS cells")
+                        self.db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                    self.db.execute(SCHEMA)
+                    self.db.execute("COMMIT")
+                except BaseException:
+                    self.db.execute("ROLLBACK")
+                    raise
+                return
+            except sqlite3.OperationalError as e:
+                if "locked" not in str(e) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+            finally:
+                self.db.isolation_level = ""
 
     def get(self, keys) -> dict[str, dict]:
         """key -> result for the keys that are stored."""

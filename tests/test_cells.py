@@ -203,6 +203,35 @@ def test_two_makes_at_once_compute_each_cell_once(project):
     store.read(project / "results" / "noisy.nc")
 
 
+def _open_and_put(folder, barrier, errors):
+    barrier.wait()   # every process opens the new store at the same instant
+    try:
+        cells = cellstore.CellStore(folder)
+        cells.put([(f"k{os.getpid()}", "noisy", "v", {}, {"x": 1.0})])
+        cells.close()
+    except Exception as e:
+        errors.put(repr(e))
+
+
+def test_processes_opening_a_new_store_together_all_get_it(tmp_path):
+    # SQLite refuses a journal-mode switch at once, busy timeout or not, when another connection sets up
+    # the same new file: before the retry, 5 rounds in 100 of two processes lost (the CI failure of
+    # test_two_makes_at_once...). Four processes a round make the race more likely still.
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    for i in range(25):
+        folder = tmp_path / str(i)
+        barrier, errors = ctx.Barrier(4), ctx.Queue()
+        procs = [ctx.Process(target=_open_and_put, args=(folder, barrier, errors)) for _ in range(4)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(timeout=60)
+        assert errors.empty(), errors.get()
+        assert len(cellstore.CellStore(folder).keys()) == 4
+
+
 def test_files_a_colleague_and_cf_accept(project, capsys):
     old = os.umask(0o022)
     try:
