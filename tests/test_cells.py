@@ -90,7 +90,9 @@ def test_resume_after_an_interrupt_is_bit_identical_to_one_go(project, capsys, m
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_killed_run_keeps_its_finished_cells(project, sig):
-    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=8, t_end=300), "noisy.toml")
+    # Long enough (about 3 s on one worker) that the signal lands mid-run: at t_end = 300 the whole run
+    # could end between two polls, and the test then saw exit 0.
+    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=8, t_end=3000), "noisy.toml")
     cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--workers", "1"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
     db = project / "results" / cellstore.FILE
@@ -98,7 +100,7 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
     while time.time() < deadline and p.poll() is None:   # until at least one chunk is stored
         if db.exists() and _stored(db) > 0:
             break
-        time.sleep(0.1)
+        time.sleep(0.02)
     t0 = time.time()
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
