@@ -3,12 +3,13 @@
 Reports, in one run (figures, not pass/fail; the targets are printed beside them), also:
   - the cell store's overhead per canonical cell against its compute, bytes per cell, and the time
     and peak memory of assembling 32,000 cells from a full store;
-  - the noisy kernel's nanoseconds per flowing step against a floor loop that does only the model
-    arithmetic and the normal draw (target: within 1.3x), and steps per second per core;
+  - the lockstep ensemble kernel's nanoseconds per path-step in continuous flow and in stick-slip,
+    timed round by round beside the previous scalar kernel and a minimal loop that does only the
+    model arithmetic and one normal draw (targets: 3.4x and 2x faster), and where its time goes;
   - the speed-up from 1 to 2 workers on a full omega x seed sweep (target: at least 1.8x);
   - a numpy-vectorised ensemble of the same model (time-stepped, no bridge) and scipy's solve_ivp with
     events for the deterministic sweep, side by side with the kernels that replace them;
-  - with --full, the canonical Fig. 3 dataset on 1 and 2 workers (target: under a minute on 2).
+  - with --full, the canonical Fig. 3 dataset on 1 and 2 workers (target: at most 15 s on 2).
 Timings are the best of a few rounds, after a warm-up that compiles (or loads) the kernels: on a
 shared machine a single round can be 20 % slow.
 """
@@ -23,14 +24,15 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from . import ensemble as E
 from . import kernels as K
-from . import model, orchestration
+from . import model, orchestration, trig
+from .jitcache import track_sources
 from .model import Params
 from .runner import Executor
 from .spec import load
 from .studies import deterministic
-from .studies._paths import Path as NoisyPath
-from .studies._paths import streams
+from .studies._paths import Paths, ReferencePath, stream_seeds, streams
 
 P = Params(0.87, 0.77, 0.1)
 BAND, TAU_CF = 0.01, 50.0   # the canonical observables
@@ -57,31 +59,109 @@ def floor_loop(gauss, n, v, phi, tan_phi_d, dOm, omega, noise, dt):
     return v + phi
 
 
-K.track_sources(globals(), sys.modules[__name__], *K.SOURCES)
+track_sources(globals(), sys.modules[__name__], *E.SOURCES)
 
 
-def kernel_ns_per_step(omega, Delta, t_run):
-    """ns per flowing step of kernels.evolve on one path from the fixed point, and the flowing steps."""
+def ensemble_run(omega, Delta, lanes, t_run, flowing=True):
+    """The production kernel: `lanes` paths in lockstep for t_run; returns (seconds, path-steps, flowing steps)."""
     level = float(P.phi_CF(omega))
+    paths = Paths(P, Delta, DT, BAND, TAU_CF, [(1, (omega, Delta, s)) for s in range(lanes)])
+    if flowing:
+        paths.set_flowing(omega, level)
+    start = time.perf_counter()
+    paths.run(omega, t_run, level)
+    seconds = time.perf_counter() - start
+    return seconds, lanes * t_run / DT, float(np.sum(paths.accs["time"] - paths.accs["rest"])) / DT
 
-    def run():
-        gauss, unif = streams(1, omega, Delta, 0)
-        path = NoisyPath(P, Delta, DT, BAND, TAU_CF, gauss, unif).set_flowing(omega, level)
-        path.run(omega, t_run, level)
-        return path.acc["time"][0] - path.acc["rest"][0]
 
-    run()
-    seconds, flowing = best_of(run)
-    steps = flowing / DT
-    return 1e9 * seconds / steps, steps
+def scalar_run(omega, Delta, t_run, flowing=True):
+    """The previous production kernel: kernels.evolve on one path, with the Philox streams it used."""
+    level = float(P.phi_CF(omega))
+    gauss, unif = (np.random.Generator(np.random.Philox(s)) for s in np.random.SeedSequence(1).spawn(2))
+    path = ReferencePath(P, Delta, DT, BAND, TAU_CF, gauss, unif)
+    if flowing:
+        path.set_flowing(omega, level)
+    start = time.perf_counter()
+    path.run(omega, t_run, level)
+    seconds = time.perf_counter() - start
+    return seconds, t_run / DT, float(path.acc["time"][0] - path.acc["rest"][0]) / DT
 
 
 def floor_ns_per_step(loop, omega, Delta, n):
     gauss, _ = streams(1, omega, Delta, 0)
     args = (float(omega), float(P.phi_CF(omega)), P.tan_phi_d, P.dOm, float(omega), Delta * math.sqrt(DT), DT)
     loop(gauss, 10, *args)
-    seconds, _ = best_of(lambda: loop(gauss, n, *args))
-    return 1e9 * seconds / n
+    start = time.perf_counter()
+    loop(gauss, n, *args)
+    return 1e9 * (time.perf_counter() - start) / n
+
+
+def kernels_side_by_side(omega, Delta, lanes=256, t_lanes=50.0, rounds=5):
+    """ns per path-step of the lockstep kernel, the previous scalar kernel and the minimal loop, timed
+    back to back in each round; returns {name: [ns per round]} (ratios are taken within a round)."""
+    flowing = omega > 0.5
+    ensemble_run(omega, Delta, 4, 1.0, flowing)   # compile or load
+    scalar_run(omega, Delta, 1.0, flowing)
+    out = {"ensemble": [], "scalar": [], "floor": []}
+    for _ in range(rounds):
+        sec, steps, _ = ensemble_run(omega, Delta, lanes, t_lanes, flowing)
+        out["ensemble"].append(1e9 * sec / steps)
+        sec, steps, _ = scalar_run(omega, Delta, t_lanes * 20, flowing)
+        out["scalar"].append(1e9 * sec / steps)
+        out["floor"].append(floor_ns_per_step(floor_loop, omega, Delta, 1_000_000))
+    return out
+
+
+def ratio(a, b):
+    """Median and range over rounds of a[k] / b[k] (pairs timed in the same round)."""
+    r = np.asarray(a) / np.asarray(b)
+    return float(np.median(r)), float(r.min()), float(r.max())
+
+
+@njit(**K.JIT)
+def _sincos_loop(n, x, s, c):
+    for _ in range(n):
+        for i in range(x.shape[0]):
+            s[i], c[i] = trig.sincos(x[i])
+
+
+@njit(**K.JIT)
+def _normals_loop(n, P_, words, t_, xi_, raw_):
+    for _ in range(n):
+        E._normals(P_, words, t_, xi_, raw_, 1)
+
+
+@njit(**K.JIT)
+def _common_loop(n, P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, flag):
+    for _ in range(n):
+        E._common_steps(P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, flag, DT, math.pi)
+
+
+def where_the_time_goes(lanes=256, n=2000):
+    """ns per lane-step of the lockstep kernel's parts in continuous flow, each alone in a loop:
+    sin and cos, the normals pass, the common-step pass (sin and cos included)."""
+    omega = 0.8
+    level = float(P.phi_CF(omega))
+    P_ = np.zeros((E.N_ROWS, lanes))
+    P_[E.P_TAN], P_[E.P_DOM], P_[E.P_PHI_S], P_[E.P_OMEGA] = P.tan_phi_d, P.dOm, P.phi_s, omega
+    P_[E.P_NOISE], P_[E.P_T_LAST], P_[E.P_RUN], P_[E.P_FLOWING] = 0.05 * math.sqrt(DT), np.inf, 1.0, 1.0
+    P_[E.P_LOW], P_[E.P_HIGH], P_[E.P_RATE], P_[E.P_NEXT] = -np.inf, np.inf, float(model.bridge_rate(0.05, DT)), np.inf
+    words = np.zeros((lanes, E.STREAM_WORDS), np.uint64)
+    for i in range(lanes):
+        E.seed_lane(words, i, *stream_seeds(1, i))
+    x = np.full(lanes, level)
+    arrays = [np.zeros(lanes) for _ in range(10)]
+    raw = np.zeros(lanes, np.uint64)
+
+    def timed(fn, *args):
+        fn(1, *args)
+        return best_of(lambda: fn(n, *args))[0] * 1e9 / (n * lanes)
+
+    trig_ns = timed(_sincos_loop, x, arrays[0], arrays[1])
+    normals_ns = timed(_normals_loop, P_, words, np.zeros(lanes), arrays[2], raw)
+    v, phi = np.full(lanes, omega), np.full(lanes, level)
+    common_ns = timed(_common_loop, P_, v, phi, np.zeros(lanes), arrays[2], *arrays[3:9], arrays[9])
+    return {"sin and cos": trig_ns, "normals": normals_ns, "common steps (sin and cos included)": common_ns}
 
 
 def numpy_ensemble(omegas, Delta, n_seeds, t_run, rng):
@@ -114,15 +194,11 @@ def fig3_omegas(experiments):
 
 
 def kernel_ensemble(omegas, Delta, n_seeds, t_run):
-    """The same ensemble through the pipeline's kernel, one path after another on one core."""
-    out = []
-    for w in omegas:
-        for s in range(n_seeds):
-            gauss, unif = streams(2, float(w), Delta, s)
-            path = NoisyPath(P, Delta, DT, BAND, TAU_CF, gauss, unif)
-            path.run(float(w), t_run, float(P.phi_CF(w)))
-            out.append(path.statistics()["phi_mean"])
-    return np.array(out)
+    """The same ensemble through the pipeline's kernel: all paths as lanes of one lockstep call, one core."""
+    omega = np.repeat(np.asarray(omegas, float), n_seeds)
+    paths = Paths(P, Delta, DT, BAND, TAU_CF, [(2, (float(w), Delta, s % n_seeds)) for s, w in enumerate(omega)])
+    paths.run(omega, t_run, P.phi_CF(omega))
+    return np.array([st["phi_mean"] for st in paths.statistics()])
 
 
 def scipy_sweep(omegas, rtol):
@@ -208,17 +284,19 @@ def store_costs(spec, rounds=ROUNDS):
     return best, size
 
 
-def canonical_cell_seconds(spec, n=4):
-    """Seconds of one canonical noisy cell on one core (mean over n omegas across the sweep)."""
+def canonical_cell_seconds(spec, n_omegas=2):
+    """Seconds per canonical noisy cell on one core: the seeds of n_omegas omegas across the sweep as
+    one batch of lanes, as a task of the runner computes them."""
     from .studies import noisy as noisy_study
 
     plan = noisy_study.plan(spec)
-    picks = [plan.cells[i] for i in np.linspace(0, len(plan.cells) - 1, n).astype(int)]
-    noisy_study.noisy_cell(plan.cells[0], replace(spec.integrator, t_end=1.0, transient=0.5), spec.observables)
+    seeds = spec.sweep.seeds
+    starts = np.linspace(0, len(plan.cells) // seeds - 1, n_omegas).astype(int) * seeds
+    batch = [plan.cells[i + s] for i in starts for s in range(seeds)]
+    noisy_study.noisy_cells(batch[:1], replace(spec.integrator, t_end=1.0, transient=0.5), spec.observables)
     start = time.perf_counter()
-    for cell in picks:
-        noisy_study.noisy_cell(cell, *plan.const)
-    return (time.perf_counter() - start) / n
+    noisy_study.noisy_cells(batch, *plan.const)
+    return (time.perf_counter() - start) / len(batch)
 
 
 ASSEMBLY = """
@@ -285,15 +363,21 @@ def report(experiments: Path, full: bool, out=print):
         rows.append((what, value, target))
         out(f"  {what:<62s} {value:>16s}   {target}")
 
-    out("noisy kernel against its floor (dt = 1e-3, Delta = 0.05, one core)")
-    ns_cf, _ = kernel_ns_per_step(0.8, 0.05, 2000.0)
-    ns_floor = floor_ns_per_step(floor_loop, 0.8, 0.05, 2_000_000)
-    ns_ss, _ = kernel_ns_per_step(0.1, 0.05, 20000.0)
-    row("kernel, continuous flow (omega = 0.8)", f"{ns_cf:.1f} ns/step")
-    row("kernel, stick-slip (omega = 0.1: bridge tests, stops)", f"{ns_ss:.1f} ns/step")
-    row("floor loop (drift arithmetic + one normal draw)", f"{ns_floor:.1f} ns/step")
-    row("ratio kernel / floor (continuous flow)", f"{ns_cf / ns_floor:.2f}", "target <= 1.3")
-    row("steps per second per core", f"{1e9 / ns_cf:.3g}")
+    out("noisy kernels side by side (dt = 1e-3, Delta = 0.05, one core; ns per path-step, best of 5 rounds;")
+    out("  ratios: median over rounds, range in brackets)")
+    for omega, what, target in ((0.8, "continuous flow", "target <= 8 ns (issue 11, another machine)"),
+                                (0.1, "stick-slip", "target <= 12 ns (issue 11, another machine)")):
+        t = kernels_side_by_side(omega, 0.05)
+        row(f"lockstep ensemble, 256 lanes, {what} (omega = {omega:g})", f"{min(t['ensemble']):.1f} ns", target)
+        row(f"previous scalar kernel (Philox, libm), {what}", f"{min(t['scalar']):.1f} ns")
+        row("minimal loop (one normal per step, semi-implicit update)", f"{min(t['floor']):.1f} ns")
+        for name, other, want in (("previous kernel / ensemble", "scalar", "target >= 3.4"),
+                                  ("minimal loop / ensemble", "floor", "target >= 2")):
+            m, lo, hi = ratio(t[other], t["ensemble"])
+            row(f"  {name}", f"{m:.2f}x", f"[{lo:.2f} .. {hi:.2f}]  {want}")
+    out("where the lockstep kernel's time goes (continuous flow, 256 lanes, each part alone)")
+    for name, ns in where_the_time_goes().items():
+        row(f"  {name}", f"{ns:.1f} ns/lane-step")
 
     out("noisy ensemble: numpy-vectorised alternative against the kernel (one core)")
     omegas, seeds, t_run = fig3_omegas(experiments), 16, 50.0   # the Fig. 3 ensemble, 1600 paths
@@ -302,7 +386,7 @@ def report(experiments: Path, full: bool, out=print):
     kernel_ensemble(omegas[:1], 0.05, 1, 1.0)
     t_k, m_k = best_of(lambda: kernel_ensemble(omegas, 0.05, seeds, t_run), rounds=2)
     row(f"numpy, {omegas.size * seeds} paths x {t_run:g} time units (no bridge)", f"{1e9 * t_np / n_np:.1f} ns/path-step")
-    row("kernel, the same paths one after another (bridge on)", f"{1e9 * t_k / n_np:.1f} ns/path-step")
+    row("kernel, the same paths as lockstep lanes (bridge on)", f"{1e9 * t_k / n_np:.1f} ns/path-step")
     row("speed-up of the kernel over numpy", f"{t_np / t_k:.2f}x")
     a, b = m_np.reshape(omegas.size, seeds), m_k.reshape(omegas.size, seeds)
     z = (a.mean(1) - b.mean(1)) / np.sqrt((a.var(1, ddof=1) + b.var(1, ddof=1)) / seeds)
@@ -328,7 +412,7 @@ def report(experiments: Path, full: bool, out=print):
     out(f"parallel speed-up: {what} ({spec.sweep.omega.size} omega x {spec.sweep.seeds} seeds)")
     times, speedup, (lo, hi) = sweep_speedup(spec, rounds=2 if full else ROUNDS)
     row("1 worker", f"{times[1]:.2f} s")
-    row("2 workers", f"{times[2]:.2f} s", "target < 60 s (canonical)" if full else "")
+    row("2 workers", f"{times[2]:.2f} s", "target <= 15 s (canonical)" if full else "")
     row("speed-up 1 -> 2 workers (median of paired rounds)", f"{speedup:.2f}x",
         f"target >= 1.8 (rounds: {lo:.2f} .. {hi:.2f})")
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import SpecError
 
-NS_PER_NOISY_STEP = 60.0       # flowing step of the noisy kernel, with margin
+NS_PER_NOISY_STEP = 30.0       # a step of a lockstep lane (13.5 ns measured on Fig. 3), margin for small batches
 NS_PER_RK4_STEP = 150.0        # four drift evaluations and the event tests
 BYTES_PER_CELL = 4096          # a cell's result, its key and its share of the assembly
 MAX_AXIS = 10_000_000          # values in one swept axis

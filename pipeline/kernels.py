@@ -1,20 +1,22 @@
-"""Numba kernels for Eqs. (4)-(5): the deterministic avalanche (RK4) and the noisy path (semi-implicit EM).
+"""Numba kernels for Eqs. (4)-(5): the deterministic avalanche (RK4) and one noisy path (semi-implicit EM).
+
+The studies run noisy paths as lanes of ensemble.evolve_lanes; evolve() here is the scalar reference
+it is tested against (same physics, one path, numpy Generators), and the benchmark's previous kernel.
 
 The seams are typed and keep numba's cache: configurations and results are module-level
 NamedTuples, the state and accumulators of a noisy path are record arrays (continued in place
 across calls), outcomes are `status.Status`. The formulas come from pipeline.model, compiled
 here. Kernels allocate nothing per step and release the GIL, so the dask runner can use threads.
 """
-import hashlib
 import math
 import sys
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from . import model, schemes, status
+from .jitcache import track_sources
 from .schemes import EULER, RK4, SIEM
 from .status import Status
 
@@ -288,7 +290,6 @@ ACCUMULATORS = np.dtype([
     ("streak_max", "i8"), ("flow_max", "f8"),   # longest run of avalanches, longest flowing phase
     ("phi_peak", "f8"),
 ])
-FIRST_STOP = np.dtype([("stopped", "f8"), ("flow_time", "f8"), ("phi_mean", "f8")])
 NO_TRAJECTORY = np.zeros((0, 3))
 
 BRIDGE_CUTOFF = 40.0   # exp(-40) ~ 4e-18: no uniform is drawn for crossing chances below it
@@ -487,77 +488,6 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     acc.n_min += n_min
     acc.sum_min += sum_min
     return status
-
-
-@njit(**JIT)
-def first_stops(out, gauss, unif, cfg, omega, v0, phi0, t_stop, aligned):
-    """An ensemble of first stops, one FIRST_STOP record of `out` per trial; returns a Status.
-
-    Each trial flows from (v0, phi0) at t = 0 and is run to t_stop by evolve(): whether it
-    stopped, min(tau, t_stop) (read off the rest time, so omega * t_stop must stay below
-    phi_s - phi0: a stopped pile stays at rest) and the time average of phi over [0, t_stop].
-    With `aligned`, every trial consumes the normals of round(t_stop / dt) steps (those a stopped
-    path no longer needs are drawn and dropped), so trial k sees the same Brownian increments at
-    every step size of a shared-path ladder. One call for the whole ensemble: no per-trial dispatch.
-    """
-    no_traj = np.zeros((0, 3))
-    n_steps = int(round(t_stop / cfg.dt))
-    for k in range(out.shape[0]):
-        state = np.zeros(1, STATE)
-        accumulators = np.zeros(1, ACCUMULATORS)
-        st = state[0]
-        st.flowing, st.v, st.phi = True, v0, phi0
-        status = evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, phi0, no_traj, 1.0)
-        if status != Status.OK:
-            return status
-        acc = accumulators[0]
-        flowed = acc.time - acc.rest
-        out[k].stopped = 1.0 if acc.stops > 0 else 0.0
-        out[k].flow_time = flowed
-        out[k].phi_mean = acc.phi / acc.time
-        if aligned and cfg.Delta > 0.0:
-            for _ in range((n_steps - int(round(flowed / cfg.dt))) * cfg.m_sub):
-                gauss.standard_normal()
-    return Status.OK
-
-
-def track_sources(namespace: dict, *modules) -> None:
-    """Stamp every cached kernel in `namespace` with a digest of the source files of `modules`.
-
-    numba stamps a cached kernel with its own file only, but these kernels compile the formulas of
-    model.py and the constants of schemes.py and status.py into themselves: without this, an edit
-    there would leave a stale compiled kernel in __pycache__ that no test could see. The stamp is a
-    private attribute of numba's cache (checked on numba 0.68); if it moves, caching stays as numba has it.
-    A damaged cache file is recompiled instead of failing (_recompile_when_corrupt).
-    """
-    digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).digest()
-    for obj in namespace.values():
-        cache_file = getattr(getattr(obj, "_cache", None), "_cache_file", None)
-        if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-            cache_file._source_stamp = digest
-            _recompile_when_corrupt(cache_file)
-
-
-def _recompile_when_corrupt(cache_file) -> None:
-    """Treat an unreadable cache entry as a miss: numba then compiles afresh and overwrites it.
-
-    numba catches only OSError when it loads a cache file, so a truncated .nbi or .nbc (a process
-    killed while writing it) broke every later run with an UnpicklingError until __pycache__ was
-    deleted by hand.
-    """
-    def guarded(load, missing):
-        def wrapper(*args):
-            try:
-                return load(*args)
-            except Exception as e:   # UnpicklingError, EOFError, ValueError ... of a damaged file
-                print(f"drumflow: warning: numba cache in {cache_file._cache_path} is damaged "
-                      f"({type(e).__name__}); compiling afresh", file=sys.stderr)
-                return missing()
-        return wrapper
-
-    if hasattr(cache_file, "_load_index") and hasattr(cache_file, "_load_data"):
-        cache_file._load_index = guarded(cache_file._load_index, dict)
-        cache_file._load_data = guarded(cache_file._load_data, lambda: None)
 
 
 SOURCES = (sys.modules[__name__], model, schemes, status)

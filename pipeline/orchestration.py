@@ -108,7 +108,8 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
         cells.put(entries)
 
     try:
-        executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label, on_result=finished)
+        executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label, on_result=finished,
+                     batched=plan.batched)
     except KeyboardInterrupt:   # the store says what was kept: an interrupt may land after a commit
         kept = len(cells.get(keys[i] for i in todo if keys[i] is not None))
         raise Interrupted(kept, cells.path or "nowhere (--no-cache)", len(results), len(results) - len(todo)) from None

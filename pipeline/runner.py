@@ -18,10 +18,14 @@ import dask.threaded
 from .errors import UsageError
 
 CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
+# Cells per task of a batched map. The lockstep kernel's cost per lane falls with the number of lanes
+# (a round has a fixed cost) and levels off near 64-128 (docs/benchmarks.md); 64 keeps a dozen tasks
+# per worker on the canonical Fig. 3 grid for load balance and resumable progress.
+BATCH = 64
 
 
-def _run_chunk(func, chunk, const):
-    return [func(cell, *const) for cell in chunk]
+def _run_chunk(func, chunk, const, batched=False):
+    return list(func(chunk, *const)) if batched else [func(cell, *const) for cell in chunk]
 
 
 class Progress:
@@ -85,9 +89,10 @@ class Executor:
             self._client.close()
         self._client = None
 
-    def map(self, func, cells, *const, label="cells", on_result=None):
+    def map(self, func, cells, *const, label="cells", on_result=None, batched=False):
         """[func(cell, *const) for cell in cells], computed as dask tasks.
 
+        batched: func takes a whole chunk, func(cells, *const) -> results (the lockstep ensembles).
         on_result(indices, results), if given, receives each finished chunk: the positions of its cells
         in `cells` and their results.
         """
@@ -95,17 +100,27 @@ class Executor:
         if not cells:
             return []
         n_tasks = min(len(cells), self.workers * self.tasks_per_worker)
-        # Interleaved chunks: neighbouring cells (similar omega, similar cost) go to different tasks,
-        # which balances the load; results do not depend on the chunking.
-        chunks = [cells[k::n_tasks] for k in range(n_tasks)]
+        if batched:   # about BATCH cells a task, and every worker busy
+            n_tasks = min(n_tasks, max(self.workers, -(-len(cells) // BATCH)))
+            # Contiguous chunks: neighbouring cells (the seeds of one omega) need about as many lockstep
+            # rounds, so few lanes of a chunk idle while the others finish.
+            bounds = [len(cells) * k // n_tasks for k in range(n_tasks + 1)]
+            positions = [range(bounds[k], bounds[k + 1]) for k in range(n_tasks)]
+        else:
+            # Interleaved chunks: neighbouring cells (similar omega, similar cost) go to different tasks,
+            # which balances the load.
+            positions = [range(k, len(cells), n_tasks) for k in range(n_tasks)]
+        # Either way, results do not depend on the chunking.
+        chunks = [[cells[i] for i in pos] for pos in positions]
         ordered = [None] * len(cells)
         progress = Progress(label, len(cells), self.progress)
 
         def finished(k, results):
-            ordered[k::n_tasks] = results
+            for i, r in zip(positions[k], results):
+                ordered[i] = r
             progress.advance(len(results))
             if on_result is not None:
-                on_result(range(k, len(cells), n_tasks), results)
+                on_result(positions[k], results)
 
         if self.progress:
             where = f"{self.workers} workers at {self.scheduler}" if self._client else f"{self.workers} threads"
@@ -113,7 +128,8 @@ class Executor:
         if self._client is not None:
             from distributed import as_completed
 
-            futures = [self._client.submit(_run_chunk, func, c, const, key=f"chunk-{k}-{time.time_ns()}", pure=False)
+            futures = [self._client.submit(_run_chunk, func, c, const, batched, key=f"chunk-{k}-{time.time_ns()}",
+                                           pure=False)
                        for k, c in enumerate(chunks)]
             index = {f.key: k for k, f in enumerate(futures)}
             try:
@@ -123,7 +139,7 @@ class Executor:
                 self._client.cancel(futures)
                 raise
         else:
-            tasks = {f"chunk-{k}": (_run_chunk, func, c, const) for k, c in enumerate(chunks)}
+            tasks = {f"chunk-{k}": (_run_chunk, func, c, const, batched) for k, c in enumerate(chunks)}
             with _ChunkDone(finished):
                 dask.threaded.get(tasks, list(tasks), num_workers=self.workers)
         return ordered

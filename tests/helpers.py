@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from pipeline.model import Params
 from pipeline.observables import observed_order  # noqa: F401  (re-exported: the one log-log fit)
 from pipeline.studies import deterministic as D
-from pipeline.studies._paths import Path, streams
+from pipeline.studies._paths import Paths, ReferencePath, streams
 
 PAPER = Params(0.87, 0.77, 0.1)
 BAND, TAU_CF = 0.01, 50.0   # the canonical observables
@@ -51,9 +51,15 @@ def avalanche(omega, dt=0.005, phi_s=0.87, phi_d=0.77, delta=0.1, Omega0sq=None,
 
 
 def noisy_path(omega, Delta, seed, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF):
-    """A path at rest at phi_s on the streams of cell (omega, Delta, seed), and its two generators."""
+    """A path of the scalar reference kernel at rest at phi_s on the streams of cell (omega, Delta, seed),
+    and its two generators."""
     g, u = streams(base_seed, omega, Delta, seed)
-    return Path(p, Delta, dt, band, tau_cf, g, u, m_sub=m_sub), g, u
+    return ReferencePath(p, Delta, dt, band, tau_cf, g, u, m_sub=m_sub), g, u
+
+
+def noisy_lanes(omega, Delta, seeds, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF):
+    """Lanes of the production (lockstep) kernel on the streams of cells (omega, Delta, seed) for each seed."""
+    return Paths(p, Delta, dt, band, tau_cf, [(base_seed, (omega, Delta, s)) for s in seeds], m_sub=m_sub)
 
 
 def write_spec(folder, text, name="spec.toml"):

@@ -30,7 +30,7 @@ Delta = 0.05
 base_seed = 3
 fine_dt = 2.5e-4
 levels = [64, 32, 16, 8]
-flow_seeds = 16
+flow_seeds = 64
 flow_t = 10.24
 stop_trials = 8000
 stop_t = 1.28
@@ -76,7 +76,8 @@ def test_dataset_is_labelled_by_method_and_level(accuracy):
 
 
 # Every integrator's observed order on the small ladder: (scheme, observable, declared order, band about it).
-# Weak orders of the stop statistics come from 8000 trials; the bands held over three seeds with margin.
+# Weak orders of the stop statistics come from 8000 trials. On the lockstep kernel (accuracy-3) every order
+# was inside its band for base_seed 3..7 (lowest: v_strong 0.95, stop_probability 0.74 at seed 6).
 ORDERS = [
     (RK4, "T_av", RK4.order, (-0.5, 0.5)),
     (RK4, "phi_r", RK4.order, (-0.7, 0.7)),          # pre-asymptotic at dt = 0.04

@@ -8,9 +8,9 @@ import pytest
 PACKAGE = Path(__file__).parents[1] / "pipeline"
 # Lowest first; a module may import its own layer and those below it.
 LAYERS = [
-    {"__init__", "errors", "status", "schemes", "budget"},
-    {"model"},
-    {"spec", "kernels", "observables", "runner", "store", "cells"},
+    {"__init__", "errors", "status", "schemes", "budget", "jitcache"},
+    {"model", "rng", "trig"},
+    {"spec", "kernels", "ensemble", "observables", "runner", "store", "cells"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp"},
     {"analysis"},

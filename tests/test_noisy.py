@@ -101,7 +101,8 @@ def test_trajectories_are_stored_when_asked(project):
     assert ds.sizes["trajectory"] == 1
     t = ds.traj_t.isel(trajectory=0).dropna("sample").values
     v = ds.traj_v.isel(trajectory=0).dropna("sample").values
-    assert t[0] >= 50.0 - 1e-9 and t[-2] <= 70.0 <= t[-1]   # the window, and the first sample past it
+    # the window, and the first sample past it (a sample within round-off of the end is inside)
+    assert t[0] >= 50.0 - 1e-9 and t[-2] <= 70.0 + 1e-9 * 150 and 70.0 <= t[-1]
     gaps = np.diff(t)
     assert np.all(gaps > 0)
     # samples every trajectory_dt while flowing; a longer gap only spans a rest phase (exact corners)

@@ -9,7 +9,7 @@ from pipeline.cli import main
 from pipeline.model import PHI_BOUND, Params
 from pipeline.status import Status
 
-from .helpers import SMALL_DETERMINISTIC, noisy_path, reference_avalanche, write_spec
+from .helpers import SMALL_DETERMINISTIC, noisy_lanes, noisy_path, reference_avalanche, write_spec
 from .helpers import avalanche as det
 
 
@@ -80,17 +80,21 @@ def test_a_cell_that_leaves_the_domain_is_flagged_and_the_others_kept(project, c
 
 @pytest.mark.parametrize("Delta", [1.0, 3.0])
 def test_large_noise_leaves_the_domain_and_says_so(Delta):
-    """Noise of order 1 kicks phi up to pi within a few avalanches (both seeds here, measured: t ~ 11-15).
+    """Noise of order 1 kicks phi to -pi or +pi within a few avalanches (both seeds here, measured: t ~ 11-15).
 
-    The kernel stops at the step that would leave, keeping the last state inside the domain, whose
-    statistics so far are finite.
+    Both kernels stop at the step that would leave, keeping the last state inside the domain, whose
+    statistics so far are finite; the lanes of the production kernel fail at the same step as the
+    scalar reference on the same streams.
     """
     path, _, _ = noisy_path(0.3, Delta, 0, 1e-3, base_seed=3)
     status = path.run(0.3, 200.0, float(path.p.phi_CF(0.3)))
     assert status == Status.DOMAIN_EXIT
-    assert path.t < 200.0 and PHI_BOUND - 0.1 < path.phi < PHI_BOUND
+    assert path.t < 200.0 and PHI_BOUND - 0.1 < abs(path.phi) < PHI_BOUND
     stats = path.statistics()
     assert math.isfinite(stats["phi_mean"]) and 0.0 <= stats["stuck_fraction"] <= 1.0
+    lanes = noisy_lanes(0.3, Delta, [0], 1e-3, base_seed=3)
+    assert lanes.run(0.3, 200.0, float(path.p.phi_CF(0.3)))[0] == Status.DOMAIN_EXIT
+    assert lanes.t[0] == pytest.approx(path.t, abs=1e-9) and lanes.phi[0] == pytest.approx(path.phi, abs=1e-9)
 
 
 def test_noisy_dt_beyond_the_explicit_limit_is_refused_before_running(project, capsys):

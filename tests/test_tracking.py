@@ -57,7 +57,7 @@ def test_show_prints_provenance_spec_dimensions_and_units(project, noisy_spec, c
     capsys.readouterr()
     assert main(["show", "noisy"]) == 0
     out = capsys.readouterr().out
-    for words in ("study noisy", "numerics noisy-siem-bridge", "dimensions: omega=2, Delta=1, seed=2",
+    for words in ("study noisy", "numerics noisy-", "dimensions: omega=2, Delta=1, seed=2",
                   "phi_mean", "[rad]", "effective spec:", "[integrator]", "t_end = 40.0"):
         assert words in out, words
 

@@ -3,7 +3,8 @@
 A driver module defines
   NUMERICS_VERSION        bumped whenever its numbers would change;
   STORES_CELLS            whether its cells go through the cell store;
-  plan(spec) -> Plan      the cells of the spec, each with what determines its numbers;
+  plan(spec) -> Plan      the cells of the spec, each with what determines its numbers (and whether
+                          its compute takes one cell or a batch of them, as lanes of one ensemble);
   assemble(spec, plan, results, executor) -> xarray.Dataset
 and may define usable(result, cell) -> bool, when a stored result serves only some requests of its
 cell (a noisy cell stored without the trajectory a spec now asks for). Orchestration computes the
@@ -23,6 +24,7 @@ class Plan(NamedTuple):
     const: tuple = ()
     label: str = "cells"        # what a cell is, for the progress line
     grid: Any = None            # the stacked cell grid, for assemble
+    batched: bool = False       # compute takes a list of cells and returns their results (lockstep lanes)
 
 
 def driver(study: str):

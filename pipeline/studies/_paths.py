@@ -1,8 +1,8 @@
-"""What the stochastic drivers share: per-cell noise streams, running a path segment, its statistics.
+"""What the stochastic drivers share: per-cell noise streams, ensembles of paths in lanes, their statistics.
 
-Streams are counter-based (Philox) and keyed by the cell's values, never by its position in the
-grid: the same (omega, Delta, seed) cell draws the same numbers whatever else is in the spec,
-however the cells are chunked and on however many workers.
+Streams are keyed by the cell's values, never by its position in the grid: the same (omega, Delta,
+seed) cell draws the same numbers whatever else is in the spec, however the cells are chunked, on
+however many workers, and whichever cells share its lanes.
 """
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import math
 import numpy as np
 import xarray as xr
 
+from .. import ensemble as E
 from .. import kernels as K
 from ..model import PHI_BOUND
 from ..schemes import SIEM
@@ -22,41 +23,141 @@ def value_key(x: float) -> int:
     return int(np.float64(x).view(np.uint64))
 
 
-def streams(base_seed: int, *values):
-    """Two independent Philox generators for one cell: Gaussian increments and bridge uniforms.
+def stream_seeds(base_seed: int, *values):
+    """The two SeedSequences of one cell: Gaussian increments and bridge uniforms.
 
     Separate streams keep the Gaussian sequence aligned across step sizes (the bridge test
     draws a uniform only sometimes), which is what a shared Brownian path needs.
     """
     key = tuple(value_key(v) if isinstance(v, float) else int(v) for v in values)
     gauss, unif = np.random.SeedSequence(base_seed, spawn_key=key).spawn(2)
-    return np.random.Generator(np.random.Philox(gauss)), np.random.Generator(np.random.Philox(unif))
+    return gauss, unif
 
 
-def noisy_config(p, Delta, dt, band, tau_cf, m_sub=1, bridge=True) -> K.NoisyConfig:
-    return K.NoisyConfig(p.phi_s, p.tan_phi_d, p.dOm, Delta, dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
+def streams(base_seed: int, *values):
+    """The cell's two streams as numpy Generators: the very numbers its lanes draw (rng.py), for the
+    scalar reference kernel in tests and the benchmark."""
+    return tuple(np.random.Generator(np.random.SFC64(s)) for s in stream_seeds(base_seed, *values))
 
 
-class Path:
-    """One path of the noisy model: its state and accumulators (records), its streams and configuration."""
+class Paths:
+    """n paths of the noisy model in the lanes of one ensemble (ensemble.evolve_lanes).
+
+    params, Delta: one model.Params and one noise strength per path (or one for all); keys: per path,
+    (base_seed, values) of its streams (stream_seeds). Every path starts at rest at its phi_s, t = 0.
+    """
+
+    def __init__(self, params, Delta, dt, band, tau_cf, keys, m_sub=1, bridge=True):
+        n = len(keys)
+        params = params if isinstance(params, (list, tuple)) else [params] * n
+        Delta = np.broadcast_to(np.asarray(Delta, dtype=float), (n,))
+        self.params = params
+        self.cfg = E.EnsembleConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
+        self.states, self.accs, self.lanes, self.words = E.new_lanes(n)
+        self.lanes["traj_row"] = -1
+        for i, (p, D, key) in enumerate(zip(params, Delta, keys)):
+            E.lane_constants(self.lanes, i, p, float(D), dt, m_sub)
+            E.seed_lane(self.words, i, *stream_seeds(key[0], *key[1]))
+            self.states[i]["phi"] = p.phi_s
+        self.traj, self.sample_dt = np.zeros((0, 0, 3)), 1.0
+
+    def __len__(self):
+        return len(self.states)
+
+    def set_flowing(self, v, phi):
+        """Put every path in flow at (v, phi) now, instead of at rest (convergence and timing runs)."""
+        self.states["flowing"], self.states["v"], self.states["phi"] = True, v, phi
+        return self
+
+    def record(self, rows, n_samples, sample_dt):
+        """Paths `rows` (indices) sample (t, v, phi) every sample_dt from now, up to n_samples each."""
+        self.traj = np.full((len(rows), n_samples, 3), np.nan)
+        self.sample_dt = sample_dt
+        for r, i in enumerate(rows):
+            self.lanes[i]["traj_row"] = r
+            self.states[i]["next_sample"] = self.states[i]["t"]   # the sample clock starts with the recording
+        return self.traj
+
+    def run(self, omega, t_stop, level) -> np.ndarray:
+        """Advance every path still OK to t_stop at drum rate omega, extremes about level (scalars or
+        one per path); returns each path's Status as an array."""
+        self.lanes["omega"], self.lanes["t_stop"], self.lanes["level"] = omega, t_stop, level
+        E.evolve_lanes(self.states, self.accs, self.lanes, self.words, self.cfg, self.traj, self.sample_dt)
+        return self.lanes["status"].copy()
+
+    @property
+    def status(self) -> np.ndarray:
+        return self.lanes["status"]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.states["t"]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.states["v"]
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self.states["phi"]
+
+    @property
+    def stops(self) -> np.ndarray:
+        return self.accs["stops"]
+
+    def reset_statistics(self):
+        """Start measuring afresh; the paths themselves (and their Schmitt states) go on."""
+        self.accs[:] = np.zeros(1, K.ACCUMULATORS)[0]
+        self.states["streak"] = 0
+
+    def statistics(self) -> list[dict]:
+        return [statistics(a) for a in self.accs]
+
+
+def statistics(a) -> dict:
+    """The per-path statistics of one ACCUMULATORS record."""
+    T = a["time"] if a["time"] > 0 else math.nan   # nothing measured yet: a path that failed in its transient
+    mean = a["phi"] / T
+    return {
+        "phi_mean": mean,
+        "phi_std": math.sqrt(max(a["phi2"] / T - mean * mean, 0.0)),
+        "v_mean": a["v"] / T,
+        "stuck_fraction": a["rest"] / T,
+        "n_avalanches": float(a["stops"]),
+        "phi_max_mean": a["sum_max"] / a["n_max"] if a["n_max"] else math.nan,
+        "phi_min_mean": a["sum_min"] / a["n_min"] if a["n_min"] else math.nan,
+        "n_phi_max": float(a["n_max"]),
+        "longest_streak": float(a["streak_max"]),
+        "longest_flow": a["flow_max"],
+    }
+
+
+class ReferencePath:
+    """One path on the scalar kernel (kernels.evolve): the reference the ensemble is tested against,
+    and the previous kernel the benchmark compares with. No study uses it."""
 
     def __init__(self, params, Delta, dt, band, tau_cf, gauss, unif, m_sub=1, bridge=True):
         self.p = params
-        self.cfg = noisy_config(params, Delta, dt, band, tau_cf, m_sub, bridge)
+        self.cfg = K.NoisyConfig(params.phi_s, params.tan_phi_d, params.dOm, Delta, dt, m_sub, bridge, band,
+                                 tau_cf, PHI_BOUND)
         self.gauss, self.unif = gauss, unif
         self.state = K.new_state(params.phi_s)
         self.acc = K.new_accumulators()
+        self.traj, self.sample_dt = K.NO_TRAJECTORY, 1.0
 
     def set_flowing(self, v, phi):
-        """Put the path in flow at (v, phi) now, instead of at rest (convergence and timing runs)."""
         self.state["flowing"], self.state["v"], self.state["phi"] = True, v, phi
         return self
 
-    def run(self, omega, t_stop, level, traj=None, sample_dt=1.0) -> Status:
-        if traj is not None:
-            self.state["next_sample"] = self.state["t"]   # the sample clock starts with the recording
+    def record(self, n_samples, sample_dt):
+        """Sample (t, v, phi) every sample_dt from now, up to n_samples (as Paths.record, for one path)."""
+        self.traj, self.sample_dt = np.full((n_samples, 3), np.nan), sample_dt
+        self.state["next_sample"] = self.state["t"]
+        return self.traj
+
+    def run(self, omega, t_stop, level) -> Status:
         return Status(K.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
-                               K.NO_TRAJECTORY if traj is None else traj, sample_dt))
+                               self.traj, self.sample_dt))
 
     @property
     def t(self) -> float:
@@ -75,30 +176,15 @@ class Path:
         return int(self.acc["stops"][0])
 
     def reset_statistics(self):
-        """Start measuring afresh; the path itself (and its Schmitt state) goes on."""
         self.acc[0] = np.zeros(1, K.ACCUMULATORS)[0]
         self.state["streak"] = 0
 
     def statistics(self) -> dict:
-        a = self.acc[0]
-        T = a["time"] if a["time"] > 0 else math.nan   # nothing measured yet: a path that failed in its transient
-        mean = a["phi"] / T
-        return {
-            "phi_mean": mean,
-            "phi_std": math.sqrt(max(a["phi2"] / T - mean * mean, 0.0)),
-            "v_mean": a["v"] / T,
-            "stuck_fraction": a["rest"] / T,
-            "n_avalanches": float(a["stops"]),
-            "phi_max_mean": a["sum_max"] / a["n_max"] if a["n_max"] else math.nan,
-            "phi_min_mean": a["sum_min"] / a["n_min"] if a["n_min"] else math.nan,
-            "n_phi_max": float(a["n_max"]),
-            "longest_streak": float(a["streak_max"]),
-            "longest_flow": a["flow_max"],
-        }
+        return statistics(self.acc[0])
 
 
 def integrator_note(dt) -> str:
-    return f"{SIEM.summary} (strong order {SIEM.order:g}), dt={dt:g}"
+    return f"{SIEM.summary} (strong order {SIEM.order:g}), dt={dt:g}, lockstep lanes, SFC64 streams"
 
 
 # CF attributes of the per-path statistics, shared by the noisy and ramp datasets.

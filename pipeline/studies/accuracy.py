@@ -4,7 +4,7 @@ Methods (the `method` dimension):
   rk4            the deterministic kernel (kernels.avalanche) on a dt ladder; error of T_av, phi_r,
                  phi_max, phi_min against the same kernel at reference_dt (its error there is below
                  1e-12, and tests check it against scipy's DOP853).
-  siem           the noisy kernel (kernels.evolve: semi-implicit Euler-Maruyama, Brownian-bridge stops)
+  siem           the noisy kernel (ensemble.evolve_lanes: semi-implicit Euler-Maruyama, Brownian-bridge stops)
                  on a ladder of steps level * fine_dt that share one Brownian path per seed (each coarse
                  increment is the sum of `level` fine ones); the reference is level 1 (fine_dt).
   siem_nobridge  the same kernel with the bridge test left out: what the bridge buys. Only its stop
@@ -41,11 +41,11 @@ from ..observables import observed_order
 from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
 from ..status import Status, message
 from ..store import cf
-from ._paths import Path, noisy_config, streams
+from ._paths import Paths
 from . import Plan
 from .deterministic import avalanche_cell, rk4_config
 
-NUMERICS_VERSION = "accuracy-2"
+NUMERICS_VERSION = "accuracy-3"   # 3: the lockstep ensemble kernel, a stream per stop trial
 STORES_CELLS = False   # its point is to time every run afresh
 SCHEMES = (RK4, SIEM, SIEM_NOBRIDGE)   # the `method` dimension
 METHODS = tuple(s.name for s in SCHEMES)
@@ -67,6 +67,7 @@ WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability", "stop_rate")
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
 BAND, TAU_CF = 0.01, math.inf   # Schmitt band and streak definition: unused by these observables
 FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
+FIRST_STOP = np.dtype([("stopped", "f8"), ("flow_time", "f8"), ("phi_mean", "f8")])
 RK4_T_MAX = 1e4     # an avalanche at omega < omega_T ends long before
 TIMING_ROUNDS = 3   # a timing is the best of this many rounds (the least disturbed by the machine)
 
@@ -92,9 +93,11 @@ def rk4_wall_time(p: Params, rk4, dt):
     return best
 
 
-def _path(p, siem, Delta, dt, m_sub, bridge, tag, k):
-    gauss, unif = streams(siem.base_seed, tag, k)
-    return Path(p, Delta, dt, BAND, TAU_CF, gauss, unif, m_sub=m_sub, bridge=bridge)
+def _paths(p, siem, Delta, dt, m_sub, bridge, tag, n):
+    """n paths (lanes of one ensemble), path k on the streams of (tag, k): the same increments at every
+    level of the ladder."""
+    return Paths(p, Delta, dt, BAND, TAU_CF, [(siem.base_seed, (tag, k)) for k in range(n)], m_sub=m_sub,
+                 bridge=bridge)
 
 
 class Clock:
@@ -103,42 +106,45 @@ class Clock:
     def __init__(self):
         self.seconds = 0.0
 
-    def run(self, path, *args):
+    def run(self, paths, *args):
         start = time.perf_counter()
-        status = path.run(*args)
+        status = paths.run(*args)
         self.seconds += time.perf_counter() - start
         return status
+
+
+def _first_problem(status, stops=None) -> Status:
+    """The status of the first path that failed, else STOPPED if a path that must flow stopped, else OK."""
+    bad = np.flatnonzero(status != Status.OK)
+    if bad.size:
+        return Status(int(status[bad[0]]))
+    return Status.STOPPED if stops is not None and np.any(stops > 0) else Status.OK
 
 
 def flow_ensemble(p, siem, dt, m_sub, clock):
     """Per seed: phi and v at flow_t, from the fixed point in continuous flow."""
     w = siem.flow_omega
     level = float(p.phi_CF(w))
-    out = np.zeros((siem.flow_seeds, 2))
-    for seed in range(siem.flow_seeds):
-        path = _path(p, siem, siem.Delta, dt, m_sub, True, FLOW, seed).set_flowing(w, level)
-        status = clock.run(path, w, siem.flow_t, level)
-        if status != Status.OK or path.stops:
-            return status if status != Status.OK else Status.STOPPED, out
-        out[seed] = path.phi, path.v
-    return Status.OK, out
+    paths = _paths(p, siem, siem.Delta, dt, m_sub, True, FLOW, siem.flow_seeds).set_flowing(w, level)
+    status = clock.run(paths, w, siem.flow_t, level)
+    return _first_problem(status, paths.stops), np.stack([paths.phi, paths.v], axis=1)
 
 
-def stop_ensemble(p, siem, dt, m_sub, bridge, clock, aligned=True):
+def stop_ensemble(p, siem, dt, m_sub, bridge, clock):
     """Per trial: stopped before stop_t, min(tau, stop_t) and the time average of phi over [0, stop_t].
 
     The pile flows from (v, phi) = (stop_v0, phi_d) in a drum turning at stop_omega (the spec checks
-    stop_omega * stop_t < phi_s - phi_d, so a stopped pile stays at rest). One kernel call for the
-    ensemble (kernels.first_stops); trial k draws the same increments at every level.
+    stop_omega * stop_t < phi_s - phi_d, so a stopped pile stays at rest). Trial k is a lane on its own
+    streams, so it draws the same increments at every level.
     """
-    gauss, unif = streams(siem.base_seed, STOP)
-    out = np.zeros(siem.stop_trials, K.FIRST_STOP)
-    cfg = noisy_config(p, siem.Delta, dt, BAND, TAU_CF, m_sub, bridge)
-    start = time.perf_counter()
-    status = K.first_stops(out, gauss, unif, cfg, siem.stop_omega, siem.stop_v0, p.phi_d, siem.stop_t,
-                           aligned)
-    clock.seconds += time.perf_counter() - start
-    return Status(status), out
+    paths = _paths(p, siem, siem.Delta, dt, m_sub, bridge, STOP, siem.stop_trials).set_flowing(siem.stop_v0, p.phi_d)
+    status = clock.run(paths, siem.stop_omega, siem.stop_t, p.phi_d)
+    out = np.zeros(siem.stop_trials, FIRST_STOP)
+    acc = paths.accs
+    out["stopped"] = (acc["stops"] > 0).astype(float)
+    out["flow_time"] = acc["time"] - acc["rest"]
+    out["phi_mean"] = acc["phi"] / acc["time"]
+    return _first_problem(status), out
 
 
 def variance_ensemble(p, siem, dt, m_sub, clock):
@@ -146,17 +152,11 @@ def variance_ensemble(p, siem, dt, m_sub, clock):
     w, Delta = siem.flow_omega, siem.variance_Delta
     level = float(p.phi_CF(w))
     transient = 0.1 * siem.variance_t
-    out = np.zeros(siem.variance_seeds)
-    for seed in range(siem.variance_seeds):
-        path = _path(p, siem, Delta, dt, m_sub, True, VARIANCE, seed).set_flowing(w, level)
-        status = clock.run(path, w, transient, level)
-        path.reset_statistics()
-        if status == Status.OK:
-            status = clock.run(path, w, transient + siem.variance_t, level)
-        if status != Status.OK or path.stops:
-            return status if status != Status.OK else Status.STOPPED, out
-        out[seed] = path.statistics()["phi_std"] ** 2
-    return Status.OK, out
+    paths = _paths(p, siem, Delta, dt, m_sub, True, VARIANCE, siem.variance_seeds).set_flowing(w, level)
+    clock.run(paths, w, transient, level)
+    paths.reset_statistics()
+    status = clock.run(paths, w, transient + siem.variance_t, level)
+    return _first_problem(status, paths.stops), np.array([st["phi_std"] ** 2 for st in paths.statistics()])
 
 
 def siem_cell(cell, p: Params, siem):
@@ -183,7 +183,7 @@ def siem_wall_times(p: Params, siem, m, bridge):
     dt, best_stop, best_flow = m * siem.fine_dt, math.inf, math.inf if bridge else math.nan
     for _ in range(TIMING_ROUNDS):
         stop, flow = Clock(), Clock()
-        stop_ensemble(p, siem, dt, 1, bridge, stop, aligned=False)
+        stop_ensemble(p, siem, dt, 1, bridge, stop)
         best_stop = min(best_stop, stop.seconds)
         if bridge:
             flow_ensemble(p, siem, dt, 1, flow)
@@ -321,9 +321,9 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     ds.attrs.update({
         "rk4": f"kernels.avalanche, omega={rk4.omega:g}, reference dt={rk4.reference_dt:g}, "
                f"order {RK4.order:g} stated",
-        "siem": f"kernels.evolve, Delta={siem.Delta:g}, shared Brownian path, reference dt={siem.fine_dt:g}, "
+        "siem": f"ensemble.evolve_lanes, Delta={siem.Delta:g}, shared Brownian path, reference dt={siem.fine_dt:g}, "
                 f"order {SIEM.order:g} stated",
-        "siem_nobridge": "kernels.evolve without the Brownian-bridge stop test; stop statistics only, "
+        "siem_nobridge": "ensemble.evolve_lanes without the Brownian-bridge stop test; stop statistics only, "
                          "against the siem reference",
         "phi_var_reference": f"Ornstein-Uhlenbeck Var(phi) at Delta={siem.variance_Delta:g}, "
                              f"omega={siem.flow_omega:g}",

@@ -1,8 +1,9 @@
 """Noisy study (Delta >= 0, paper section 4, Fig. 3): time averages over (omega, Delta, seed).
 
 Each cell is one path started at rest at phi_s, run for `transient` and then measured up to
-`t_end` in one kernel call. Only the averages are stored, and the trajectory of the cells [output]
-names, sampled during that same call: asking for a trajectory does not change a cell's numbers.
+`t_end` in one kernel call; the cells of a task run together, as the lanes of one lockstep ensemble.
+Only the averages are stored, and the trajectory of the cells [output] names, sampled during that
+same call: asking for a trajectory does not change a cell's numbers.
 """
 from __future__ import annotations
 
@@ -10,43 +11,45 @@ import numpy as np
 import xarray as xr
 
 from ..model import Params
-from ..status import Status
 from ..store import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells, status_variable
 from . import Plan
-from ._paths import STAT_ATTRS, Path, integrator_note, statistics_variables, streams
+from ._paths import STAT_ATTRS, Paths, integrator_note, statistics_variables
 
-NUMERICS_VERSION = "noisy-siem-bridge-4"   # 4: a recorded trajectory no longer splits the measured run
+NUMERICS_VERSION = "noisy-lanes-5"   # 5: lockstep lanes, SFC64 streams, polynomial sin/cos (4: one trajectory run)
 STORES_CELLS = True   # its cells go through the cell store
 STATS = tuple(STAT_ATTRS)
 
 
-def noisy_cell(cell, integrator, observables):
-    """Result of one (params, omega, Delta, seed) path: status, statistics, and the trajectory if asked.
+def noisy_cells(cells, integrator, observables):
+    """Results of a batch of (params, omega, Delta, seed) paths, advanced together as lanes of one ensemble:
+    status, statistics, and the trajectory where asked. A cell's result does not depend on the batch.
 
     cell = (model fields, omega, Delta, seed, base_seed, record), record None or (trajectory_dt, trajectory_t).
     """
-    fields, omega, Delta, seed, base_seed, record = cell
-    p = Params(*fields)
-    gauss, unif = streams(base_seed, omega, Delta, seed)
-    path = Path(p, Delta, integrator.dt, observables.extrema_band, observables.cf_duration, gauss, unif)
-    level = float(p.phi_CF(omega))
+    params = [Params(*c[0]) for c in cells]
+    omega = np.array([c[1] for c in cells])
+    paths = Paths(params, [c[2] for c in cells], integrator.dt, observables.extrema_band, observables.cf_duration,
+                  [(c[4], (c[1], c[2], c[3])) for c in cells])
+    level = np.array([float(p.phi_CF(w)) for p, w in zip(params, omega)])
     transient, t_end = integrator.transient, integrator.t_end
-    status = path.run(omega, transient, level)
-    path.reset_statistics()
-    traj, trajectory_dt = None, 1.0
-    if record:
-        trajectory_dt, trajectory_t = record
+    paths.run(omega, transient, level)
+    paths.reset_statistics()
+    recorded = [i for i, c in enumerate(cells) if c[5] is not None]
+    traj = None
+    if recorded:
+        trajectory_dt, trajectory_t = cells[recorded[0]][5]
         n = int(trajectory_t / trajectory_dt) + 2
-        traj = np.full((2 * n, 3), np.nan)   # room for the rest-phase corners between samples
-    if status == Status.OK:
-        status = path.run(omega, t_end, level, traj, trajectory_dt)
-    result = {"status": int(status), **path.statistics()}
-    if record:
+        traj = paths.record(recorded, 2 * n, trajectory_dt)   # room for the rest-phase corners between samples
+    status = paths.run(omega, t_end, level)
+    results = [{"status": int(s), **stats} for s, stats in zip(status, paths.statistics())]
+    for row, i in enumerate(recorded):
+        trajectory_dt, trajectory_t = cells[i][5]
+        tr = traj[row]
         # The window, and the first sample past its end: a rest phase may span the end, with its corner after it.
-        inside = int(np.sum(traj[:, 0] <= transient + trajectory_t + 1e-9 * t_end))
-        result.update(traj=traj[:inside + 1][np.isfinite(traj[:inside + 1, 0])], traj_dt=trajectory_dt,
-                      traj_t=trajectory_t)
-    return result
+        inside = int(np.sum(tr[:, 0] <= transient + trajectory_t + 1e-9 * t_end))
+        results[i].update(traj=tr[:inside + 1][np.isfinite(tr[:inside + 1, 0])], traj_dt=trajectory_dt,
+                          traj_t=trajectory_t)
+    return results
 
 
 def plan(spec) -> Plan:
@@ -69,7 +72,7 @@ def plan(spec) -> Plan:
                      "observables": {"extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration}})
         labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={w:g}", f"Delta={D:g}",
                                  f"seed={s}"]))
-    return Plan(cells, what, labels, noisy_cell, (integ, obs), "paths", grid)
+    return Plan(cells, what, labels, noisy_cells, (integ, obs), "paths", grid, batched=True)
 
 
 def usable(result, cell) -> bool:

@@ -13,36 +13,34 @@ from ..model import Params
 from ..status import Status
 from ..store import cell_grid, cell_values, cf, label_model, status_variable
 from . import Plan
-from ._paths import Path, integrator_note, statistics_variables, streams
+from ._paths import Paths, integrator_note, statistics_variables
 
-NUMERICS_VERSION = "ramp-siem-bridge-2"
+NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
          "longest_flow")
 DIRECTIONS = ("up", "down")
 
 
-def ramp_cell(cell, dt, observables, omegas):
-    """Result of one ramp path: its status and each statistic as an array (direction, omega)."""
-    fields, Delta, seed, time_per_step, base_seed = cell
-    p = Params(*fields)
-    gauss, unif = streams(base_seed, Delta, seed, time_per_step)
-    path = Path(p, Delta, dt, observables.extrema_band, observables.cf_duration, gauss, unif)
-    out = np.full((len(STATS), 2, len(omegas)), np.nan)
-    t, status = 0.0, Status.OK
+def ramp_cells(cells, dt, observables, omegas):
+    """Results of a batch of ramp paths (lanes of one ensemble): each one's status and each statistic
+    as an array (direction, omega). A path that fails keeps NaN from its failing step on."""
+    params = [Params(*c[0]) for c in cells]
+    paths = Paths(params, [c[1] for c in cells], dt, observables.extrema_band, observables.cf_duration,
+                  [(c[4], (c[1], c[2], c[3])) for c in cells])
+    time_per_step = np.array([c[3] for c in cells])
+    out = np.full((len(cells), len(STATS), 2, len(omegas)), np.nan)
+    t = np.zeros(len(cells))
     for d, order in enumerate((range(len(omegas)), range(len(omegas) - 1, -1, -1))):
         for i in order:
             omega = float(omegas[i])
-            path.reset_statistics()
+            paths.reset_statistics()
             t += time_per_step
-            status = path.run(omega, t, float(p.phi_CF(omega)))
-            if status != Status.OK:
-                break
-            stats = path.statistics()
-            out[:, d, i] = [stats[k] for k in STATS]
-        if status != Status.OK:
-            break
-    return {"status": int(status), **dict(zip(STATS, out))}
+            status = paths.run(omega, t, [float(p.phi_CF(omega)) for p in params])
+            for k, stats in enumerate(paths.statistics()):
+                if status[k] == Status.OK:
+                    out[k, :, d, i] = [stats[name] for name in STATS]
+    return [{"status": int(s), **dict(zip(STATS, o))} for s, o in zip(paths.status, out)]
 
 
 def _time_per_step(spec):
@@ -71,7 +69,8 @@ def plan(spec) -> Plan:
                      "observables": {"extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration}})
         labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"time_per_step={tau:g}",
                                  f"Delta={D:g}", f"seed={s}"]))
-    return Plan(cells, what, labels, ramp_cell, (spec.integrator.dt, obs, omegas), "ramp paths", grid)
+    return Plan(cells, what, labels, ramp_cells, (spec.integrator.dt, obs, omegas), "ramp paths", grid,
+                batched=True)
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:

@@ -1,0 +1,317 @@
+"""The lockstep ensemble kernel: many noisy paths of Eqs. (4)-(5) advanced together, one step a round.
+
+The scalar kernel (kernels.evolve) is latency-bound: each step waits for the last one's sin, cos and
+normal, and those are library calls. Here a round visits every lane once, so the lanes' independent
+chains overlap in the core's pipelines, and nothing in a round is a call: the normals and uniforms
+are inline SFC64 with numpy's ziggurat (rng.py), sin and cos a polynomial (trig.py).
+
+Each lane is one path, with exactly what kernels.evolve keeps for one path:
+  states[i]   a kernels.STATE record (t, v, phi, flowing, Schmitt trigger, streak, trajectory clock)
+  accs[i]     a kernels.ACCUMULATORS record (time integrals, rest time, stops, extremes, longest runs)
+  lanes[i]    a LANE record: the path's own coefficients, omega, the end of this segment, where its
+              trajectory goes, and its status
+  words[i]    its two streams: normals in words 0-3, bridge uniforms in words 4-7 (rng.py)
+A lane touches only its own records and its own streams, and its arithmetic is the same whichever
+lanes share the call (no fast-math, no reduction across lanes): a cell's numbers do not depend on
+its neighbours, on the chunking or on the number of workers.
+
+A lane that sticks, releases, fails or ends its segment stays in the round and is masked: its rest
+phase and its flowing step are both computed and one is selected by its flag; a failed or finished
+lane is skipped. Only three rare things branch: the ziggurat's slow path (1.5 % of normals), the
+bridge uniform (drawn only where the crossing chance exceeds exp(-BRIDGE_CUTOFF)), and a trajectory
+sample.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import NamedTuple
+
+import numpy as np
+import llvmlite.binding as llvm
+from numba import njit
+
+from . import kernels, model, rng, schemes, status, trig
+from .jitcache import track_sources
+from .kernels import ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_rate, drift, relaxation_rate
+from .schemes import SIEM
+from .status import Status
+
+JIT = dict(cache=True, nogil=True)
+# _common_steps reads and writes a dozen arrays, and LLVM's loop vectoriser gives up on a loop that
+# needs more runtime alias checks than this ("too many memory checks needed"; default 128 comparisons).
+# Raising the limit changes no arithmetic (no fast-math: lanes are vectorised, never reassociated).
+llvm.set_option("", "-vectorize-memory-check-threshold=1024")
+
+LANE = np.dtype([
+    ("phi_s", "f8"), ("tan_phi_d", "f8"), ("dOm", "f8"),   # model.Coefficients of the lane's cell
+    ("noise", "f8"),      # Delta sqrt(dt / m_sub): the amplitude of one normal
+    ("rate", "f8"),       # model.bridge_rate(Delta, dt): crossing chance exp(-rate v v')
+    ("omega", "f8"),      # the drum, for this segment
+    ("level", "f8"),      # the Schmitt band's centre, for this segment
+    ("t_stop", "f8"),     # the segment ends within half a step of t_stop
+    ("traj_row", "i8"),   # row of `traj` this lane samples into, -1: none
+    ("status", "i8"),     # a Status; a lane that is not OK is never advanced again
+])
+STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
+# The passes run over a multiple of LANE_BLOCK lanes, the extra ones idle (never running, never
+# flagged). LLVM's vector body takes lanes in blocks and leaves the rest to a scalar loop that costs
+# several times as much per lane; padding keeps every lane in the vector body (docs/benchmarks.md).
+LANE_BLOCK = 16
+GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
+
+
+class EnsembleConfig(NamedTuple):
+    """What all lanes of a call share: the step and the definitions of the observables."""
+
+    dt: float
+    m_sub: int         # normals summed per step (a coarse step of a shared Brownian path)
+    bridge: bool       # Brownian-bridge stop test (False only to measure what it buys)
+    band: float        # Schmitt band half-width about each lane's level
+    tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
+    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
+
+
+def new_lanes(n: int):
+    """(states, accs, lanes, words) for n paths at rest at phi = 0, t = 0; the caller fills them in."""
+    return np.zeros(n, STATE), np.zeros(n, ACCUMULATORS), np.zeros(n, LANE), np.zeros((n, STREAM_WORDS), np.uint64)
+
+
+def lane_constants(lanes, i, p, Delta, dt, m_sub):
+    """Lane i's coefficients from a model.Params p at noise Delta and step dt."""
+    lanes[i]["phi_s"], lanes[i]["tan_phi_d"], lanes[i]["dOm"] = p.phi_s, p.tan_phi_d, p.dOm
+    lanes[i]["noise"] = Delta * math.sqrt(dt / m_sub)
+    lanes[i]["rate"] = float(model.bridge_rate(Delta, dt)) if Delta > 0.0 else 0.0
+
+
+def seed_lane(words, i, gauss: np.random.SeedSequence, unif: np.random.SeedSequence):
+    words[i, GAUSS:GAUSS + rng.WORDS] = rng.sfc64_state(gauss)
+    words[i, UNIF:UNIF + rng.WORDS] = rng.sfc64_state(unif)
+
+
+# Rows of the per-lane table the common-case pass reads (one 2-D array: few runtime alias checks).
+(P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
+ P_MODE, N_ROWS) = range(14)
+
+
+@njit(inline="always", **JIT)
+def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt):
+    """One semi-implicit Euler-Maruyama step while flowing (Eqs. 4-5, chi = 1); the same expression in
+    both passes, so a step's numbers do not depend on which pass takes it. Returns (v', phi', cos phi)."""
+    s, c = trig.sincos(phi)
+    v1 = v + drift(v, s, c, tan_phi_d, dOm) * dt
+    v1 = v1 + noise * xi
+    return v1, phi + (omega - v1) * dt, c
+
+
+@njit(**JIT)
+def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound):
+    """The step of every lane whose step is ordinary, as selects in one loop that LLVM vectorises.
+
+    Ordinary: running and flowing, stable, inside the domain, no stop possible (phi' > phi_s, or v' > 0
+    with a bridge crossing chance below exp(-BRIDGE_CUTOFF)), phi' inside the Schmitt window of its
+    mode (no extreme recorded, no mode change) and no trajectory sample due. Every other running lane
+    is flagged, unchanged, for _full_step. Returns nothing; flag_[i] = 1.0 marks a flagged lane.
+    """
+    for i in range(v_.shape[0]):
+        v, phi, t, ext = v_[i], phi_[i], t_[i], ext_[i]
+        dOm = P[P_DOM, i]
+        v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt)
+        mode = P[P_MODE, i]
+        ordinary = ((P[P_RUN, i] > 0.0) & (P[P_FLOWING, i] > 0.0) & (t < P[P_T_LAST, i])
+                    & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
+                    & (phi1 > -phi_bound) & (phi1 < phi_bound)
+                    & ((phi1 > P[P_PHI_S, i]) | ((v1 > 0.0) & (P[P_RATE, i] * v * v1 >= BRIDGE_CUTOFF)))
+                    & (phi1 >= P[P_LOW, i]) & (phi1 <= P[P_HIGH, i]) & (t + dt < P[P_NEXT, i]))
+        follows = ((mode > 0.0) & (phi1 > ext)) | ((mode < 0.0) & (phi1 < ext))
+        v_[i] = v1 if ordinary else v
+        phi_[i] = phi1 if ordinary else phi
+        t_[i] = t + dt if ordinary else t
+        time_[i] = time_[i] + dt if ordinary else time_[i]
+        aphi_[i] = aphi_[i] + 0.5 * (phi + phi1) * dt if ordinary else aphi_[i]
+        aphi2_[i] = aphi2_[i] + 0.5 * (phi * phi + phi1 * phi1) * dt if ordinary else aphi2_[i]
+        av_[i] = av_[i] + 0.5 * (v + v1) * dt if ordinary else av_[i]
+        peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
+        ext_[i] = phi1 if (ordinary & follows) else ext
+        flag_[i] = 0.0 if ordinary else (1.0 if P[P_RUN, i] > 0.0 else 0.0)
+
+
+@njit(**JIT)
+def _normals(P, words, t_, xi_, raw_, m_sub):
+    """xi_[i]: the sum of m_sub normals for each lane that flows and runs (others draw nothing).
+    Per normal, the fast path of every lane first, then the slow path of the few that need it."""
+    n = xi_.shape[0]
+    for j in range(m_sub):
+        for i in range(n):
+            raw_[i] = 0
+            if P[P_RUN, i] > 0.0 and P[P_FLOWING, i] > 0.0 and P[P_NOISE, i] > 0.0 and t_[i] < P[P_T_LAST, i]:
+                x, r = rng.normal_fast(words, i, GAUSS)
+                raw_[i] = r
+                if r == 0:
+                    xi_[i] = x if j == 0 else xi_[i] + x
+        for i in range(n):
+            if raw_[i] != 0:
+                x = rng.normal_finish(words, i, GAUSS, raw_[i])
+                xi_[i] = x if j == 0 else xi_[i] + x
+
+
+@njit(**JIT)
+def _schmitt_window(P, i, mode, level, band):
+    """phi' may stay in [low, high] without the trigger recording or changing mode (kernels.schmitt):
+    tracking a maximum (mode +1) it records when phi falls below level - band, tracking a minimum when
+    phi rises above level + band; in mode 0 it starts on leaving the band."""
+    P[P_MODE, i] = mode
+    P[P_LOW, i] = level - band if mode >= 0 else -np.inf
+    P[P_HIGH, i] = level + band if mode <= 0 else np.inf
+
+
+@njit(**JIT)
+def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
+    """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds; returns the lanes that failed.
+
+    The physics of each lane is kernels.evolve's (see there): semi-implicit Euler-Maruyama while
+    flowing, v' = v + drift dt + noise xi, phi' = phi + (omega - v') dt (xi the sum of m_sub normals);
+    a stop when phi' <= phi_s and v' <= 0 or by the Brownian-bridge chance; exact rigid rotation at
+    rest, one rest phase a round; the same statistics. traj: (rows, n, 3) samples (t, v, phi) every
+    sample_dt for lanes with traj_row >= 0 (their states' next_sample set by the caller).
+
+    A round: the normals of the flowing lanes (scalar: the ziggurat looks up tables), the ordinary
+    steps (_common_steps, vectorised), then the exact per-lane step (_full_step) of the flagged lanes.
+    The hot values live in arrays of their own for the call; the records get them back at its end.
+    """
+    dt, m_sub, band, phi_bound = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound
+    n = states.shape[0]
+    m = -(-n // LANE_BLOCK) * LANE_BLOCK   # padded with lanes that never run (see LANE_BLOCK)
+    P = np.zeros((N_ROWS, m))
+    v_, phi_, t_, xi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    raw_ = np.zeros(m, np.uint64)
+    time_, aphi_, aphi2_, av_, peak_, ext_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
+                                                     np.zeros(m), np.zeros(m), np.zeros(m))
+    started = np.zeros(n, np.bool_)   # lanes this call advances (not failed before it)
+    for i in range(n):
+        ln, st, acc = lanes[i], states[i], accs[i]
+        started[i] = ln.status == Status.OK
+        P[P_TAN, i], P[P_DOM, i], P[P_PHI_S, i], P[P_OMEGA, i] = ln.tan_phi_d, ln.dOm, ln.phi_s, ln.omega
+        P[P_NOISE, i], P[P_T_LAST, i] = ln.noise, ln.t_stop - 0.5 * dt   # within half a step of t_stop
+        P[P_RUN, i] = 1.0 if started[i] else 0.0
+        P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
+        # Without the bridge a stop needs v' <= 0: an infinite rate makes every v' > 0 step ordinary.
+        P[P_RATE, i] = ln.rate if (cfg.bridge and ln.noise > 0.0) else np.inf
+        P[P_NEXT, i] = st.next_sample if ln.traj_row >= 0 else np.inf
+        _schmitt_window(P, i, st.mode, ln.level, band)
+        v_[i], phi_[i], t_[i], ext_[i] = st.v, st.phi, st.t, st.ext
+        # This call's integrals start from 0 and join the totals at its end, as in kernels.evolve: small
+        # partial sums, and the same rounding as the reference when a path runs in segments.
+        time_[i], aphi_[i], aphi2_[i], av_[i], peak_[i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
+    failed = 0
+    running = n
+    while running > 0:
+        _normals(P, words, t_, xi_, raw_, m_sub)
+        _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound)
+        running = 0
+        for i in range(n):
+            if flag_[i] > 0.0:
+                failed += _full_step(i, P, states[i], accs[i], lanes[i], words, cfg, traj, sample_dt,
+                                     v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_)
+            running += P[P_RUN, i] > 0.0
+    for i in range(n):
+        st, acc = states[i], accs[i]
+        st.v, st.phi, st.t, st.ext = v_[i], phi_[i], t_[i], ext_[i]
+        acc.time += time_[i]
+        acc.phi += aphi_[i]
+        acc.phi2 += aphi2_[i]
+        acc.v += av_[i]
+        acc.phi_peak = peak_[i]
+        if started[i] and st.flowing and st.t - st.flow_start > cfg.tau_cf:   # a continuous-flow episode still running
+            acc.flow_max = max(acc.flow_max, st.t - st.flow_start)
+            st.streak = 0
+    return failed
+
+
+@njit(**JIT)
+def _full_step(i, P, st, acc, ln, words, cfg, traj, sample_dt, v_, phi_, t_, xi,
+               time_, aphi_, aphi2_, av_, peak_, ext_):
+    """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
+    failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns 1 if it failed."""
+    dt, band, tau_cf = cfg.dt, cfg.band, cfg.tau_cf
+    t, v, phi = t_[i], v_[i], phi_[i]
+    if t >= P[P_T_LAST, i]:
+        P[P_RUN, i] = 0.0
+        return 0
+    flowing = P[P_FLOWING, i] > 0.0
+    phi_s, omega = ln.phi_s, ln.omega
+    if flowing:
+        v1, phi1, c = flow_step(v, phi, ln.tan_phi_d, ln.dOm, omega, ln.noise, xi, dt)
+        unstable = dt * relaxation_rate(v, c, ln.dOm) > SIEM.stability
+        if unstable or not (-cfg.phi_bound < phi1 < cfg.phi_bound):   # also catches NaN
+            ln.status = Status.UNSTABLE if unstable else Status.DOMAIN_EXIT
+            P[P_RUN, i] = 0.0
+            return 1
+        stop = phi1 <= phi_s and v1 <= 0.0
+        if phi1 <= phi_s and not stop and cfg.bridge and ln.noise > 0.0 and v > 0.0:
+            a = ln.rate * v * v1
+            if a < BRIDGE_CUTOFF and rng.uniform(words, i, UNIF) < math.exp(-a):
+                stop = True
+        if stop:
+            v1 = 0.0
+        h = dt
+        time_[i] += dt
+        aphi_[i] += 0.5 * (phi + phi1) * dt
+        aphi2_[i] += 0.5 * (phi * phi + phi1 * phi1) * dt
+        av_[i] += 0.5 * (v + v1) * dt
+        peak_[i] = max(peak_[i], phi1)
+    else:
+        # Rest: rigid rotation up to phi_s or the end of the segment (Eq. 5 with v = 0), exactly.
+        h = min(max(phi_s - phi, 0.0) / omega, ln.t_stop - t)
+        v1, phi1, stop = v, phi + omega * h, False
+        time_[i] += h
+        acc.rest += h
+        aphi_[i] += 0.5 * (phi + phi1) * h
+        aphi2_[i] += (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+    t_new = t + h
+    mode, ext, kind, value = kernels.schmitt(st.mode, ext_[i], phi1, ln.level + band, ln.level - band)
+    if kind > 0:
+        acc.n_max += 1
+        acc.sum_max += value
+    elif kind < 0:
+        acc.n_min += 1
+        acc.sum_min += value
+    st.mode, ext_[i] = mode, ext
+    _schmitt_window(P, i, mode, ln.level, band)
+    if stop:   # the end of a flowing phase: an avalanche if it lasted at most tau_cf
+        duration = t_new - st.flow_start
+        acc.stops += 1
+        acc.flow_max = max(acc.flow_max, duration)
+        if duration <= tau_cf:
+            st.streak += 1
+            acc.streak_max = max(acc.streak_max, st.streak)
+        else:
+            st.streak = 0
+        st.flowing = False
+    row = ln.traj_row
+    if row >= 0:
+        if not flowing:   # the corner at the end of the rest phase
+            _sample(st, traj[row], t_new, 0.0, phi1)
+            st.next_sample = t_new + sample_dt
+        elif t_new >= st.next_sample:
+            _sample(st, traj[row], t_new, v1, phi1)
+            st.next_sample += sample_dt
+        P[P_NEXT, i] = st.next_sample
+    t_[i], v_[i], phi_[i] = t_new, v1, phi1
+    if not flowing and phi1 >= phi_s:   # released
+        phi_[i] = phi_s
+        st.flowing, st.flow_start = True, t_new
+    P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
+    return 0
+
+
+@njit(**JIT)
+def _sample(st, traj, t, v, phi):
+    n = st.n_traj
+    if n < traj.shape[0]:
+        traj[n, 0], traj[n, 1], traj[n, 2] = t, v, phi
+        st.n_traj = n + 1
+
+
+SOURCES = (sys.modules[__name__], kernels, model, rng, schemes, status, trig)
+track_sources(globals(), *SOURCES)
