@@ -126,9 +126,9 @@ def _sincos_loop(n, x, s, c):
 
 
 @njit(**K.JIT)
-def _normals_loop(n, P_, words, t_, xi_, raw_):
+def _normals_loop(n, P_, words, t_, xi_, raw_, draw_, wi_, ki_):
     for _ in range(n):
-        E._normals(P_, words, t_, xi_, raw_, 1)
+        E._normals(P_, words, t_, xi_, raw_, draw_, wi_, ki_, 1)
 
 
 @njit(**K.JIT)
@@ -146,7 +146,8 @@ def where_the_time_goes(lanes=256, n=2000):
     P_[E.P_TAN], P_[E.P_DOM], P_[E.P_PHI_S], P_[E.P_OMEGA] = P.tan_phi_d, P.dOm, P.phi_s, omega
     P_[E.P_NOISE], P_[E.P_T_LAST], P_[E.P_RUN], P_[E.P_FLOWING] = 0.05 * math.sqrt(DT), np.inf, 1.0, 1.0
     P_[E.P_LOW], P_[E.P_HIGH], P_[E.P_RATE], P_[E.P_NEXT] = -np.inf, np.inf, float(model.bridge_rate(0.05, DT)), np.inf
-    words = np.zeros((lanes, E.STREAM_WORDS), np.uint64)
+    P_[E.P_GO], P_[E.P_DRAW] = 1.0, 1.0
+    words = np.zeros((E.STREAM_WORDS, lanes), np.uint64)
     for i in range(lanes):
         E.seed_lane(words, i, *stream_seeds(1, i))
     x = np.full(lanes, level)
@@ -158,7 +159,7 @@ def where_the_time_goes(lanes=256, n=2000):
         return best_of(lambda: fn(n, *args))[0] * 1e9 / (n * lanes)
 
     trig_ns = timed(_sincos_loop, x, arrays[0], arrays[1])
-    normals_ns = timed(_normals_loop, P_, words, np.zeros(lanes), arrays[2], raw)
+    normals_ns = timed(_normals_loop, P_, words, np.zeros(lanes), arrays[2], raw, *arrays[3:6])
     v, phi = np.full(lanes, omega), np.full(lanes, level)
     common_ns = timed(_common_loop, P_, v, phi, np.zeros(lanes), arrays[2], *arrays[3:9], arrays[9])
     return {"sin and cos": trig_ns, "normals": normals_ns, "common steps (sin and cos included)": common_ns}

@@ -10,7 +10,7 @@ Each lane is one path, with exactly what kernels.evolve keeps for one path:
   accs[i]     a kernels.ACCUMULATORS record (time integrals, rest time, stops, extremes, longest runs)
   lanes[i]    a LANE record: the path's own coefficients, omega, the end of this segment, where its
               trajectory goes, and its status
-  words[i]    its two streams: normals in words 0-3, bridge uniforms in words 4-7 (rng.py)
+  words[:, i] its two streams: normals in words 0-3, bridge uniforms in words 4-7 (rng.py)
 A lane touches only its own records and its own streams, and its arithmetic is the same whichever
 lanes share the call (no fast-math, no reduction across lanes): a cell's numbers do not depend on
 its neighbours, on the chunking or on the number of workers.
@@ -74,7 +74,7 @@ class EnsembleConfig(NamedTuple):
 
 def new_lanes(n: int):
     """(states, accs, lanes, words) for n paths at rest at phi = 0, t = 0; the caller fills them in."""
-    return np.zeros(n, STATE), np.zeros(n, ACCUMULATORS), np.zeros(n, LANE), np.zeros((n, STREAM_WORDS), np.uint64)
+    return np.zeros(n, STATE), np.zeros(n, ACCUMULATORS), np.zeros(n, LANE), np.zeros((STREAM_WORDS, n), np.uint64)
 
 
 def lane_constants(lanes, i, p, Delta, dt, m_sub):
@@ -85,13 +85,17 @@ def lane_constants(lanes, i, p, Delta, dt, m_sub):
 
 
 def seed_lane(words, i, gauss: np.random.SeedSequence, unif: np.random.SeedSequence):
-    words[i, GAUSS:GAUSS + rng.WORDS] = rng.sfc64_state(gauss)
-    words[i, UNIF:UNIF + rng.WORDS] = rng.sfc64_state(unif)
+    words[GAUSS:GAUSS + rng.WORDS, i] = rng.sfc64_state(gauss)
+    words[UNIF:UNIF + rng.WORDS, i] = rng.sfc64_state(unif)
 
+
+STEPPED, ENDED, FAILED = 0, 1, 2   # what _full_step did with a lane
 
 # Rows of the per-lane table the common-case pass reads (one 2-D array: few runtime alias checks).
 (P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
- P_MODE, N_ROWS) = range(14)
+ P_MODE, P_GO, P_DRAW, N_ROWS) = range(16)
+# P_GO: running and flowing; P_DRAW: that, with noise. Derived from P_RUN and P_FLOWING by _set_go
+# whenever those change, so that the hot loops read one row instead of three.
 
 
 @njit(inline="always", **JIT)
@@ -111,14 +115,16 @@ def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, 
     Ordinary: running and flowing, stable, inside the domain, no stop possible (phi' > phi_s, or v' > 0
     with a bridge crossing chance below exp(-BRIDGE_CUTOFF)), phi' inside the Schmitt window of its
     mode (no extreme recorded, no mode change) and no trajectory sample due. Every other running lane
-    is flagged, unchanged, for _full_step. Returns nothing; flag_[i] = 1.0 marks a flagged lane.
+    is flagged, unchanged, for _full_step: flag_[i] = 1.0. Returns the number of flagged lanes (most
+    rounds of a continuous flow have none, and then skip the per-lane pass).
     """
+    flagged = 0
     for i in range(v_.shape[0]):
         v, phi, t, ext = v_[i], phi_[i], t_[i], ext_[i]
         dOm = P[P_DOM, i]
         v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt)
         mode = P[P_MODE, i]
-        ordinary = ((P[P_RUN, i] > 0.0) & (P[P_FLOWING, i] > 0.0) & (t < P[P_T_LAST, i])
+        ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i])
                     & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
                     & (phi1 > -phi_bound) & (phi1 < phi_bound)
                     & ((phi1 > P[P_PHI_S, i]) | ((v1 > 0.0) & (P[P_RATE, i] * v * v1 >= BRIDGE_CUTOFF)))
@@ -133,26 +139,55 @@ def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, 
         av_[i] = av_[i] + 0.5 * (v + v1) * dt if ordinary else av_[i]
         peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
         ext_[i] = phi1 if (ordinary & follows) else ext
-        flag_[i] = 0.0 if ordinary else (1.0 if P[P_RUN, i] > 0.0 else 0.0)
+        flag = (not ordinary) and P[P_RUN, i] > 0.0
+        flag_[i] = 1.0 if flag else 0.0
+        flagged += 1 if flag else 0
+    return flagged
 
 
 @njit(**JIT)
-def _normals(P, words, t_, xi_, raw_, m_sub):
+def _normals(P, W, t_, xi_, raw_, draw_, wi_, ki_, m_sub):
     """xi_[i]: the sum of m_sub normals for each lane that flows and runs (others draw nothing).
-    Per normal, the fast path of every lane first, then the slow path of the few that need it."""
+
+    Per normal, four loops over the lanes: advance the streams of the drawing lanes (selects: a lane
+    that does not draw keeps its stream) and keep each raw word; look up the ziggurat's tables for
+    each word (a scalar loop: vector gathers cost more than the whole rest here); the fast path as
+    selects (98.5 % of draws); then the rejected draws, finished one by one. The first and third
+    vectorise. draw_, wi_, ki_ are scratch: the drawing flag, WI and KI of each word.
+    """
     n = xi_.shape[0]
     for j in range(m_sub):
         for i in range(n):
-            raw_[i] = 0
-            if P[P_RUN, i] > 0.0 and P[P_FLOWING, i] > 0.0 and P[P_NOISE, i] > 0.0 and t_[i] < P[P_T_LAST, i]:
-                x, r = rng.normal_fast(words, i, GAUSS)
-                raw_[i] = r
-                if r == 0:
-                    xi_[i] = x if j == 0 else xi_[i] + x
+            a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
+            drawing = (P[P_DRAW, i] > 0.0) & (t_[i] < P[P_T_LAST, i])
+            r, a1, b1, c1, w1 = rng.next_uint64(a, b, c, w)
+            W[GAUSS, i] = a1 if drawing else a
+            W[GAUSS + 1, i] = b1 if drawing else b
+            W[GAUSS + 2, i] = c1 if drawing else c
+            W[GAUSS + 3, i] = w1 if drawing else w
+            raw_[i] = r
+            draw_[i] = 1.0 if drawing else 0.0
         for i in range(n):
-            if raw_[i] != 0:
-                x = rng.normal_finish(words, i, GAUSS, raw_[i])
+            idx = raw_[i] & np.uint64(0xff)
+            wi_[i] = rng.WI[idx]
+            ki_[i] = rng.KI_F[idx]
+        for i in range(n):
+            x, accepted = rng.ziggurat_fast(raw_[i], wi_[i], ki_[i])
+            drawing = draw_[i] > 0.0
+            total = x if j == 0 else xi_[i] + x
+            xi_[i] = total if (drawing & accepted) else xi_[i]
+            draw_[i] = 1.0 if (drawing & ~accepted) else 0.0
+        for i in range(n):
+            if draw_[i] > 0.0:
+                x = rng.normal_finish(W, GAUSS, i, raw_[i])
                 xi_[i] = x if j == 0 else xi_[i] + x
+
+
+@njit(inline="always", **JIT)
+def _set_go(P, i):
+    go = P[P_RUN, i] > 0.0 and P[P_FLOWING, i] > 0.0
+    P[P_GO, i] = 1.0 if go else 0.0
+    P[P_DRAW, i] = 1.0 if (go and P[P_NOISE, i] > 0.0) else 0.0
 
 
 @njit(**JIT)
@@ -184,7 +219,9 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
     m = -(-n // LANE_BLOCK) * LANE_BLOCK   # padded with lanes that never run (see LANE_BLOCK)
     P = np.zeros((N_ROWS, m))
     v_, phi_, t_, xi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
-    raw_ = np.zeros(m, np.uint64)
+    raw_, draw_, wi_, ki_ = np.zeros(m, np.uint64), np.zeros(m), np.zeros(m), np.zeros(m)
+    W = np.zeros((STREAM_WORDS, m), np.uint64)   # the streams, padded; back in `words` at the end
+    W[:, :n] = words
     time_, aphi_, aphi2_, av_, peak_, ext_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
                                                      np.zeros(m), np.zeros(m), np.zeros(m))
     started = np.zeros(n, np.bool_)   # lanes this call advances (not failed before it)
@@ -195,6 +232,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
         P[P_NOISE, i], P[P_T_LAST, i] = ln.noise, ln.t_stop - 0.5 * dt   # within half a step of t_stop
         P[P_RUN, i] = 1.0 if started[i] else 0.0
         P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
+        _set_go(P, i)
         # Without the bridge a stop needs v' <= 0: an infinite rate makes every v' > 0 step ordinary.
         P[P_RATE, i] = ln.rate if (cfg.bridge and ln.noise > 0.0) else np.inf
         P[P_NEXT, i] = st.next_sample if ln.traj_row >= 0 else np.inf
@@ -204,16 +242,17 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
         # partial sums, and the same rounding as the reference when a path runs in segments.
         time_[i], aphi_[i], aphi2_[i], av_[i], peak_[i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
     failed = 0
-    running = n
+    running = np.sum(started)
     while running > 0:
-        _normals(P, words, t_, xi_, raw_, m_sub)
-        _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound)
-        running = 0
-        for i in range(n):
-            if flag_[i] > 0.0:
-                failed += _full_step(i, P, states[i], accs[i], lanes[i], words, cfg, traj, sample_dt,
-                                     v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_)
-            running += P[P_RUN, i] > 0.0
+        _normals(P, W, t_, xi_, raw_, draw_, wi_, ki_, m_sub)
+        if _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound):
+            for i in range(n):
+                if flag_[i] > 0.0:
+                    outcome = _full_step(i, P, states[i], accs[i], lanes[i], W, cfg, traj, sample_dt,
+                                         v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_)
+                    if outcome != STEPPED:
+                        running -= 1
+                        failed += outcome == FAILED
     for i in range(n):
         st, acc = states[i], accs[i]
         st.v, st.phi, st.t, st.ext = v_[i], phi_[i], t_[i], ext_[i]
@@ -225,19 +264,22 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
         if started[i] and st.flowing and st.t - st.flow_start > cfg.tau_cf:   # a continuous-flow episode still running
             acc.flow_max = max(acc.flow_max, st.t - st.flow_start)
             st.streak = 0
+    words[:, :] = W[:, :n]
     return failed
 
 
 @njit(**JIT)
-def _full_step(i, P, st, acc, ln, words, cfg, traj, sample_dt, v_, phi_, t_, xi,
+def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
                time_, aphi_, aphi2_, av_, peak_, ext_):
     """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
-    failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns 1 if it failed."""
+    failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns STEPPED, or
+    ENDED or FAILED for a lane that stops running."""
     dt, band, tau_cf = cfg.dt, cfg.band, cfg.tau_cf
     t, v, phi = t_[i], v_[i], phi_[i]
     if t >= P[P_T_LAST, i]:
         P[P_RUN, i] = 0.0
-        return 0
+        _set_go(P, i)
+        return ENDED
     flowing = P[P_FLOWING, i] > 0.0
     phi_s, omega = ln.phi_s, ln.omega
     if flowing:
@@ -246,11 +288,12 @@ def _full_step(i, P, st, acc, ln, words, cfg, traj, sample_dt, v_, phi_, t_, xi,
         if unstable or not (-cfg.phi_bound < phi1 < cfg.phi_bound):   # also catches NaN
             ln.status = Status.UNSTABLE if unstable else Status.DOMAIN_EXIT
             P[P_RUN, i] = 0.0
-            return 1
+            _set_go(P, i)
+            return FAILED
         stop = phi1 <= phi_s and v1 <= 0.0
         if phi1 <= phi_s and not stop and cfg.bridge and ln.noise > 0.0 and v > 0.0:
             a = ln.rate * v * v1
-            if a < BRIDGE_CUTOFF and rng.uniform(words, i, UNIF) < math.exp(-a):
+            if a < BRIDGE_CUTOFF and rng.uniform(W, UNIF, i) < math.exp(-a):
                 stop = True
         if stop:
             v1 = 0.0
@@ -302,7 +345,8 @@ def _full_step(i, P, st, acc, ln, words, cfg, traj, sample_dt, v_, phi_, t_, xi,
         phi_[i] = phi_s
         st.flowing, st.flow_start = True, t_new
     P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
-    return 0
+    _set_go(P, i)
+    return STEPPED
 
 
 @njit(**JIT)

@@ -33,12 +33,14 @@ JIT = dict(cache=True, nogil=True)
 
 WI = np.asarray(wi_double, dtype=np.float64)
 KI = np.asarray(ki_double, dtype=np.uint64)
+KI_F = KI.astype(np.float64)   # exact: every KI is below 2**52
 FI = np.asarray(fi_double, dtype=np.float64)
 NOR_R = 3.6541528853610087963519472518        # start of the ziggurat's tail
 NOR_INV_R = 0.27366123732975827203338247596   # 1 / NOR_R
 TO_DOUBLE = 1.0 / 9007199254740992.0          # 2**-53: the top 53 bits of a word as a double in [0, 1)
 
-# A stream's state: four uint64 words, SFC64's a, b, c and counter.
+# A stream's state: four uint64 words, SFC64's a, b, c and counter; an ensemble keeps them as rows
+# words[k:k+4, i] of lane i (word-major, so a loop over lanes reads each word contiguously).
 WORDS = 4
 
 
@@ -59,13 +61,29 @@ def to_double(r):
     return float(r >> np.uint64(11)) * TO_DOUBLE
 
 
-@njit(**JIT)
-def _normal_tail(words, i, k, r, idx, rabs, x):
-    """numpy's random_standard_normal past its fast path: the wedge and tail tests, then fresh draws.
+@njit(inline="always", **JIT)
+def ziggurat_fast(r, wi, ki):
+    """The ziggurat's fast path on the raw word r, given its layer's WI and KI_F (wi, ki):
+    (x, accepted), x the normal when accepted (98.5 % of draws).
 
-    Returns the normal; the stream words words[i, k:k+4] are advanced in place.
+    No branch and no lookup, so a loop over lanes vectorises it. The sign is applied by an integer
+    multiply of the 52-bit magnitude, bit-identical to numpy's negation of the product; rabs and ki
+    are integers below 2**52, exact as doubles, so the float compare is numpy's integer one.
     """
-    a, b, c, w = words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3]
+    rabs = (r >> np.uint64(9)) & np.uint64(0x000fffffffffffff)
+    x = float(np.int64(rabs) * (1 - 2 * np.int64((r >> np.uint64(8)) & np.uint64(1)))) * wi
+    return x, float(np.int64(rabs)) < ki
+
+
+@njit(**JIT)
+def normal_finish(words, k, i, r):
+    """numpy's random_standard_normal past the fast path that rejected the raw word r: the wedge and
+    tail tests, then fresh draws from the stream words[k:k+4, i], advanced in place."""
+    idx = r & np.uint64(0xff)
+    rabs = (r >> np.uint64(9)) & np.uint64(0x000fffffffffffff)
+    x = float(np.int64(rabs) * (1 - 2 * np.int64((r >> np.uint64(8)) & np.uint64(1)))) * WI[idx]
+    r >>= np.uint64(8)
+    a, b, c, w = words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i]
     while True:
         if idx == 0:
             while True:
@@ -75,12 +93,12 @@ def _normal_tail(words, i, k, r, idx, rabs, x):
                 yy = -math.log1p(-to_double(u))
                 if yy + yy > xx * xx:
                     x = -(NOR_R + xx) if (rabs >> np.uint64(8)) & np.uint64(1) else NOR_R + xx
-                    words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3] = a, b, c, w
+                    words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i] = a, b, c, w
                     return x
         else:
             u, a, b, c, w = next_uint64(a, b, c, w)
             if (FI[idx - 1] - FI[idx]) * to_double(u) + FI[idx] < math.exp(-0.5 * x * x):
-                words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3] = a, b, c, w
+                words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i] = a, b, c, w
                 return x
         r, a, b, c, w = next_uint64(a, b, c, w)
         idx = r & np.uint64(0xff)
@@ -88,49 +106,31 @@ def _normal_tail(words, i, k, r, idx, rabs, x):
         rabs = (r >> np.uint64(1)) & np.uint64(0x000fffffffffffff)
         x = float(np.int64(rabs) * (1 - 2 * np.int64(r & np.uint64(1)))) * WI[idx]
         if rabs < KI[idx]:
-            words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3] = a, b, c, w
+            words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i] = a, b, c, w
             return x
 
 
 @njit(inline="always", **JIT)
-def normal_fast(words, i, k):
-    """The ziggurat's fast path on the stream words[i, k:k+4] (lane i of an (n, 8) array): returns
-    (x, r), x the normal when r == 0, else r is the raw word that normal_finish needs (1.5 % of draws).
-
-    No call in it: a loop over lanes that calls the slow path inline ran at 18 ns a normal, one that
-    leaves it to a second loop at 2.5 ns. The sign is applied by an integer multiply of the 52-bit
-    magnitude, bit-identical to numpy's negation of the product and without a branch on a random bit.
-    """
-    r, a, b, c, w = next_uint64(words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3])
-    words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3] = a, b, c, w
-    idx = r & np.uint64(0xff)
-    rabs = (r >> np.uint64(9)) & np.uint64(0x000fffffffffffff)
-    x = float(np.int64(rabs) * (1 - 2 * np.int64((r >> np.uint64(8)) & np.uint64(1)))) * WI[idx]
-    return x, (np.uint64(0) if rabs < KI[idx] else r)
-
-
-@njit(**JIT)
-def normal_finish(words, i, k, r):
-    """The normal whose fast path returned the raw word r != 0 (see normal_fast)."""
-    idx = r & np.uint64(0xff)
-    rabs = (r >> np.uint64(9)) & np.uint64(0x000fffffffffffff)
-    x = float(np.int64(rabs) * (1 - 2 * np.int64((r >> np.uint64(8)) & np.uint64(1)))) * WI[idx]
-    return _normal_tail(words, i, k, r >> np.uint64(8), idx, rabs, x)
+def draw(words, k, i):
+    """The next raw word of the stream words[k:k+4, i], advancing it in place."""
+    r, a, b, c, w = next_uint64(words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i])
+    words[k, i], words[k + 1, i], words[k + 2, i], words[k + 3, i] = a, b, c, w
+    return r
 
 
 @njit(inline="always", **JIT)
-def normal(words, i, k):
-    """A standard normal from the stream words[i, k:k+4]: numpy's Generator.standard_normal()."""
-    x, r = normal_fast(words, i, k)
-    return x if r == np.uint64(0) else normal_finish(words, i, k, r)
+def normal(words, k, i):
+    """A standard normal from the stream words[k:k+4, i]: numpy's Generator.standard_normal()."""
+    r = draw(words, k, i)
+    idx = r & np.uint64(0xff)
+    x, accepted = ziggurat_fast(r, WI[idx], KI_F[idx])
+    return x if accepted else normal_finish(words, k, i, r)
 
 
 @njit(inline="always", **JIT)
-def uniform(words, i, k):
-    """A double in [0, 1) from the stream at words[i, k:k+4]: numpy's Generator.random()."""
-    r, a, b, c, w = next_uint64(words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3])
-    words[i, k], words[i, k + 1], words[i, k + 2], words[i, k + 3] = a, b, c, w
-    return to_double(r)
+def uniform(words, k, i):
+    """A double in [0, 1) from the stream words[k:k+4, i]: numpy's Generator.random()."""
+    return to_double(draw(words, k, i))
 
 
 track_sources(globals(), sys.modules[__name__])

@@ -35,9 +35,7 @@ def _draw(words, n, kind):
     raw = np.empty(n, np.uint64)
     for j in range(n):
         if kind == 0:
-            r, a, b, c, w = rng.next_uint64(words[0, 0], words[0, 1], words[0, 2], words[0, 3])
-            words[0, 0], words[0, 1], words[0, 2], words[0, 3] = a, b, c, w
-            raw[j] = r
+            raw[j] = rng.draw(words, 0, 0)
         elif kind == 1:
             out[j] = rng.uniform(words, 0, 0)
         else:
@@ -46,8 +44,8 @@ def _draw(words, n, kind):
 
 
 def _words(seed_sequence):
-    words = np.zeros((1, rng.WORDS), np.uint64)
-    words[0] = rng.sfc64_state(seed_sequence)
+    words = np.zeros((rng.WORDS, 1), np.uint64)
+    words[:, 0] = rng.sfc64_state(seed_sequence)
     return words
 
 
@@ -67,11 +65,10 @@ def test_lane_streams_are_numpys_sfc64_bit_for_bit(key):
     assert np.sum(np.abs(expected) > rng.NOR_R) > 10   # the tail was exercised, not only the fast path
 
 
-def test_a_rejected_fast_path_is_never_mistaken_for_an_accepted_one():
-    """normal_fast flags a rejection by returning its raw word, 0 meaning accepted. The word's low byte
-    is the layer idx, so a rejected word is 0 only if idx = 0 and rabs = 0; but layer 0 rejects only
-    rabs >= KI[0] > 0. (Layer 1 has KI[1] = 0 and always rejects: its words are nonzero by idx.)"""
-    assert rng.KI[0] > 0 and rng.KI[1] == 0
+def test_the_fast_path_compares_exactly():
+    """The lanes compare the 52-bit magnitude with KI as doubles: exact only if every KI is below 2**53
+    and KI_F holds it unrounded."""
+    assert np.all(rng.KI < 2**52) and np.array_equal(rng.KI_F.astype(np.uint64), rng.KI)
 
 
 # ---------------------------------------------------------------------------------------------
