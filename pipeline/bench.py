@@ -285,6 +285,40 @@ def store_costs(spec, rounds=ROUNDS):
     return best, size
 
 
+def step_bias(spec, omegas=(0.1, 0.25, 0.6, 1.0), dts=(2e-3, 1e-3), fine=5e-4):
+    """The step bias of <phi> and <phi_max> against the canonical Fig. 3 cells' seed-to-seed error.
+
+    The spec's cells (its seeds, its t_end and transient) at a few omegas run at each step of `dts`
+    and at `fine`, on one shared Brownian path per cell (a step of dt sums dt / fine normals of the
+    cell's stream). For a first-order scheme the bias at dt is (x(dt) - x(fine)) dt / (dt - fine).
+    Returns rows (omega, name, dt, bias, its standard error, the seed-to-seed s.e. of x at dt): the
+    bias's own error is small where the paths stay coupled (continuous flow) and about the seed-to-
+    seed error where stops decouple them (each level then draws a different number of normals).
+    """
+    seeds, Delta = spec.sweep.seeds, float(spec.sweep.Delta[0])
+    band, tau_cf = spec.observables.extrema_band, spec.observables.cf_duration
+    keys = [(spec.sweep.base_seed, (float(w), Delta, s)) for w in omegas for s in range(seeds)]
+    level = np.repeat([float(P.phi_CF(w)) for w in omegas], seeds)
+    omega = np.repeat(np.asarray(omegas, float), seeds)
+    values = {}
+    for dt in (*dts, fine):
+        paths = Paths(P, Delta, dt, band, tau_cf, keys, m_sub=int(round(dt / fine)))
+        paths.run(omega, spec.integrator.transient, level)
+        paths.reset_statistics()
+        paths.run(omega, spec.integrator.t_end, level)
+        stats = paths.statistics()
+        values[dt] = {name: np.array([st[name] for st in stats]).reshape(len(omegas), seeds)
+                      for name in ("phi_mean", "phi_max_mean")}
+    rows = []
+    for k, w in enumerate(omegas):
+        for name in ("phi_mean", "phi_max_mean"):
+            for dt in dts:
+                diff = (values[dt][name][k] - values[fine][name][k]) * dt / (dt - fine)
+                se = float(np.std(values[dt][name][k], ddof=1) / math.sqrt(seeds))
+                rows.append((w, name, dt, float(np.mean(diff)), float(np.std(diff, ddof=1) / math.sqrt(seeds)), se))
+    return rows
+
+
 def canonical_cell_seconds(spec, n_omegas=2):
     """Seconds per canonical noisy cell on one core: the seeds of n_omegas omegas across the sweep as
     one batch of lanes, as a task of the runner computes them."""
@@ -417,11 +451,17 @@ def report(experiments: Path, full: bool, out=print):
     row("speed-up 1 -> 2 workers (median of paired rounds)", f"{speedup:.2f}x",
         f"target >= 1.8 (rounds: {lo:.2f} .. {hi:.2f})")
 
+    out(f"step bias against Fig. 3's statistical error ({fig3.sweep.seeds} seeds, t_end = {fig3.integrator.t_end:g}, "
+        "shared Brownian paths; bias in units of the seed-to-seed s.e.)")
+    for w, name, dt, bias, bias_se, se in step_bias(fig3):
+        row(f"  omega = {w:g}, <{name.removesuffix('_mean')}>, dt = {dt:g}", f"{bias / se:+.3f} s.e.",
+            f"bias {bias:+.1e} +- {bias_se:.1e}, s.e. {se:.1e}" + ("   (canonical dt)" if dt == fig3.integrator.dt else ""))
+
     out("the cell store (results/.cache/cells.sqlite)")
     per_cell, size = store_costs(fig3)
     cell = canonical_cell_seconds(fig3)
     row("store a canonical Fig. 3 cell (key, encode, commit in chunks)", f"{1e6 * per_cell:.0f} us/cell")
-    row("compute a canonical Fig. 3 cell (one core, 4 omegas)", f"{cell:.3f} s/cell")
+    row("compute a canonical Fig. 3 cell (one core, the seeds of 2 omegas as lanes)", f"{cell:.3f} s/cell")
     row("store overhead / compute", f"{100 * per_cell / cell:.3f} %", "target < 2 %")
     row("bytes per stored cell", f"{size:.0f} B")
     det_compute, det_put = deterministic_cell_costs(experiments)

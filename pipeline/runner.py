@@ -19,9 +19,10 @@ from .errors import UsageError
 
 CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
 # Cells per task of a batched map. The lockstep kernel's cost per lane falls with the number of lanes
-# (a round has a fixed cost) and levels off near 64-128 (docs/benchmarks.md); 64 keeps a dozen tasks
-# per worker on the canonical Fig. 3 grid for load balance and resumable progress.
-BATCH = 64
+# (a round has a fixed cost) and levels off near 128-256 (docs/benchmarks.md). On the canonical Fig. 3
+# grid (1600 cells, 2 workers) tasks of 64, 128 and 200 cells took 22, 19 and 18 s: 128 keeps a dozen
+# tasks for load balance and resumable progress.
+BATCH = 128
 
 
 def _run_chunk(func, chunk, const, batched=False):

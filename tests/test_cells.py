@@ -15,6 +15,7 @@ import xarray as xr
 from pipeline import cells as cellstore
 from pipeline import store
 from pipeline.cli import main
+from pipeline.runner import BATCH
 from pipeline.status import Status
 
 from .helpers import write_spec
@@ -90,9 +91,10 @@ def test_resume_after_an_interrupt_is_bit_identical_to_one_go(project, capsys, m
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_killed_run_keeps_its_finished_cells(project, sig):
-    # Two tasks of 64 lanes (runner.BATCH), each about 1.5 s on one worker, so that the signal lands
+    # Two tasks of runner.BATCH lanes, each about a second on one worker, so that the signal lands
     # mid-run, after the first chunk is stored: a run that ends between two polls would exit 0.
-    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=32, t_end=1500), "noisy.toml")
+    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=BATCH // 2, t_end=750),
+                      "noisy.toml")
     cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--workers", "1"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
     db = project / "results" / cellstore.FILE
@@ -112,7 +114,7 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=project)
     assert again.returncode == 0, again.stderr
     total, cached, todo = cells_line(again.stdout)
-    assert total == 128 and cached == kept and todo == 128 - kept
+    assert total == 2 * BATCH and cached == kept and todo == 2 * BATCH - kept
 
 
 def _stored(db):
