@@ -33,7 +33,7 @@ from numba import njit
 
 from . import kernels, model, rng, schemes, status, trig
 from .jitcache import track_sources
-from .kernels import ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_rate, drift, relaxation_rate
+from .kernels import ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_rate, drift, record_sample, relaxation_rate
 from .schemes import SIEM
 from .status import Status
 
@@ -334,10 +334,10 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
     row = ln.traj_row
     if row >= 0:
         if not flowing:   # the corner at the end of the rest phase
-            _sample(st, traj[row], t_new, 0.0, phi1)
+            record_sample(st, traj[row], t_new, 0.0, phi1)
             st.next_sample = t_new + sample_dt
         elif t_new >= st.next_sample:
-            _sample(st, traj[row], t_new, v1, phi1)
+            record_sample(st, traj[row], t_new, v1, phi1)
             st.next_sample += sample_dt
         P[P_NEXT, i] = st.next_sample
     t_[i], v_[i], phi_[i] = t_new, v1, phi1
@@ -347,14 +347,6 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
     P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
     _set_go(P, i)
     return STEPPED
-
-
-@njit(**JIT)
-def _sample(st, traj, t, v, phi):
-    n = st.n_traj
-    if n < traj.shape[0]:
-        traj[n, 0], traj[n, 1], traj[n, 2] = t, v, phi
-        st.n_traj = n + 1
 
 
 SOURCES = (sys.modules[__name__], kernels, model, rng, schemes, status, trig)

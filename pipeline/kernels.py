@@ -348,7 +348,8 @@ def schmitt(mode, ext, phi, upper, lower):
 
 
 @njit(**JIT)
-def _sample(st, traj, t, v, phi):
+def record_sample(st, traj, t, v, phi):
+    """Append (t, v, phi) to the path's trajectory rows while there is room."""
     n = st.n_traj
     if n < traj.shape[0]:
         traj[n, 0], traj[n, 1], traj[n, 2] = t, v, phi
@@ -418,7 +419,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 n_min += 1
                 sum_min += value
             if record:
-                _sample(st, traj, t + tau, 0.0, phi1)
+                record_sample(st, traj, t + tau, 0.0, phi1)
                 st.next_sample = t + tau + sample_dt
             t, phi = t + tau, phi1
             if phi >= phi_s:
@@ -472,7 +473,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 st.streak = 0
             st.flowing = False
         if record and t >= st.next_sample:
-            _sample(st, traj, t, v, phi)
+            record_sample(st, traj, t, v, phi)
             st.next_sample += sample_dt
     if st.flowing and t - st.flow_start > tau_cf:
         _flow_ended(acc, t - st.flow_start, tau_cf)
