@@ -55,9 +55,11 @@ LANE = np.dtype([
 ])
 STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
 # The passes run over a multiple of LANE_BLOCK lanes, the extra ones idle (never running, never
-# flagged). LLVM's vector body takes lanes in blocks and leaves the rest to a scalar loop that costs
-# several times as much per lane; padding keeps every lane in the vector body (docs/benchmarks.md).
-LANE_BLOCK = 16
+# flagged). LLVM's vector loops take lanes in blocks, run only from about 28 lanes on, and leave the
+# rest to a scalar loop that costs 2-4 times as much per lane; padding keeps every lane in the vector
+# body. Fewer than MIN_PADDED lanes are cheaper unpadded (measured: docs/benchmarks.md).
+LANE_BLOCK = 32
+MIN_PADDED = 8
 GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
 
 
@@ -108,7 +110,7 @@ def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt):
     return v1, phi + (omega - v1) * dt, c
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound):
     """The step of every lane whose step is ordinary, as selects in one loop that LLVM vectorises.
 
@@ -145,7 +147,7 @@ def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, 
     return flagged
 
 
-@njit(**JIT)
+@njit(inline="always", **JIT)
 def _normals(P, W, t_, xi_, raw_, draw_, wi_, ki_, m_sub):
     """xi_[i]: the sum of m_sub normals for each lane that flows and runs (others draw nothing).
 
@@ -216,7 +218,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
     """
     dt, m_sub, band, phi_bound = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound
     n = states.shape[0]
-    m = -(-n // LANE_BLOCK) * LANE_BLOCK   # padded with lanes that never run (see LANE_BLOCK)
+    m = n if n < MIN_PADDED else -(-n // LANE_BLOCK) * LANE_BLOCK   # padded (see LANE_BLOCK)
     P = np.zeros((N_ROWS, m))
     v_, phi_, t_, xi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
     raw_, draw_, wi_, ki_ = np.zeros(m, np.uint64), np.zeros(m), np.zeros(m), np.zeros(m)
