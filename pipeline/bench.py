@@ -406,7 +406,7 @@ def report(experiments: Path, full: bool, out=print):
         row(f"lockstep ensemble, 256 lanes, {what} (omega = {omega:g})", f"{min(t['ensemble']):.1f} ns", target)
         row(f"previous scalar kernel (Philox, libm), {what}", f"{min(t['scalar']):.1f} ns")
         row("minimal loop (one normal per step, semi-implicit update)", f"{min(t['floor']):.1f} ns")
-        for name, other, want in (("previous kernel / ensemble", "scalar", "target >= 3.4"),
+        for name, other, want in (("previous kernel / ensemble", "scalar", "target >= 3.4" if omega > 0.5 else ""),
                                   ("minimal loop / ensemble", "floor", "target >= 2")):
             m, lo, hi = ratio(t[other], t["ensemble"])
             row(f"  {name}", f"{m:.2f}x", f"[{lo:.2f} .. {hi:.2f}]  {want}")
