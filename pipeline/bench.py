@@ -132,9 +132,9 @@ def _normals_loop(n, P_, words, t_, xi_, raw_, draw_, wi_, ki_):
 
 
 @njit(**K.JIT)
-def _common_loop(n, P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, flag):
+def _common_loop(n, P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, a6, flag):
     for _ in range(n):
-        E._common_steps(P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, flag, DT, math.pi)
+        E._common_steps(P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, a6, flag, DT, math.pi)
 
 
 def where_the_time_goes(lanes=256, n=2000):
@@ -151,7 +151,7 @@ def where_the_time_goes(lanes=256, n=2000):
     for i in range(lanes):
         E.seed_lane(words, i, *stream_seeds(1, i))
     x = np.full(lanes, level)
-    arrays = [np.zeros(lanes) for _ in range(10)]
+    arrays = [np.zeros(lanes) for _ in range(11)]
     raw = np.zeros(lanes, np.uint64)
 
     def timed(fn, *args):
@@ -161,7 +161,7 @@ def where_the_time_goes(lanes=256, n=2000):
     trig_ns = timed(_sincos_loop, x, arrays[0], arrays[1])
     normals_ns = timed(_normals_loop, P_, words, np.zeros(lanes), arrays[2], raw, *arrays[3:6])
     v, phi = np.full(lanes, omega), np.full(lanes, level)
-    common_ns = timed(_common_loop, P_, v, phi, np.zeros(lanes), arrays[2], *arrays[3:9], arrays[9])
+    common_ns = timed(_common_loop, P_, v, phi, np.zeros(lanes), arrays[2], *arrays[3:10], arrays[10])
     return {"sin and cos": trig_ns, "normals": normals_ns, "common steps (sin and cos included)": common_ns}
 
 

@@ -111,7 +111,7 @@ def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt):
 
 
 @njit(inline="always", **JIT)
-def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound):
+def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, anoise_, flag_, dt, phi_bound):
     """The step of every lane whose step is ordinary, as selects in one loop that LLVM vectorises.
 
     Ordinary: running and flowing, stable, inside the domain, no stop possible (phi' > phi_s, or v' > 0
@@ -140,6 +140,7 @@ def _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, 
         aphi2_[i] = aphi2_[i] + 0.5 * (phi * phi + phi1 * phi1) * dt if ordinary else aphi2_[i]
         av_[i] = av_[i] + 0.5 * (v + v1) * dt if ordinary else av_[i]
         peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
+        anoise_[i] = anoise_[i] + P[P_NOISE, i] * xi_[i] if ordinary else anoise_[i]
         ext_[i] = phi1 if (ordinary & follows) else ext
         flag = (not ordinary) and P[P_RUN, i] > 0.0
         flag_[i] = 1.0 if flag else 0.0
@@ -224,8 +225,8 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
     raw_, draw_, wi_, ki_ = np.zeros(m, np.uint64), np.zeros(m), np.zeros(m), np.zeros(m)
     W = np.zeros((STREAM_WORDS, m), np.uint64)   # the streams, padded; back in `words` at the end
     W[:, :n] = words
-    time_, aphi_, aphi2_, av_, peak_, ext_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
-                                                     np.zeros(m), np.zeros(m), np.zeros(m))
+    time_, aphi_, aphi2_, av_, peak_, ext_, anoise_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
+                                                              np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m))
     started = np.zeros(n, np.bool_)   # lanes this call advances (not failed before it)
     for i in range(n):
         ln, st, acc = lanes[i], states[i], accs[i]
@@ -247,11 +248,12 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
     running = np.sum(started)
     while running > 0:
         _normals(P, W, t_, xi_, raw_, draw_, wi_, ki_, m_sub)
-        if _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, flag_, dt, phi_bound):
+        if _common_steps(P, v_, phi_, t_, xi_, time_, aphi_, aphi2_, av_, peak_, ext_, anoise_, flag_, dt,
+                         phi_bound):
             for i in range(n):
                 if flag_[i] > 0.0:
                     outcome = _full_step(i, P, states[i], accs[i], lanes[i], W, cfg, traj, sample_dt,
-                                         v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_)
+                                         v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_, anoise_)
                     if outcome != STEPPED:
                         running -= 1
                         failed += outcome == FAILED
@@ -263,6 +265,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
         acc.phi2 += aphi2_[i]
         acc.v += av_[i]
         acc.phi_peak = peak_[i]
+        acc.noise += anoise_[i]
         if started[i] and st.flowing and st.t - st.flow_start > cfg.tau_cf:   # a continuous-flow episode still running
             acc.flow_max = max(acc.flow_max, st.t - st.flow_start)
             st.streak = 0
@@ -272,7 +275,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
 
 @njit(**JIT)
 def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
-               time_, aphi_, aphi2_, av_, peak_, ext_):
+               time_, aphi_, aphi2_, av_, peak_, ext_, anoise_):
     """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
     failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns STEPPED, or
     ENDED or FAILED for a lane that stops running."""
@@ -305,6 +308,7 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
         aphi2_[i] += 0.5 * (phi * phi + phi1 * phi1) * dt
         av_[i] += 0.5 * (v + v1) * dt
         peak_[i] = max(peak_[i], phi1)
+        anoise_[i] += ln.noise * xi
     else:
         # Rest: rigid rotation up to phi_s or the end of the segment (Eq. 5 with v = 0), exactly.
         h = min(max(phi_s - phi, 0.0) / omega, ln.t_stop - t)

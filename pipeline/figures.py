@@ -34,7 +34,7 @@ DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
 # the figures of its study, in results/figures/NAME/.
 STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
             "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes",
-            "ramp_continuous": "continuous_ramp"}
+            "ramp_continuous": "continuous_ramp", "phi_shift": "noisy"}
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
@@ -313,6 +313,36 @@ def fig3(data):
     ax.set_title(f"Noisy minimal model: mean $\\pm$ s.e. over {ds.sizes['seed']} seeds, "
                  f"{ds.attrs['measured_time']:g} time units each; extrema band $\\pm${ds.attrs['extrema_band']:g}",
                  fontsize=8)
+    return fig
+
+
+@figure("phi_shift", "phi_shift", requires=("Delta",))
+def fig_phi_shift(data):
+    """Issue 12 item 2: <phi> - phi_CF in continuous flow against omega (phi_mean_cv, mean +- s.e. over
+    seeds), the prediction Delta^2 / (4 omega k) beside it, and the ratio of the two."""
+    ds = data["phi_shift"]
+    if "phi_mean_cv" not in ds:
+        return None
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True,
+                                      gridspec_kw={"height_ratios": [2, 1]})
+    for k, D in enumerate(d for d in ds.Delta.values if d > 0):
+        cell = ds.sel(Delta=D)
+        mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
+        theory_line = cell.phi_shift_theory
+        color = f"C{k}"
+        top.errorbar(ds.omega, mean, se, fmt="o", ms=3, color=color, capsize=2,
+                     label=f"measured (control variate), $\\Delta$ = {D:g}")
+        top.plot(ds.omega, theory_line, "-", color=color, lw=1, label=f"$\\Delta^2/(4\\omega k)$, $\\Delta$ = {D:g}")
+        bottom.errorbar(ds.omega, mean / theory_line, se / theory_line, fmt="o", ms=3, color=color, capsize=2)
+    bottom.axhline(1.0, color="k", lw=0.8)
+    for y in (0.98, 1.02):
+        bottom.axhline(y, color="k", lw=0.6, ls=":")
+    top.set_ylabel("$\\langle\\varphi\\rangle - \\varphi_{CF}$ [rad]")
+    bottom.set_ylabel("measured / predicted")
+    top.legend(fontsize=7)
+    _omega_axis(bottom, ds)
+    top.set_title(f"Noise-induced shift of $\\langle\\varphi\\rangle$ in continuous flow: {ds.sizes['seed']} seeds of "
+                  f"{ds.attrs['measured_time']:g} time units; paths that stop are left out", fontsize=8)
     return fig
 
 

@@ -289,6 +289,7 @@ ACCUMULATORS = np.dtype([
     ("n_max", "i8"), ("sum_max", "f8"), ("n_min", "i8"), ("sum_min", "f8"),   # Schmitt extremes
     ("streak_max", "i8"), ("flow_max", "f8"),   # longest run of avalanches, longest flowing phase
     ("phi_peak", "f8"),
+    ("noise", "f8"),   # the noise sum: Delta W, the sum of noise * xi over the flowing steps
 ])
 NO_TRAJECTORY = np.zeros((0, 3))
 
@@ -397,7 +398,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     t, v, phi = st.t, st.v, st.phi
     mode, ext = st.mode, st.ext
     # Hot accumulators in locals (records may alias, so numba would store them every step).
-    a_time, a_phi, a_phi2, a_v, a_peak = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
+    a_time, a_phi, a_phi2, a_v, a_peak, a_noise = 0.0, 0.0, 0.0, 0.0, acc.phi_peak, 0.0
     n_max, sum_max, n_min, sum_min = 0, 0.0, 0, 0.0
     noise = Delta * math.sqrt(dt / m_sub)
     rate = bridge_rate(Delta, dt) if Delta > 0.0 else 0.0
@@ -436,6 +437,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
             for _ in range(m_sub - 1):
                 xi += gauss.standard_normal()
             v1 += noise * xi
+            a_noise += noise * xi
         phi1 = phi + (omega - v1) * dt
         if not (-phi_bound < phi1 < phi_bound):   # also catches NaN
             status = Status.DOMAIN_EXIT
@@ -484,6 +486,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     acc.phi2 += a_phi2
     acc.v += a_v
     acc.phi_peak = a_peak
+    acc.noise += a_noise
     acc.n_max += n_max
     acc.sum_max += sum_max
     acc.n_min += n_min

@@ -123,15 +123,6 @@ class Params:
         return (float(relaxation_rate(omega, co, self.dOm)),
                 float(restoring_rate(omega, s, co, self.tan_phi_d, self.dOm)))
 
-    def ou_variances(self, omega, Delta) -> tuple[float, float]:
-        """Stationary (Var(phi), Var(v)) in small-noise continuous flow: Delta^2/(2 gamma k), Delta^2/(2 gamma).
-
-        The linearised flow y'' + gamma y' + k y = -zeta (y = phi - phi_CF) is an Ornstein-Uhlenbeck
-        process; docs/methods.md derives it.
-        """
-        gamma, k = self.linearised(omega)
-        return Delta * Delta / (2.0 * gamma * k), Delta * Delta / (2.0 * gamma)
-
     def max_relaxation_rate(self, omega_max) -> float:
         """Largest relaxation rate of v a flowing path is expected to meet for rotation rates up to omega_max.
 

@@ -197,6 +197,32 @@ def ramp_rate_table(data):
             "| up switch point | " + " | ".join(f"{float(u):.3f}" for u in up.values) + " |"]
 
 
+@report("phi_shift", "phi_shift")
+def phi_shift_table(data):
+    ds = data["phi_shift"]
+    Deltas = [float(D) for D in ds.Delta.values if D > 0]
+    lines = [f"{ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units; measured <phi> - phi_CF "
+             "(phi_mean_cv) over the prediction Delta^2 / (4 omega k), mean ± s.e. over the seeds that never "
+             "stopped (how many in brackets); the control variate's gain in standard error over the plain "
+             "time average (both over the same seeds).", "",
+             "| omega | " + " | ".join(f"Delta = {D:g}: measured / predicted | gain" for D in Deltas) + " |",
+             "|---|" + "---|---|" * len(Deltas)]
+    for w in ds.omega.values:
+        row = [f"{w:.2f}"]
+        for D in Deltas:
+            cell = ds.sel(omega=w, Delta=D)
+            kept = cell.phi_mean_cv.notnull()
+            if int(kept.sum()) < 2:
+                row += [f"— ({int(kept.sum())})", "—"]
+                continue
+            mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
+            _, se_plain = seed_mean((cell.phi_mean - cell.phi_CF).where(kept))
+            predicted = float(cell.phi_shift_theory)
+            row += [f"{_pm(mean / predicted, se / predicted, 3)} ({int(kept.sum())})", f"{float(se_plain / se):.0f}x"]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
 @report("accuracy", "accuracy")
 def accuracy_table(data):
     ds = data["accuracy"]

@@ -78,7 +78,7 @@ def linearised(omega, p=PAPER, h=1e-6):
 
 def linearised_variances(omega, Delta, p=PAPER):
     """Stationary (Var(phi), Var(v)) of the flow linearised about (omega, phi_CF), from the continuous
-    Lyapunov equation with a finite-difference Jacobian: independent of model.ou_variances' closed form."""
+    Lyapunov equation with a finite-difference Jacobian: independent of theory.ou_variances' closed form."""
     from scipy.linalg import solve_continuous_lyapunov
 
     gamma, k = linearised(omega, p)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_discrete_lyapunov
 
-from pipeline import figures, store
+from pipeline import figures, store, theory
 from pipeline.cli import main
 from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
 
@@ -134,7 +134,7 @@ def test_semi_implicit_em_variance_bias_is_second_order_as_the_discrete_lyapunov
     A = np.array([[1 - gamma * dt, k * dt], [-(1 - gamma * dt) * dt, 1 - k * dt * dt]])
     B = np.array([[1.0], [-dt]]) * Delta * math.sqrt(dt)
     var_discrete = solve_discrete_lyapunov(A, B @ B.T)[1, 1]
-    var_ou = p.ou_variances(omega, Delta)[0]
+    var_ou = theory.ou_variances(p, omega, Delta)[0]
     assert 0.05 < var_discrete / var_ou - 1 < 0.2      # a bias the statistics below can resolve
     variances = []
     for seed in range(8):

@@ -143,6 +143,7 @@ def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, 
         for name in STATS:
             assert _close(got[name], expected[name]), (name, got[name], expected[name])
         assert lanes.stops[k] == ref.stops and _close(lanes.t[k], ref.t)
+        assert _close(lanes.accs['noise'][k], float(ref.acc['noise'][0]))   # the noise sum, Delta W
         assert _close(lanes.v[k], ref.v) and _close(lanes.phi[k], ref.phi)
         if k == 1:
             np.testing.assert_allclose(traj[0], ref_traj, rtol=1e-12, atol=1e-13)
@@ -219,6 +220,10 @@ def test_at_delta_zero_the_previous_kernels_numbers_to_1e_12(case, previous, tmp
                                   var.transpose(*sorted(var.dims)).shape).ravel()
         old = np.array([float.fromhex(h) for h in frozen[name]])[at_zero]
         new = np.array([float.fromhex(h) for h in now[name]])[at_zero]
-        np.testing.assert_allclose(new, old, rtol=1e-12, atol=1e-14, err_msg=name)
+        # phi_std = sqrt(<phi^2> - <phi>^2) loses two digits to cancellation (<phi>^2 / Var(phi) ~ 100),
+        # and the noisy study now sums its measured run in CV_WINDOWS calls (noisy-lanes-6): their partial
+        # sums round differently from one call's, by about 1e-14 relative.
+        rtol = 1e-10 if name == "phi_std" else 1e-12
+        np.testing.assert_allclose(new, old, rtol=rtol, atol=1e-14, err_msg=name)
         compared += at_zero.sum()
     assert compared >= 4 * 4

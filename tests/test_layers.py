@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 # Lowest first; a module may import its own layer and those below it.
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache"},
-    {"model", "rng", "trig"},
+    {"model", "rng", "trig", "theory"},
     {"spec", "kernels", "ensemble", "observables", "runner", "store", "cells"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp"},

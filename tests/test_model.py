@@ -5,6 +5,7 @@ import pytest
 from scipy.optimize import brentq
 
 from pipeline.errors import ParameterError
+from pipeline import theory
 from pipeline.model import Params
 
 from .helpers import linearised_variances
@@ -60,6 +61,6 @@ def test_ou_variances_solve_the_lyapunov_equation_of_the_linearised_flow(params,
     """The closed forms Delta^2/(2 gamma k) and Delta^2/(2 gamma) against a numerical Lyapunov solution
     with a finite-difference Jacobian."""
     Delta = 0.05
-    var_phi, var_v = params.ou_variances(omega, Delta)
+    var_phi, var_v = theory.ou_variances(params, omega, Delta)
     ref_phi, ref_v = linearised_variances(omega, Delta, params)
     assert var_phi == pytest.approx(ref_phi, rel=1e-7) and var_v == pytest.approx(ref_v, rel=1e-7)

@@ -35,6 +35,7 @@ import numpy as np
 import xarray as xr
 
 from .. import kernels as K
+from .. import theory
 from ..errors import SpecError
 from ..model import Params
 from ..observables import observed_order
@@ -211,7 +212,7 @@ def _weak_rate(stopped, flowed, stopped_ref, flowed_ref):
 
 def siem_errors(levels_out, ref, p, siem):
     """Errors per observable for each level of one method, against the reference level."""
-    var_ou = p.ou_variances(siem.flow_omega, siem.variance_Delta)[0]
+    var_ou = theory.ou_variances(p, siem.flow_omega, siem.variance_Delta)[0]
     rows = []
     for out in levels_out:
         e = {}

@@ -10,14 +10,22 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .. import theory
 from ..model import Params
+from ..status import Status
 from ..store import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells, status_variable
 from . import Plan
 from ._paths import STAT_ATTRS, Paths, integrator_note, statistics_variables
 
-NUMERICS_VERSION = "noisy-lanes-5"   # 5: lockstep lanes, SFC64 streams, polynomial sin/cos (4: one trajectory run)
+NUMERICS_VERSION = "noisy-lanes-6"   # 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
 STATS = tuple(STAT_ATTRS)
+CV_WINDOWS = 10   # windows of the measured run: phi_mean_cv's standard error is their scatter
+CV_ATTRS = {
+    "phi_mean_cv": ("rad", "time average of phi with the control variate of theory.control_variate subtracted "
+                           "(continuous flow only, else NaN)"),
+    "phi_mean_cv_se": ("rad", "standard error of phi_mean_cv from its scatter over the windows of the run"),
+}
 
 
 def noisy_cells(cells, integrator, observables):
@@ -40,8 +48,14 @@ def noisy_cells(cells, integrator, observables):
         trajectory_dt, trajectory_t = cells[recorded[0]][5]
         n = int(trajectory_t / trajectory_dt) + 2
         traj = paths.record(recorded, 2 * n, trajectory_dt)   # room for the rest-phase corners between samples
-    status = paths.run(omega, t_end, level)
-    results = [{"status": int(s), **stats} for s, stats in zip(status, paths.statistics())]
+    windows = [_snapshot(paths)]
+    for k in range(1, CV_WINDOWS + 1):   # the measured run in equal windows, for phi_mean_cv's error
+        status = paths.run(omega, transient + (t_end - transient) * k / CV_WINDOWS, level)
+        windows.append(_snapshot(paths))
+    linear = np.array([p.linearised(w) for p, w in zip(params, omega)])
+    cv = _phi_mean_cv(windows, linear[:, 0], linear[:, 1], integrator.dt)
+    results = [{"status": int(s), **stats, "phi_mean_cv": m, "phi_mean_cv_se": e}
+               for s, stats, m, e in zip(status, paths.statistics(), *cv)]
     for row, i in enumerate(recorded):
         trajectory_dt, trajectory_t = cells[i][5]
         tr = traj[row]
@@ -50,6 +64,36 @@ def noisy_cells(cells, integrator, observables):
         results[i].update(traj=tr[:inside + 1][np.isfinite(tr[:inside + 1, 0])], traj_dt=trajectory_dt,
                           traj_t=trajectory_t)
     return results
+
+
+def _snapshot(paths):
+    """What the control variate needs at a window's edge, per path."""
+    a, st = paths.accs, paths.states
+    return {"time": a["time"].copy(), "phi": a["phi"].copy(), "noise": a["noise"].copy(),
+            "stops": a["stops"].copy(), "rest": a["rest"].copy(), "v": st["v"].copy(), "phi_now": st["phi"].copy()}
+
+
+def _phi_mean_cv(windows, gamma, k, dt):
+    """(phi_mean_cv, its standard error) per path: each window's time average of phi minus its control
+    variate (theory.control_variate), combined over the windows; NaN for a path that stopped or rested
+    (the estimator holds in continuous flow only)."""
+    with np.errstate(divide="ignore", invalid="ignore"):   # a path that failed early has empty windows: NaN
+        return _combine_windows(windows, gamma, k, dt)
+
+
+def _combine_windows(windows, gamma, k, dt):
+    first, last = windows[0], windows[-1]
+    estimates, weights = [], []
+    for a, b in zip(windows[:-1], windows[1:]):
+        T = b["time"] - a["time"]
+        z = theory.control_variate(gamma, k, T, b["v"] - a["v"], b["phi_now"] - a["phi_now"], b["noise"] - a["noise"], dt)
+        estimates.append((b["phi"] - a["phi"]) / T - z)
+        weights.append(T)
+    estimates, weights = np.array(estimates), np.array(weights)
+    mean = np.sum(estimates * weights, axis=0) / np.sum(weights, axis=0)
+    se = np.std(estimates, axis=0, ddof=1) / np.sqrt(len(estimates))
+    flowed = (last["stops"] == first["stops"]) & (last["rest"] == first["rest"])
+    return np.where(flowed, mean, np.nan), np.where(flowed, se, np.nan)
 
 
 def plan(spec) -> Plan:
@@ -83,10 +127,17 @@ def usable(result, cell) -> bool:
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds = plan.grid.assign(statistics_variables(results, STATS)).assign(status=status_variable(results))
+    for name, (units, long_name) in CV_ATTRS.items():
+        ds[name] = xr.DataArray(np.array([r[name] if r["status"] == Status.OK else np.nan for r in results], dtype=float),
+                                dims=("cell",), attrs={"units": units, "long_name": long_name})
     ds = ds.unstack("cell")
     label_model(ds, spec)
     ds["phi_CF"] = over_cells(spec, {"omega": ds.omega}, lambda p, c: p.phi_CF(c["omega"]))
     ds["phi_CF"].attrs.update(units="rad", long_name="continuous-flow inclination, Eq. (6)")
+    ds["phi_shift_theory"] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
+                                        lambda p, c: theory.phi_shift(p, c["omega"], c["Delta"]))
+    ds["phi_shift_theory"].attrs.update(units="rad", long_name="predicted <phi> - phi_CF in continuous flow, "
+                                                               "Delta^2 / (4 omega k) (theory.phi_shift)")
     recorded = [(cell, r) for cell, r in zip(plan.cells, results) if cell[-1] is not None and "traj" in r]
     if recorded:
         n = max(len(r["traj"]) for _, r in recorded)

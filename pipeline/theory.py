@@ -1,0 +1,51 @@
+"""Theory beside simulation: closed forms for the noisy model in continuous flow (issue 12).
+
+Each function takes a model.Params and returns what the linearised (or next-order) dynamics about
+the continuous flow (v, phi) = (omega, phi_CF) predict; docs/methods.md derives them and the tests
+check them against the kernel. Write y = phi - phi_CF and u = v - omega. Eqs. (4)-(5) with chi = 1:
+
+    du/dt = f(omega + u, phi_CF + y) + Delta xi,   dy/dt = -u,
+
+f the drift. Linearised, f = -gamma u + k y with gamma the relaxation rate and k the restoring
+rate at the fixed point (Params.linearised): an Ornstein-Uhlenbeck process in (u, y). phi_CF is
+Eq. (6), which is the fixed point of Eq. (4) when Omega0sq = 1/cos(phi_d), the paper's definition and
+every canonical spec's; with another Omega0sq the two differ (for Omega0sq = 1.4: 7e-6 rad at omega = 0.1,
+6e-4 at omega = 1).
+"""
+from __future__ import annotations
+
+from .model import Params
+
+
+def ou_variances(p: Params, omega, Delta) -> tuple[float, float]:
+    """Stationary (Var(phi), Var(v)) of the linearised flow: Delta^2/(2 gamma k), Delta^2/(2 gamma)."""
+    gamma, k = p.linearised(omega)
+    return Delta * Delta / (2.0 * gamma * k), Delta * Delta / (2.0 * gamma)
+
+
+def phi_shift(p: Params, omega, Delta) -> float:
+    """<phi> - phi_CF to leading order, Delta^2 / (4 omega k).
+
+    Stationarity gives <u> = 0 (from dy/dt = -u) and <f> = 0 (from du/dt), <u y> = 0 (from d<y^2>/dt).
+    Expanding <f> = 0 to second order: k <y> + f_vv Var(u)/2 + f_phiphi Var(y)/2 = 0, where
+    f_phiphi = -f = 0 at the fixed point and f_vv = -2 delta Omega0sq cos(phi_CF) = -gamma/omega.
+    With Var(u) = Delta^2/(2 gamma): <y> = Delta^2 / (4 omega k). The corrections are O(Delta^4),
+    and O(dt) from the scheme.
+    """
+    _, k = p.linearised(omega)
+    return Delta * Delta / (4.0 * omega * k)
+
+
+def control_variate(gamma, k, T, dv, dphi, noise_sum, dt):
+    """Z / k, the zero-mean correction that phi_mean_cv subtracts from a window's time average of phi.
+
+    Over a window of T = N dt in continuous flow the scheme's own identities hold exactly:
+    sum f_n dt = dv - noise_sum (the v update) and sum v_n dt = omega T - dphi - dv dt (the phi
+    update), dv, dphi being the window's end-to-end changes. Linearising f = -gamma u + k y turns
+    them into Z = [dv - noise_sum - gamma (dphi + dv dt)] / T, approximately k times the window's
+    mean of y, whose expectation is exactly 0 in the stationary flow. The noise sum is most of the
+    time average's fluctuation, so subtracting Z / k removes most of its variance and none of its
+    mean. Valid only without stops (a stop resets v and breaks the first identity).
+    """
+    return (dv - noise_sum - gamma * (dphi + dv * dt)) / (T * k)
+
