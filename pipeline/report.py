@@ -223,6 +223,33 @@ def phi_shift_table(data):
     return lines
 
 
+@report("width", "phi_shift")
+def width_table(data):
+    ds = data["phi_shift"]
+    Deltas = [float(D) for D in ds.Delta.values if D > 0]
+    lines = [f"<phi_max> - <phi_min>, mean ± s.e. over {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} "
+             "time units, over the prediction Delta sqrt(pi / (gamma k)) (`theory.extremes_width`); Q = sqrt(k) / gamma; "
+             "a Delta's entry where all its paths flow continuously.", "",
+             "| omega | Q | " + " | ".join(f"Delta = {D:g}: width | / predicted" for D in Deltas) + " |",
+             "|---|---|" + "---|---|" * len(Deltas)]
+    for w in ds.omega.values:
+        cells = [ds.sel(omega=w, Delta=D) for D in Deltas]
+        flowing = [int(c.n_avalanches.sum()) == 0 for c in cells]
+        if not any(flowing):
+            continue
+        gamma, k = float(cells[0].gamma), float(cells[0].k)
+        row = [f"{w:.2f}", f"{math.sqrt(k) / gamma:.1f}"]
+        for c, flows in zip(cells, flowing):
+            if not flows:
+                row += ["— (paths stop)", "—"]
+                continue
+            mean, se = seed_mean(c.phi_max_mean - c.phi_min_mean)
+            predicted = float(c.width_theory)
+            row += [_pm(mean, se), _pm(mean / predicted, se / predicted, 3)]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
 @report("accuracy", "accuracy")
 def accuracy_table(data):
     ds = data["accuracy"]

@@ -14,6 +14,8 @@ every canonical spec's; with another Omega0sq the two differ (for Omega0sq = 1.4
 """
 from __future__ import annotations
 
+import math
+
 from .model import Params
 
 
@@ -49,3 +51,19 @@ def control_variate(gamma, k, T, dv, dphi, noise_sum, dt):
     """
     return (dv - noise_sum - gamma * (dphi + dv * dt)) / (T * k)
 
+
+
+def extremes_width(p: Params, omega, Delta) -> float:
+    """<phi_max> - <phi_min> in continuous flow, to leading order: Delta sqrt(pi / (gamma k)).
+
+    The linearised flow y'' + gamma y' + k y = -zeta is weakly damped here (quality factor
+    Q = sqrt(k)/gamma is 6-20 for omega in 0.3-1): y is a narrow-band Gaussian oscillation at
+    frequency sqrt(k) whose amplitude A drifts slowly, Rayleigh-distributed with the OU deviation
+    sigma_y = Delta / sqrt(2 gamma k). The Schmitt trigger records one maximum and one minimum per
+    cycle (its band, 0.01, is a tenth of sigma_y), about +A and -A, so the width is
+    2 E[A] = 2 sigma_y sqrt(pi/2). It shrinks as 1/sqrt(gamma k), gamma = 2 delta Omega0sq omega
+    cos(phi_CF) rising with omega: not constant. Corrections: O(1/Q) from the finite bandwidth (the
+    trigger keeps the largest of an excursion's peaks, so the width runs above it), and O(Delta^2).
+    """
+    gamma, k = p.linearised(omega)
+    return Delta * (math.pi / (gamma * k)) ** 0.5

@@ -86,3 +86,32 @@ def test_phi_mean_cv_is_nan_where_the_path_stops(flow_cells):
     assert all(r["n_avalanches"] > 0 for r in stick)
     assert all(math.isnan(r["phi_mean_cv"]) and math.isnan(r["phi_mean_cv_se"]) for r in stick)
     assert all(math.isfinite(r["phi_mean"]) for r in stick)
+
+
+@pytest.fixture(scope="module")
+def width_cells():
+    """16 canonical cells in continuous flow at omega = 0.6 and at 1.0, 1000 time units measured."""
+    spec = load(ROOT / "experiments" / "fig3.toml")
+    integ = replace(spec.integrator, t_end=1200.0, transient=200.0)
+    fields = (PAPER.phi_s, PAPER.phi_d, PAPER.delta, PAPER.Omega0sq)
+    cells = [(fields, w, 0.05, s, 9, None) for w in (0.6, 1.0) for s in range(16)]
+    return noisy.noisy_cells(cells, integ, spec.observables)
+
+
+def test_the_extremes_width_shrinks_as_one_over_sqrt_gamma_k(width_cells):
+    """<phi_max> - <phi_min> from omega = 0.6 to 1.0: the measured ratio is the predicted
+    sqrt(gamma k) ratio within 3 standard errors (the finite-bandwidth correction, which cancels to
+    about 0.6 % in the ratio, is below one); a constant width, the paper's reading, is excluded."""
+    widths = []
+    for cells in (width_cells[:16], width_cells[16:]):
+        w = np.array([r["phi_max_mean"] - r["phi_min_mean"] for r in cells])
+        assert all(r["n_avalanches"] == 0 for r in cells)
+        widths.append((w.mean(), w.std(ddof=1) / 4))
+    (w1, s1), (w2, s2) = widths
+    ratio, se = w2 / w1, (w2 / w1) * math.hypot(s1 / w1, s2 / w2)
+    predicted = theory.extremes_width(PAPER, 1.0, 0.05) / theory.extremes_width(PAPER, 0.6, 0.05)
+    assert abs(ratio - predicted) < 3 * se, (ratio, predicted, se)
+    assert abs(ratio - 1.0) > 6 * se
+    for (w, s), omega in zip(widths, (0.6, 1.0)):   # and the level itself, leading order: within 3 s.e. + O(1/Q)
+        gamma, k = PAPER.linearised(omega)
+        assert abs(w / theory.extremes_width(PAPER, omega, 0.05) - 1) < 3 * s / w + gamma / math.sqrt(k)

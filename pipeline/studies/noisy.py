@@ -138,6 +138,14 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
                                         lambda p, c: theory.phi_shift(p, c["omega"], c["Delta"]))
     ds["phi_shift_theory"].attrs.update(units="rad", long_name="predicted <phi> - phi_CF in continuous flow, "
                                                                "Delta^2 / (4 omega k) (theory.phi_shift)")
+    ds["width_theory"] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
+                                    lambda p, c: theory.extremes_width(p, c["omega"], c["Delta"]))
+    ds["width_theory"].attrs.update(units="rad", long_name="predicted <phi_max> - <phi_min> in continuous flow, "
+                                                           "Delta sqrt(pi / (gamma k)) (theory.extremes_width)")
+    for name, col, long_name in (("gamma", 0, "relaxation rate of the flow linearised about (omega, phi_CF)"),
+                                 ("k", 1, "restoring rate of the flow linearised about (omega, phi_CF)")):
+        ds[name] = over_cells(spec, {"omega": ds.omega}, lambda p, c, col=col: p.linearised(c["omega"])[col])
+        ds[name].attrs.update(units="1", long_name=long_name)
     recorded = [(cell, r) for cell, r in zip(plan.cells, results) if cell[-1] is not None and "traj" in r]
     if recorded:
         n = max(len(r["traj"]) for _, r in recorded)
