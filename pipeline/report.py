@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import store
+from . import store, theory
 from .analysis import crossing, hysteresis_width, seed_mean, transition_by_criterion
 from .errors import UsageError
+from .model import Params
 
 PAPER_OMEGA_T = 0.35   # the caption of the paper's Fig. 2
 CRITERIA = (25, 50, 100, 200)
@@ -247,6 +248,29 @@ def width_table(data):
             predicted = float(c.width_theory)
             row += [_pm(mean, se), _pm(mean / predicted, se / predicted, 3)]
         lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+@report("extremes_offset", "extremes_offset")
+def extremes_offset_table(data):
+    ds = data["extremes_offset"]
+    p = Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+    lines = [f"Stick-slip, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units: (<phi_min>(Delta) - "
+             "<phi_min>(0)) / Delta^2 and the same for <phi_max> (the Delta = 0 run of the same step, so the "
+             "step's own bias cancels), mean ± s.e.; the prediction c Delta^2 of `theory.avalanche_extremes_offset`; "
+             "extremes recorded per avalanche.", "",
+             "| omega | Delta | <phi_min> offset / Delta^2 | predicted | <phi_max> offset / Delta^2 | predicted "
+             "| maxima per avalanche |", "|---|---|---|---|---|---|---|"]
+    for w in ds.omega.values:
+        base = ds.sel(omega=w, Delta=0.0)
+        c_max, c_min = theory.avalanche_extremes_offset(p, float(w))
+        for D in (float(D) for D in ds.Delta.values if D > 0):
+            c = ds.sel(omega=w, Delta=D)
+            lo, lo_se = seed_mean((c.phi_min_mean - float(base.phi_min_mean.mean())) / D**2)
+            hi, hi_se = seed_mean((c.phi_max_mean - float(base.phi_max_mean.mean())) / D**2)
+            per = float((c.n_phi_max / c.n_avalanches).mean())
+            lines.append(f"| {w:g} | {D:g} | {_pm(lo, lo_se, 2)} | {c_min:+.2f} | {_pm(hi, hi_se, 2)} | {c_max:+.2f} "
+                         f"| {per:.3f} |")
     return lines
 
 

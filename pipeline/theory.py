@@ -67,3 +67,53 @@ def extremes_width(p: Params, omega, Delta) -> float:
     """
     gamma, k = p.linearised(omega)
     return Delta * (math.pi / (gamma * k)) ** 0.5
+
+
+def avalanche_extremes_offset(p: Params, omega, dt=1e-4) -> tuple[float, float]:
+    """(c_max, c_min): in stick-slip, <phi_max> - phi_max = c_max Delta^2 and <phi_min> - phi_min =
+    c_min Delta^2 to leading order, phi_max and phi_min being the deterministic extremes.
+
+    An avalanche starts at rest at phi_s, with no noise in its past. Along the deterministic avalanche
+    x0(t) = (v, phi) the noise adds a Gaussian deviation xi of covariance C, dC/dt = J C + C J^T +
+    e_v e_v^T (per Delta^2, J the Jacobian), and a mean deviation m, dm/dt = J m + f''[C]/2 e_v: the
+    drift's curvature acting on C (f_vv = -2 delta Omega0sq cos(phi), f_vphi = 2 delta Omega0sq v
+    sin(phi), f_phiphi = -f). At an extreme of phi (v = omega, phi'' = -f) the noisy path's extreme also
+    moves by its random slope -xi_v: the minimum of phi0 + a s^2/2 - xi_v s over s is -xi_v^2/(2a). So
+    c = m_phi - C_vv / (2 phi''), evaluated where v0 crosses omega: up for the maximum, down for the
+    minimum. The maximum comes early, before the noise has built up; the minimum late, after it has
+    (docs/results.md). Integrated with RK4 at step dt until both extremes are passed.
+    """
+    tan_phi_d, dOm = p.tan_phi_d, p.dOm
+
+    def rhs(y):
+        v, phi, cvv, cvp, cpp, mv, mp = y
+        s, c = math.sin(phi), math.cos(phi)
+        f = s - c * (tan_phi_d + dOm * v * v)
+        f_v, f_p = -2.0 * dOm * v * c, c + s * (tan_phi_d + dOm * v * v)
+        curvature = -2.0 * dOm * c * cvv + 2.0 * (2.0 * dOm * v * s) * cvp - f * cpp
+        return (f, omega - v, 2.0 * (f_v * cvv + f_p * cvp) + 1.0, f_v * cvp + f_p * cpp - cvv, -2.0 * cvp,
+                f_v * mv + f_p * mp + 0.5 * curvature, -mv)
+
+    def offset(y):
+        v, phi = y[0], y[1]
+        phi2 = -(math.sin(phi) - math.cos(phi) * (tan_phi_d + dOm * v * v))   # phi'' = -v' = -f
+        return y[6] - y[2] / (2.0 * phi2)
+
+    y = (0.0, p.phi_s, 0.0, 0.0, 0.0, 0.0, 0.0)
+    found = {}
+    t = 0.0
+    while t < 1e3:   # an avalanche passes both extremes within a few time units
+        k1 = rhs(y)
+        k2 = rhs(tuple(a + 0.5 * dt * b for a, b in zip(y, k1)))
+        k3 = rhs(tuple(a + 0.5 * dt * b for a, b in zip(y, k2)))
+        k4 = rhs(tuple(a + dt * b for a, b in zip(y, k3)))
+        y1 = tuple(a + dt / 6.0 * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4))
+        t += dt
+        for name, up in (("max", True), ("min", False)):
+            if name not in found and (y[0] < omega <= y1[0] if up else y[0] > omega >= y1[0]):
+                w = (omega - y[0]) / (y1[0] - y[0])
+                found[name] = offset(tuple(a + w * (b - a) for a, b in zip(y, y1)))
+        if len(found) == 2 or (y1[0] <= 0.0 and t > dt):   # both extremes, or the avalanche stopped
+            break
+        y = y1
+    return found.get("max", math.nan), found.get("min", math.nan)

@@ -115,3 +115,20 @@ def test_the_extremes_width_shrinks_as_one_over_sqrt_gamma_k(width_cells):
     for (w, s), omega in zip(widths, (0.6, 1.0)):   # and the level itself, leading order: within 3 s.e. + O(1/Q)
         gamma, k = PAPER.linearised(omega)
         assert abs(w / theory.extremes_width(PAPER, omega, 0.05) - 1) < 3 * s / w + gamma / math.sqrt(k)
+
+
+def test_the_avalanche_minimum_sinks_by_c_delta_squared():
+    """Stick-slip at omega = 0.05: <phi_min> sinks below its Delta = 0 value by c_min Delta^2 and <phi_max>
+    rises by the much smaller c_max Delta^2 (theory.avalanche_extremes_offset), each within 3 standard
+    errors over 8 seeds of 1000 time units at Delta = 0.05."""
+    spec = load(ROOT / "experiments" / "fig3.toml")
+    integ = replace(spec.integrator, t_end=1200.0, transient=200.0)
+    fields = (PAPER.phi_s, PAPER.phi_d, PAPER.delta, PAPER.Omega0sq)
+    cells = [(fields, 0.05, 0.0, 0, 3, None)] + [(fields, 0.05, 0.05, s, 3, None) for s in range(8)]
+    base, *noisy_ = noisy.noisy_cells(cells, integ, spec.observables)
+    c_max, c_min = theory.avalanche_extremes_offset(PAPER, 0.05)
+    assert c_min < -3 * abs(c_max)   # the asymmetry: the minimum comes after the noise has built up
+    for name, c in (("phi_min_mean", c_min), ("phi_max_mean", c_max)):
+        offsets = (np.array([r[name] for r in noisy_]) - base[name]) / 0.05**2
+        se = offsets.std(ddof=1) / math.sqrt(len(offsets))
+        assert abs(offsets.mean() - c) < 3 * se, (name, offsets.mean(), se, c)
