@@ -213,8 +213,9 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
     rest, one rest phase a round; the same statistics. traj: (rows, n, 3) samples (t, v, phi) every
     sample_dt for lanes with traj_row >= 0 (their states' next_sample set by the caller).
 
-    A round: the normals of the flowing lanes (scalar: the ziggurat looks up tables), the ordinary
-    steps (_common_steps, vectorised), then the exact per-lane step (_full_step) of the flagged lanes.
+    A round: the normals of the flowing lanes (_normals, vectorised but for its table lookups), the
+    ordinary steps (_common_steps, vectorised), then the exact per-lane step (_full_step) of the
+    flagged lanes.
     The hot values live in arrays of their own for the call; the records get them back at its end.
     """
     dt, m_sub, band, phi_bound = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound

@@ -9,7 +9,7 @@ subtraction is exact by Sterbenz's lemma on |x| <= pi), evaluate fdlibm's minima
 |r| <= pi/4 (each under 1 ulp), and pick sign and swap by the quadrant n mod 4 arithmetically.
 Valid for |x| <= pi + pi/4 (n in -2 .. 2), which contains the model's domain |phi| < PHI_BOUND = pi.
 Error: at most 1.5 ulp against a long-double reference over the domain, near the zeros of sin and
-cos included (tests/test_ensemble.py measures it on 2e5 points and states the bound it asserts).
+cos included (tests/test_ensemble.py measures it on 3e5 points and states the bound it asserts).
 """
 from __future__ import annotations
 
