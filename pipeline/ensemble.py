@@ -15,11 +15,12 @@ A lane touches only its own records and its own streams, and its arithmetic is t
 lanes share the call (no fast-math, no reduction across lanes): a cell's numbers do not depend on
 its neighbours, on the chunking or on the number of workers.
 
-A lane that sticks, releases, fails or ends its segment stays in the round and is masked: its rest
-phase and its flowing step are both computed and one is selected by its flag; a failed or finished
-lane is skipped. Only three rare things branch: the ziggurat's slow path (1.5 % of normals), the
-bridge uniform (drawn only where the crossing chance exceeds exp(-BRIDGE_CUTOFF)), and a trajectory
-sample.
+Lanes are masked, not branched out: the vectorised pass computes every lane's flowing step and
+keeps it only where the step is ordinary (a select). Whatever is not ordinary (a rest phase, a stop
+and its bridge uniform, a release, a Schmitt extreme, a trajectory sample, a failure, the end of a
+segment) flags the lane for _full_step, which does that lane's step as kernels.evolve does: rare in
+continuous flow, once per rest phase and stop in stick-slip. Failed and finished lanes stay in the
+passes, masked, and are never advanced again.
 """
 from __future__ import annotations
 
