@@ -254,9 +254,9 @@ def _shortened(spec, t_end):
 
 def _synthetic_noisy_result(rng) -> dict:
     """A result shaped like a noisy cell's (the store's cost does not depend on the values)."""
-    from .studies._paths import STAT_ATTRS
+    from .studies import noisy as noisy_study
 
-    return {"status": 0, **{name: float(rng.random()) for name in STAT_ATTRS}}
+    return {"status": 0, **{name: float(rng.random()) for name in (*noisy_study.STATS, *noisy_study.CV_ATTRS)}}
 
 
 def store_costs(spec, rounds=ROUNDS):

@@ -46,3 +46,15 @@ def test_step_bias_couples_the_steps_in_continuous_flow():
         assert bias_se < 0.05 * se, (name, dt, bias_se, se)
     b1, b2 = rows[("phi_mean", 1e-3)][0], rows[("phi_mean", 2e-3)][0]
     assert 1.5 < b2 / b1 < 2.7, (b1, b2)
+
+
+def test_the_stores_benchmark_fills_it_with_results_shaped_like_real_cells():
+    """bench's assembly timing stores synthetic noisy results; a key the study adds later (phi_mean_cv
+    once broke `drumflow bench` this way) must be in them, or assembling them fails."""
+    from pipeline.studies import noisy
+
+    spec = load(Path(__file__).parents[1] / "experiments" / "fig3.toml")
+    integ = replace(spec.integrator, t_end=2.0, transient=1.0)
+    cell = ((P.phi_s, P.phi_d, P.delta, P.Omega0sq), 0.5, 0.05, 0, 1, None)
+    real = noisy.noisy_cells([cell], integ, spec.observables)[0]
+    assert set(bench._synthetic_noisy_result(np.random.default_rng(0))) == set(real)
