@@ -10,6 +10,17 @@ import numpy as np
 import xarray as xr
 
 
+def noisy_Deltas(ds: xr.Dataset) -> list[float]:
+    """The dataset's noise strengths above zero, in order (Delta = 0 is the deterministic reference)."""
+    return [float(D) for D in ds.Delta.values if D > 0]
+
+
+def first_noisy_Delta(ds: xr.Dataset) -> float:
+    """The Delta a single-noise figure or table shows: the first above zero, else the only one there is."""
+    positive = noisy_Deltas(ds)
+    return positive[0] if positive else float(ds.Delta.values[0])
+
+
 def seed_mean(da: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray]:
     """Mean over seeds and its standard error, NaN-aware: a seed without a value (no extremes) is left out."""
     n = da.notnull().sum("seed")

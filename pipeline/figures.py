@@ -21,7 +21,8 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
 from . import store  # noqa: E402
-from .analysis import avalanching, crossing, hysteresis_width, seed_mean, switch_point, transition_by_criterion  # noqa: E402,E501
+from .analysis import (avalanching, crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas,  # noqa: E402
+                       seed_mean, switch_point, transition_by_criterion)
 from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
@@ -293,15 +294,14 @@ def _band(ax, x, mean, se, style, label, **kw):
 def fig3(data):
     """Paper Fig. 3: <phi_max>, <phi_min>, <phi> against omega with noise; deterministic curves beside."""
     ds, det = data["fig3"], data["deterministic"]
-    Deltas = [D for D in ds.Delta.values if D > 0] or list(ds.Delta.values)
+    D = first_noisy_Delta(ds)
+    cell = ds.sel(Delta=D)
     fig, ax = plt.subplots(figsize=(7, 4.8), constrained_layout=True)
-    for k, D in enumerate(Deltas[:1]):
-        cell = ds.sel(Delta=D)
-        for name, style, label in (("phi_max_mean", "C3.-", "$\\langle\\varphi_{max}\\rangle$"),
-                                   ("phi_min_mean", "C0.-", "$\\langle\\varphi_{min}\\rangle$"),
-                                   ("phi_mean", "k.-", "$\\langle\\varphi\\rangle$")):
-            mean, se = seed_mean(cell[name])
-            _band(ax, ds.omega, mean, se, style, f"{label}, $\\Delta$ = {D:g}", ms=3, lw=1)
+    for name, style, label in (("phi_max_mean", "C3.-", "$\\langle\\varphi_{max}\\rangle$"),
+                               ("phi_min_mean", "C0.-", "$\\langle\\varphi_{min}\\rangle$"),
+                               ("phi_mean", "k.-", "$\\langle\\varphi\\rangle$")):
+        mean, se = seed_mean(cell[name])
+        _band(ax, ds.omega, mean, se, style, f"{label}, $\\Delta$ = {D:g}", ms=3, lw=1)
     if det is not None:   # the deterministic study at the same parameters
         ax.plot(det.omega, det.phi_max, "C3--", lw=0.9, label="$\\varphi_{max}$, $\\Delta$ = 0")
         ax.plot(det.omega, det.phi_min, "C0--", lw=0.9, label="$\\varphi_{min}$, $\\Delta$ = 0")
@@ -325,7 +325,7 @@ def fig_phi_shift(data):
         return None
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True,
                                       gridspec_kw={"height_ratios": [2, 1]})
-    for k, D in enumerate(d for d in ds.Delta.values if d > 0):
+    for k, D in enumerate(noisy_Deltas(ds)):
         cell = ds.sel(Delta=D)
         mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
         theory_line = cell.phi_shift_theory
@@ -350,7 +350,7 @@ def fig_phi_shift(data):
 def fig_criterion(data):
     """How the noisy transition point moves with the avalanching criterion."""
     ds = data["fig3"]
-    D = [x for x in ds.Delta.values if x > 0][0] if (ds.Delta > 0).any() else ds.Delta.values[0]
+    D = first_noisy_Delta(ds)
     cell = ds.sel(Delta=D)
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     crits = sorted({25, 50, 100, int(ds.attrs["avalanche_criterion"])})

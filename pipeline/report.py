@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import store, theory
-from .analysis import crossing, hysteresis_width, seed_mean, transition_by_criterion
+from .analysis import crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas, seed_mean, transition_by_criterion
 from .errors import UsageError
 from .model import Params
 
@@ -41,11 +41,6 @@ def _pm(mean, se, digits=4) -> str:
     if not math.isfinite(mean):
         return "—"
     return f"{mean:.{digits}f} ± {se:.{digits}f}" if math.isfinite(se) else f"{mean:.{digits}f}"
-
-
-def _first_noisy_Delta(ds) -> float:
-    positive = [float(D) for D in ds.Delta.values if D > 0]
-    return positive[0] if positive else float(ds.Delta.values[0])
 
 
 @report("omega_T", "deterministic")
@@ -136,7 +131,7 @@ def ramp_continuous_table(data):
 @report("criterion", "fig3")
 def criterion_table(data):
     ds = data["fig3"]
-    D = _first_noisy_Delta(ds)
+    D = first_noisy_Delta(ds)
     cell = ds.sel(Delta=D)
     values = [float(transition_by_criterion(cell, N)) for N in CRITERIA]
     return [f"Delta = {D:g}, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units; a flowing phase "
@@ -149,7 +144,7 @@ def criterion_table(data):
 @report("fig3", "fig3")
 def fig3_table(data):
     ds = data["fig3"]
-    D = _first_noisy_Delta(ds)
+    D = first_noisy_Delta(ds)
     cell = ds.sel(Delta=D)
     mx, mx_se = seed_mean(cell.phi_max_mean)
     mn, mn_se = seed_mean(cell.phi_min_mean)
@@ -201,7 +196,7 @@ def ramp_rate_table(data):
 @report("phi_shift", "phi_shift")
 def phi_shift_table(data):
     ds = data["phi_shift"]
-    Deltas = [float(D) for D in ds.Delta.values if D > 0]
+    Deltas = noisy_Deltas(ds)
     lines = [f"{ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units; measured <phi> - phi_CF "
              "(phi_mean_cv) over the prediction Delta^2 / (4 omega k), mean ± s.e. over the seeds that never "
              "stopped (how many in brackets); the control variate's gain in standard error over the plain "
@@ -227,7 +222,7 @@ def phi_shift_table(data):
 @report("width", "phi_shift")
 def width_table(data):
     ds = data["phi_shift"]
-    Deltas = [float(D) for D in ds.Delta.values if D > 0]
+    Deltas = noisy_Deltas(ds)
     lines = [f"<phi_max> - <phi_min>, mean ± s.e. over {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} "
              "time units, over the prediction Delta sqrt(pi / (gamma k)) (`theory.extremes_width`); Q = sqrt(k) / gamma; "
              "a Delta's entry where all its paths flow continuously.", "",
@@ -264,7 +259,7 @@ def extremes_offset_table(data):
     for w in ds.omega.values:
         base = ds.sel(omega=w, Delta=0.0)
         c_max, c_min = theory.avalanche_extremes_offset(p, float(w))
-        for D in (float(D) for D in ds.Delta.values if D > 0):
+        for D in noisy_Deltas(ds):
             c = ds.sel(omega=w, Delta=D)
             lo, lo_se = seed_mean((c.phi_min_mean - float(base.phi_min_mean.mean())) / D**2)
             hi, hi_se = seed_mean((c.phi_max_mean - float(base.phi_max_mean.mean())) / D**2)

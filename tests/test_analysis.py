@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.analysis import (avalanching, crossing, hysteresis_width, seed_mean, switch_point,
+from pipeline.analysis import (avalanching, crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas, seed_mean, switch_point,
                                transition_by_criterion)
 
 
@@ -69,3 +69,10 @@ def test_crossing_interpolates_linearly_or_in_log_x():
     assert crossing(x, y, 2.0) == pytest.approx(1.5)
     assert crossing(x, y, 0.0, log_x=True) == pytest.approx(math.sqrt(8.0))   # halfway in log between 2 and 4
     assert crossing(x, y, 5.0) is None
+
+
+def test_the_noisy_deltas_leave_out_the_deterministic_reference():
+    ds = xr.Dataset(coords={"Delta": [0.0, 0.05, 0.1]})
+    assert noisy_Deltas(ds) == [0.05, 0.1] and first_noisy_Delta(ds) == 0.05
+    only_zero = xr.Dataset(coords={"Delta": [0.0]})
+    assert noisy_Deltas(only_zero) == [] and first_noisy_Delta(only_zero) == 0.0
