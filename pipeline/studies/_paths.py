@@ -203,14 +203,15 @@ STAT_ATTRS = {
 COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk; -1 marks a failed cell
 
 
-def statistics_variables(results, names, extra_dims=(), suffix="") -> dict:
-    """Per-path statistics over 'cell' (and `extra_dims`), NaN where a cell failed; counts encoded as integers."""
+def statistics_variables(results, names, extra_dims=(), suffix="", attrs=STAT_ATTRS) -> dict:
+    """Per-path statistics over 'cell' (and `extra_dims`), NaN where a cell failed; counts encoded as integers.
+    attrs: name -> (units, long_name)."""
     out = {}
     failed = np.array([r["status"] != Status.OK for r in results])
     for name in names:
         values = np.array([r[name] for r in results], dtype=float)
         values[failed] = np.nan
-        units, long_name = STAT_ATTRS[name]
+        units, long_name = attrs[name]
         da = xr.DataArray(values, dims=("cell", *extra_dims), attrs={"units": units, "long_name": long_name + suffix})
         if name in COUNTS:
             da.encoding.update(dtype="int32", _FillValue=np.int32(-1))

@@ -77,21 +77,18 @@ def _phi_mean_cv(windows, gamma, k, dt):
     """(phi_mean_cv, its standard error) per path: each window's time average of phi minus its control
     variate (theory.control_variate), combined over the windows; NaN for a path that stopped or rested
     (the estimator holds in continuous flow only)."""
-    with np.errstate(divide="ignore", invalid="ignore"):   # a path that failed early has empty windows: NaN
-        return _combine_windows(windows, gamma, k, dt)
-
-
-def _combine_windows(windows, gamma, k, dt):
     first, last = windows[0], windows[-1]
     estimates, weights = [], []
-    for a, b in zip(windows[:-1], windows[1:]):
-        T = b["time"] - a["time"]
-        z = theory.control_variate(gamma, k, T, b["v"] - a["v"], b["phi_now"] - a["phi_now"], b["noise"] - a["noise"], dt)
-        estimates.append((b["phi"] - a["phi"]) / T - z)
-        weights.append(T)
-    estimates, weights = np.array(estimates), np.array(weights)
-    mean = np.sum(estimates * weights, axis=0) / np.sum(weights, axis=0)
-    se = np.std(estimates, axis=0, ddof=1) / np.sqrt(len(estimates))
+    with np.errstate(divide="ignore", invalid="ignore"):   # a path that failed early has empty windows: NaN
+        for a, b in zip(windows[:-1], windows[1:]):
+            T = b["time"] - a["time"]
+            z = theory.control_variate(gamma, k, T, b["v"] - a["v"], b["phi_now"] - a["phi_now"],
+                                       b["noise"] - a["noise"], dt)
+            estimates.append((b["phi"] - a["phi"]) / T - z)
+            weights.append(T)
+        estimates, weights = np.array(estimates), np.array(weights)
+        mean = np.sum(estimates * weights, axis=0) / np.sum(weights, axis=0)
+        se = np.std(estimates, axis=0, ddof=1) / np.sqrt(len(estimates))
     flowed = (last["stops"] == first["stops"]) & (last["rest"] == first["rest"])
     return np.where(flowed, mean, np.nan), np.where(flowed, se, np.nan)
 
@@ -127,9 +124,7 @@ def usable(result, cell) -> bool:
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds = plan.grid.assign(statistics_variables(results, STATS)).assign(status=status_variable(results))
-    for name, (units, long_name) in CV_ATTRS.items():
-        ds[name] = xr.DataArray(np.array([r[name] if r["status"] == Status.OK else np.nan for r in results], dtype=float),
-                                dims=("cell",), attrs={"units": units, "long_name": long_name})
+    ds = ds.assign(statistics_variables(results, CV_ATTRS, attrs=CV_ATTRS))
     ds = ds.unstack("cell")
     label_model(ds, spec)
     ds["phi_CF"] = over_cells(spec, {"omega": ds.omega}, lambda p, c: p.phi_CF(c["omega"]))
