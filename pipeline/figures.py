@@ -321,7 +321,7 @@ def fig_phi_shift(data):
     """Issue 12 item 2: <phi> - phi_CF in continuous flow against omega (phi_mean_cv, mean +- s.e. over
     seeds), the prediction Delta^2 / (4 omega k) beside it, and the ratio of the two."""
     ds = data["phi_shift"]
-    if "phi_mean_cv" not in ds:
+    if "phi_mean_cv" not in ds or not ds.phi_mean_cv.notnull().any():   # no path flowed throughout: nothing measured
         return None
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True,
                                       gridspec_kw={"height_ratios": [2, 1]})

@@ -132,3 +132,16 @@ def test_the_avalanche_minimum_sinks_by_c_delta_squared():
         offsets = (np.array([r[name] for r in noisy_]) - base[name]) / 0.05**2
         se = offsets.std(ddof=1) / math.sqrt(len(offsets))
         assert abs(offsets.mean() - c) < 3 * se, (name, offsets.mean(), se, c)
+
+
+def test_no_shift_figure_for_a_dataset_where_every_path_stops():
+    """A stick-slip dataset has no phi_mean_cv anywhere: the figure stage draws nothing rather than
+    theory curves with no measurement beside them."""
+    import xarray as xr
+
+    from pipeline import figures
+
+    nan = np.full((2, 1, 3), np.nan)
+    ds = xr.Dataset({"phi_mean_cv": (("omega", "Delta", "seed"), nan)}, coords={"omega": [0.05, 0.1], "Delta": [0.05]})
+    draw = figures.FIGURES["phi_shift"][2]
+    assert draw({"phi_shift": ds}) is None
