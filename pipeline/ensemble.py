@@ -52,6 +52,8 @@ LANE = np.dtype([
     ("level", "f8"),      # the Schmitt band's centre, for this segment
     ("t_stop", "f8"),     # the segment ends within half a step of t_stop
     ("traj_row", "i8"),   # row of `traj` this lane samples into, -1: none
+    ("phase_row", "i8"),  # row of `phases` this lane logs its flowing phases into, -1: none
+    ("n_phases", "i8"),   # phases logged into that row so far (beyond its length: lost, and counted)
     ("status", "i8"),     # a Status; a lane that is not OK is never advanced again
 ])
 STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
@@ -205,14 +207,16 @@ def _schmitt_window(P, i, mode, level, band):
 
 
 @njit(**JIT)
-def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
+def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds; returns the lanes that failed.
 
     The physics of each lane is kernels.evolve's (see there): semi-implicit Euler-Maruyama while
     flowing, v' = v + drift dt + noise xi, phi' = phi + (omega - v') dt (xi the sum of m_sub normals);
     a stop when phi' <= phi_s and v' <= 0 or by the Brownian-bridge chance; exact rigid rotation at
     rest, one rest phase a round; the same statistics. traj: (rows, n, 3) samples (t, v, phi) every
-    sample_dt for lanes with traj_row >= 0 (their states' next_sample set by the caller).
+    sample_dt for lanes with traj_row >= 0 (their states' next_sample set by the caller). phases:
+    (rows, n, 2), the (start, end) times of each flowing phase that ends in a stop, for lanes with
+    phase_row >= 0; the caller empties a row (n_phases = 0) before it fills up.
 
     A round: the normals of the flowing lanes (_normals, vectorised but for its table lookups), the
     ordinary steps (_common_steps, vectorised), then the exact per-lane step (_full_step) of the
@@ -254,7 +258,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
                          phi_bound):
             for i in range(n):
                 if flag_[i] > 0.0:
-                    outcome = _full_step(i, P, states[i], accs[i], lanes[i], W, cfg, traj, sample_dt,
+                    outcome = _full_step(i, P, states[i], accs[i], lanes[i], W, cfg, traj, sample_dt, phases,
                                          v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_, anoise_)
                     if outcome != STEPPED:
                         running -= 1
@@ -276,7 +280,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt):
 
 
 @njit(**JIT)
-def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
+def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_, xi,
                time_, aphi_, aphi2_, av_, peak_, ext_, anoise_):
     """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
     failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns STEPPED, or
@@ -339,6 +343,11 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, v_, phi_, t_, xi,
         else:
             st.streak = 0
         st.flowing = False
+        if ln.phase_row >= 0:
+            k = ln.n_phases
+            if k < phases.shape[1]:
+                phases[ln.phase_row, k, 0], phases[ln.phase_row, k, 1] = st.flow_start, t_new
+            ln.n_phases = k + 1
     row = ln.traj_row
     if row >= 0:
         if not flowing:   # the corner at the end of the rest phase

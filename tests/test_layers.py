@@ -10,9 +10,9 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache"},
     {"model", "rng", "trig", "theory"},
-    {"spec", "kernels", "ensemble", "observables", "runner", "store", "cells"},
+    {"spec", "kernels", "ensemble", "observables", "phases", "runner", "store", "cells"},
     {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
-     "studies.schemes", "studies.continuous_ramp"},
+     "studies.schemes", "studies.continuous_ramp", "studies.phase"},
     {"analysis"},
     {"figures", "report", "tracking"},
     {"orchestration"},

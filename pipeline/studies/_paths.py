@@ -54,12 +54,13 @@ class Paths:
         self.params = params
         self.cfg = E.EnsembleConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
         self.states, self.accs, self.lanes, self.words = E.new_lanes(n)
-        self.lanes["traj_row"] = -1
+        self.lanes["traj_row"] = self.lanes["phase_row"] = -1
         for i, (p, D, key) in enumerate(zip(params, Delta, keys)):
             E.lane_constants(self.lanes, i, p, float(D), dt, m_sub)
             E.seed_lane(self.words, i, *stream_seeds(key[0], *key[1]))
             self.states[i]["phi"] = p.phi_s
         self.traj, self.sample_dt = np.zeros((0, 0, 3)), 1.0
+        self.phases = np.zeros((0, 0, 2))
 
     def __len__(self):
         return len(self.states)
@@ -78,11 +79,30 @@ class Paths:
             self.states[i]["next_sample"] = self.states[i]["t"]   # the sample clock starts with the recording
         return self.traj
 
+    def log_phases(self, capacity):
+        """Every path logs the (start, end) times of its flowing phases that end in a stop, up to
+        `capacity` per run (Paths.run returns them); the phase still flowing at the end is in the state."""
+        self.phases = np.zeros((len(self), capacity, 2))
+        self.lanes["phase_row"] = np.arange(len(self))
+        return self
+
+    def take_phases(self) -> list[np.ndarray]:
+        """The phases logged since the last call, per path, and the log emptied; refuses (RuntimeError) if a
+        path had more than the capacity, since its log would be incomplete."""
+        n = self.lanes["n_phases"]
+        if np.any(n > self.phases.shape[1]):
+            raise RuntimeError(f"a path ended {int(n.max())} flowing phases in one run, more than the log holds "
+                               f"({self.phases.shape[1]}); run shorter segments")
+        out = [self.phases[i, :k].copy() for i, k in enumerate(n)]
+        self.lanes["n_phases"] = 0
+        return out
+
     def run(self, omega, t_stop, level) -> np.ndarray:
         """Advance every path still OK to t_stop at drum rate omega, extremes about level (scalars or
         one per path); returns each path's Status as an array."""
         self.lanes["omega"], self.lanes["t_stop"], self.lanes["level"] = omega, t_stop, level
-        E.evolve_lanes(self.states, self.accs, self.lanes, self.words, self.cfg, self.traj, self.sample_dt)
+        E.evolve_lanes(self.states, self.accs, self.lanes, self.words, self.cfg, self.traj, self.sample_dt,
+                       self.phases)
         return self.lanes["status"].copy()
 
     @property
@@ -154,6 +174,24 @@ class ReferencePath:
         self.traj, self.sample_dt = np.full((n_samples, 3), np.nan), sample_dt
         self.state["next_sample"] = self.state["t"]
         return self.traj
+
+    def log_phases(self, capacity):
+        """Every path logs the (start, end) times of its flowing phases that end in a stop, up to
+        `capacity` per run (Paths.run returns them); the phase still flowing at the end is in the state."""
+        self.phases = np.zeros((len(self), capacity, 2))
+        self.lanes["phase_row"] = np.arange(len(self))
+        return self
+
+    def take_phases(self) -> list[np.ndarray]:
+        """The phases logged since the last call, per path, and the log emptied; refuses (RuntimeError) if a
+        path had more than the capacity, since its log would be incomplete."""
+        n = self.lanes["n_phases"]
+        if np.any(n > self.phases.shape[1]):
+            raise RuntimeError(f"a path ended {int(n.max())} flowing phases in one run, more than the log holds "
+                               f"({self.phases.shape[1]}); run shorter segments")
+        out = [self.phases[i, :k].copy() for i, k in enumerate(n)]
+        self.lanes["n_phases"] = 0
+        return out
 
     def run(self, omega, t_stop, level) -> Status:
         return Status(K.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
