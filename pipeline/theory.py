@@ -15,6 +15,9 @@ every canonical spec's; with another Omega0sq the two differ (for Omega0sq = 1.4
 from __future__ import annotations
 
 import math
+from collections import deque
+
+import numpy as np
 
 from .model import Params
 
@@ -117,3 +120,142 @@ def avalanche_extremes_offset(p: Params, omega, dt=1e-4) -> tuple[float, float]:
             break
         y = y1
     return found.get("max", math.nan), found.get("min", math.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# Noise-induced stops in continuous flow (item 4): escape over the "barrier" v = 0.
+#
+# In the linearised flow the energy E = u^2/2 + k y^2/2 is that of a damped oscillator at the
+# temperature Delta^2/(2 gamma) (equipartition: Var(u) = Delta^2/(2 gamma), k Var(y) the same). The
+# pile sticks when v = omega + u reaches 0 with phi <= phi_s: an orbit of energy E reaches u = -omega
+# once E >= omega^2/2 (at y = 0, phi = phi_CF; if phi_CF > phi_s, at y = phi_s - phi_CF, adding
+# k (phi_CF - phi_s)^2/2). Above that energy the orbit hits the wall within one period: an absorbing
+# boundary in energy, the setting of Kramers' low-friction regime.
+
+def escape_barrier(p: Params, omega, Delta) -> float:
+    """E_b / T: the barrier in units of the temperature, gamma (omega^2 + k d^2) / Delta^2, with
+    d = max(phi_CF - phi_s, 0)."""
+    gamma, k = p.linearised(omega)
+    d = max(float(p.phi_CF(omega)) - p.phi_s, 0.0)
+    return gamma * (omega * omega + k * d * d) / (Delta * Delta)
+
+
+def kramers_low_friction(p: Params, omega, Delta) -> float:
+    """Kramers' energy-diffusion (low-friction) rate, gamma (E_b/T) exp(-E_b/T): the energy loss per
+    cycle at the barrier, over T, times the attempt frequency sqrt(k)/(2 pi) and the Boltzmann factor.
+    For the harmonic well the action at the barrier is 2 pi E_b / sqrt(k), so the frequency cancels."""
+    gamma, _ = p.linearised(omega)
+    z = escape_barrier(p, omega, Delta)
+    return gamma * z * math.exp(-z)
+
+
+EIN_SERIES_MAX = 40.0   # above it, the asymptotic series of Ein is used (its smallest term < 1e-16 there)
+
+
+def ein(z: float) -> float:
+    """Ein(z) = int_0^z (e^t - 1)/t dt = sum_n z^n / (n n!), the entire exponential integral."""
+    if z > EIN_SERIES_MAX:
+        return math.exp(z) / z * _ein_tail(z) - math.log(z) - 0.5772156649015329
+    total, term, n = 0.0, 1.0, 0
+    while True:
+        n += 1
+        term *= z / n
+        total += term / n
+        if term / n < 1e-17 * total:
+            return total
+
+
+def _ein_tail(z: float) -> float:
+    """sum_k k! / z^k, the asymptotic series of z e^-z Ei(z), summed to its smallest term."""
+    total, term, k = 1.0, 1.0, 0
+    while True:
+        k += 1
+        nxt = term * k / z
+        if nxt >= term or nxt < 1e-17:
+            return total
+        term = nxt
+        total += term
+
+
+def energy_diffusion_rate(p: Params, omega, Delta) -> float:
+    """1 / the mean first-passage time of the energy-diffusion equation from E = 0 to E_b.
+
+    Orbit-averaged, E obeys dE = (D - gamma E) dt + sqrt(2 D E) dW (D = Delta^2/2, the orbit average of
+    u^2 being E for the harmonic well), with a reflecting boundary at 0: the mean first-passage time is
+    (1/gamma) int_0^{z_b} (e^x - 1)/x dx = Ein(z_b)/gamma, z_b = E_b/T. For large z_b it is
+    e^{z_b} / (gamma z_b) (1 + 1/z_b + 2/z_b^2 + ...): Kramers' low-friction rate with its 1/z_b corrections.
+    """
+    gamma, _ = p.linearised(omega)
+    z = escape_barrier(p, omega, Delta)
+    if z > EIN_SERIES_MAX:   # in logarithms: e^z overflows beyond z = 709
+        return gamma * z * math.exp(-z) / _ein_tail(z)
+    return gamma / ein(z)
+
+
+def melnikov_depopulation(delta_e: float, n: int = 4000) -> float:
+    """Mel'nikov-Meshkov's depopulation factor A(delta_e) = exp((1/(2 pi)) int ln(1 - exp(-delta_e (x^2 +
+    1/4))) / (x^2 + 1/4) dx) over the real line; A ~ delta_e for small, -> 1 for large energy loss."""
+    # x = tan(s)/2 maps the line to (-pi/2, pi/2) with dx / (x^2 + 1/4) = 2 ds: a smooth integrand.
+    s = (np.arange(n) + 0.5) / n * math.pi - math.pi / 2
+    integrand = 2.0 * np.log(-np.expm1(-delta_e * (np.tan(s) ** 2 / 4.0 + 0.25)))
+    return math.exp(float(np.sum(integrand)) * (math.pi / n) / (2.0 * math.pi))
+
+
+def melnikov_meshkov_rate(p: Params, omega, Delta) -> float:
+    """The turnover rate A(delta_e) sqrt(k)/(2 pi) exp(-E_b/T), delta_e = 2 pi gamma z_b / sqrt(k) the
+    energy lost per cycle on the barrier orbit over T. Small delta_e gives kramers_low_friction; large
+    delta_e the transition-state rate of the harmonic well: the absorbing wall v = 0 has no saddle and so
+    no spatial-diffusion factor of its own."""
+    gamma, k = p.linearised(omega)
+    z = escape_barrier(p, omega, Delta)
+    w0 = math.sqrt(k)
+    return melnikov_depopulation(2.0 * math.pi * gamma * z / w0) * w0 / (2.0 * math.pi) * math.exp(-z)
+
+
+# ---------------------------------------------------------------------------------------------
+# A two-state renewal picture of intermittency (item 5). After every stop the pile rests, and the
+# next flowing phase starts from rest: short (an avalanche) with probability p_short, independently of
+# the past, else continuous flow lasting tau plus an exponential time of rate h = cf_hazard_rate.
+
+def renewal_cycle(p_short, h, tau, short_flow, rest):
+    """(mean time in continuous flow per phase, mean time per phase) of the renewal picture, elementwise:
+    q (tau + 1/h) and p (short_flow + rest) + q (tau + 1/h + rest), q = 1 - p_short; short_flow is the
+    mean avalanche, rest the mean rest phase after a stop. h = 0 (no escape) makes a long phase endless."""
+    p, h = np.asarray(p_short, float), np.asarray(h, float)
+    q = 1.0 - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        long_flow = np.where(q > 0, tau + 1.0 / h, 0.0)
+        cycle = p * (short_flow + rest) + np.where(q > 0, q * (long_flow + rest), 0.0)
+        return np.where(q > 0, q * long_flow, 0.0), cycle
+
+
+def renewal_f_CF(p_short, h, tau, short_flow, rest):
+    """The fraction of time in continuous flow, q (tau + 1/h) / (p (short_flow + rest) + q (tau + 1/h +
+    rest)); 1 where a long phase never ends (h = 0), 0 where every phase is short."""
+    flow, cycle = renewal_cycle(p_short, h, tau, short_flow, rest)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isinf(cycle), 1.0, flow / cycle)
+
+
+def renewal_phases(p_short, h, tau, short_flow, rest, run_length):
+    """Flowing phases in a run of length L under the renewal picture: L over the mean phase-plus-rest."""
+    _, cycle = renewal_cycle(p_short, h, tau, short_flow, rest)
+    return run_length / cycle
+
+
+def no_run_probability(p, n_trials, N):
+    """P(no run of N successes in n_trials Bernoulli(p) trials), elementwise over arrays p, n_trials.
+
+    The recurrence A_M = A_{M-1} - (1 - p) p^N A_{M-N-1} (M > N), A_M = 1 for M < N, A_N = 1 - p^N:
+    a first run of N ends at trial M only after a failure at M - N and no run before it."""
+    p = np.asarray(p, float)
+    n_trials = np.broadcast_to(np.asarray(n_trials, np.int64), p.shape)
+    M = int(n_trials.max()) if n_trials.size else 0
+    fail_run = (1.0 - p) * p ** N
+    out = np.where(n_trials < N, 1.0, np.nan)
+    last = deque([np.ones_like(p)] * N, maxlen=N + 1)   # A_{m-N-1} .. A_{m-1}, A_{-1} = 1 by convention
+    for m in range(N, M + 1):
+        a = last[-1] - (p ** N if m == N else fail_run * last[0])
+        last.append(a)
+        out = np.where(n_trials == m, a, out)
+    return out
