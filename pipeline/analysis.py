@@ -74,3 +74,22 @@ def crossing(x, y, level, log_x=False) -> float | None:
     u = np.log(x) if log_x else x
     ux = u[i] + (level - y[i]) * (u[i + 1] - u[i]) / (y[i + 1] - y[i])
     return float(np.exp(ux) if log_x else ux)
+
+
+def avalanching_fraction(ds: xr.Dataset) -> xr.DataArray:
+    """Phase study: the fraction of windows of each run_length, pooled over seeds, that hold at least
+    `criterion` successive avalanches (failed seeds left out)."""
+    windows = ds.avalanching_windows
+    return windows.sum("seed", min_count=1) / (ds.n_windows * windows.notnull().sum("seed"))
+
+
+def largest_avalanching_omega(fraction: xr.DataArray) -> xr.DataArray:
+    """The transition by a criterion: the largest omega at which at least half the runs are avalanching
+    (as transition_by_criterion for the noisy study)."""
+    return fraction.omega.where(fraction >= 0.5).max("omega")
+
+
+def nearest(values, target: float) -> float:
+    """The value of a coordinate nearest to target (the canonical cf_duration, say)."""
+    values = np.asarray(values, float)
+    return float(values[np.argmin(np.abs(values - target))])

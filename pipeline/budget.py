@@ -68,9 +68,11 @@ def estimate(spec) -> Estimate:
         steps = params * len(spec.integrator.schemes) * (len(spec.sweep.omega) + 40) * \
             float(np.sum(min(spec.integrator.t_max, 100.0) / spec.integrator.dt))
         return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
-    if spec.study == "noisy":
+    if spec.study in ("noisy", "phase"):
         cells = params * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
         steps = cells * spec.integrator.t_end / spec.integrator.dt
+        if spec.study == "phase":
+            return Estimate(cells, steps, steps * NS_PER_NOISY_STEP * 1e-9, cells * BYTES_PER_CELL)
         samples = spec.output.trajectory_t / spec.output.trajectory_dt
         memory = cells * BYTES_PER_CELL + len(spec.output.trajectories) * 2 * samples * 3 * 8 * 3
         return Estimate(cells, steps, steps * NS_PER_NOISY_STEP * 1e-9, memory)
@@ -99,13 +101,13 @@ def check(spec) -> Estimate:
         if spec.output.trajectories and samples > MAX_SAMPLES:
             raise SpecError(path, "output.trajectory_dt", f"trajectory_t / trajectory_dt = {samples:.3g} samples per "
                                                           f"trajectory; at most {MAX_SAMPLES:.0e}")
-    if spec.study in ("noisy", "ramp"):
-        span = spec.integrator.t_end if spec.study == "noisy" else \
+    if spec.study in ("noisy", "ramp", "phase"):
+        span = spec.integrator.t_end if spec.study != "ramp" else \
             2 * len(spec.ramp.omega) * float(np.max(spec.ramp.time_per_step))
         per_cell = span / spec.integrator.dt
         if per_cell > MAX_STEPS_PER_CELL:
             key = "integrator.dt" if spec.integrator.dt < 1e-7 else \
-                ("integrator.t_end" if spec.study == "noisy" else "ramp.time_per_step")
+                ("integrator.t_end" if spec.study != "ramp" else "ramp.time_per_step")
             raise SpecError(path, key, f"{per_cell:.3g} steps per cell (simulated time / dt); at most "
                                        f"{MAX_STEPS_PER_CELL:.0e}")
     est = estimate(spec)

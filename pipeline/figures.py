@@ -21,8 +21,9 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
 from . import store  # noqa: E402
-from .analysis import (avalanching, crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas,  # noqa: E402
-                       seed_mean, switch_point, transition_by_criterion)
+from .analysis import (avalanching, avalanching_fraction, crossing, first_noisy_Delta,  # noqa: E402
+                       hysteresis_width, largest_avalanching_omega, nearest, noisy_Deltas, seed_mean,
+                       switch_point, transition_by_criterion)
 from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
@@ -35,7 +36,7 @@ DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
 # the figures of its study, in results/figures/NAME/.
 STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
             "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes",
-            "ramp_continuous": "continuous_ramp", "phi_shift": "noisy"}
+            "ramp_continuous": "continuous_ramp", "phi_shift": "noisy", "phase": "phase"}
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
@@ -343,6 +344,112 @@ def fig_phi_shift(data):
     _omega_axis(bottom, ds)
     top.set_title(f"Noise-induced shift of $\\langle\\varphi\\rangle$ in continuous flow: {ds.sizes['seed']} seeds of "
                   f"{ds.attrs['measured_time']:g} time units; paths that stop are left out", fontsize=8)
+    return fig
+
+
+CF_DURATION = 50.0   # the canonical definition of continuous flow in the phase figures (the nearest one stored)
+MIN_ESCAPES = 5      # a hazard estimate from fewer escapes is not drawn
+
+
+def _escape_Deltas(ds, tau):
+    """The Deltas with at least three omegas whose pooled escapes number MIN_ESCAPES or more."""
+    escapes = ds.n_escapes.sel(cf_duration=tau).sum("seed")
+    return [float(D) for D in ds.Delta.values if int((escapes.sel(Delta=D) >= MIN_ESCAPES).sum()) >= 3]
+
+
+@figure("stop_rate", "phase")
+def fig_stop_rate(data):
+    """Issue 12 item 4: the escape rate out of continuous flow against omega, measured (seeds pooled, Poisson
+    error bars) with the Kramers, energy-diffusion and Mel'nikov-Meshkov predictions; below, their ratios."""
+    ds = data["phase"]
+    tau = nearest(ds.cf_duration, CF_DURATION)
+    Deltas = _escape_Deltas(ds, tau)
+    if not Deltas:
+        return None
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True, constrained_layout=True,
+                                      gridspec_kw={"height_ratios": [2, 1]})
+    styles = (("rate_kramers", ":", "Kramers low friction"), ("rate_energy_diffusion", "--", "energy diffusion"),
+              ("rate_melnikov_meshkov", "-", "Mel'nikov-Meshkov"))
+    for k, D in enumerate(Deltas):
+        cell, color = ds.sel(Delta=D, cf_duration=tau), f"C{k}"
+        enough = cell.n_escapes.sum("seed") >= MIN_ESCAPES
+        rate, se = cell.cf_hazard_rate_pooled.where(enough), cell.cf_hazard_rate_se_pooled.where(enough)
+        top.errorbar(ds.omega, rate, se, fmt="o", ms=3, color=color, capsize=2, label=f"measured, $\\Delta$ = {D:g}")
+        drawn = enough & (cell.escape_barrier > 1)   # the theories beside the measurement only
+        for name, ls, label in styles:
+            top.plot(ds.omega, cell[name].where(drawn), ls, color=color, lw=1, label=f"{label}" if k == 0 else None)
+            bottom.plot(ds.omega, (rate / cell[name]).where(drawn), ls, marker=".", ms=3, color=color, lw=0.8)
+    top.set_yscale("log")
+    bottom.set_yscale("log")
+    bottom.axhline(1.0, color="k", lw=0.8)
+    top.set_ylabel("cf_hazard_rate: escapes per unit time in continuous flow")
+    bottom.set_ylabel("measured / predicted")
+    top.legend(fontsize=7, ncol=2)
+    _omega_axis(bottom, ds)
+    top.set_title(f"Escapes from continuous flow (phases longer than {tau:g}): {ds.sizes['seed']} seeds of "
+                  f"{ds.attrs['measured_time']:g} pooled; where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes", fontsize=8)
+    return fig
+
+
+@figure("phase_diagram", "phase", "deterministic")
+def fig_phase_diagram(data):
+    """Issue 12 item 5: (a) the (omega, Delta) plane by f_CF (seeds pooled) with the regime thresholds, the
+    deterministic omega_T and the N-avalanche transitions (N at the canonical cf_duration; N = the largest at
+    the other cf_durations); (b) f_CF measured and from the renewal model; (c) the transition against the
+    run length, measured and from the renewal model."""
+    ds, det = data["phase"], data["deterministic"]
+    tau = nearest(ds.cf_duration, CF_DURATION)
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
+    f_CF = ds.f_CF_pooled.sel(cf_duration=tau).transpose("Delta", "omega")
+    mesh = a.pcolormesh(ds.omega, ds.Delta, f_CF, shading="nearest", cmap="Greys", vmin=0, vmax=1)
+    fig.colorbar(mesh, ax=a, label="$f_{CF}$: fraction of time in continuous flow")
+    lo, hi = ds.attrs["f_CF_low"], ds.attrs["f_CF_high"]
+    if ds.sizes["Delta"] > 1 and ds.sizes["omega"] > 1:
+        a.contour(ds.omega, ds.Delta, f_CF, levels=[lo, hi], colors=["C0", "C3"], linewidths=1.2)
+    a.plot([], [], "C0-", label=f"$f_{{CF}}$ = {lo:g} (avalanching below)")
+    a.plot([], [], "C3-", label=f"$f_{{CF}}$ = {hi:g} (continuous above)")
+    if det is not None:
+        a.axvline(float(det.omega_T), color="C2", ls=":", lw=1.2, label=f"$\\omega_T$ = {float(det.omega_T):.4f}")
+    longest = int(ds.criterion.max())
+    frac = avalanching_fraction(ds)
+    full = float(ds.run_length.max())
+    for k, N in enumerate(ds.criterion.values):
+        omega_N = largest_avalanching_omega(frac.sel(cf_duration=tau, criterion=N, run_length=full))
+        a.plot(omega_N, ds.Delta, "o-", ms=3, lw=0.9, color=f"C{4 + k}", label=f"N = {N}, cf_duration {tau:g}")
+    for ls, other in zip(("--", "-."), [t for t in ds.cf_duration.values if t != tau]):
+        omega_N = largest_avalanching_omega(frac.sel(cf_duration=other, criterion=longest, run_length=full))
+        a.plot(omega_N, ds.Delta, ls, color=f"C{4 + ds.sizes['criterion'] - 1}", lw=0.9,
+               label=f"N = {longest}, cf_duration {other:g}")
+    settled = ds.omega.where((f_CF > 0.99).all("Delta")).min()   # beyond it, continuous flow at every Delta
+    if np.isfinite(float(settled)):
+        a.set_xlim(float(ds.omega.min()) - 0.01, min(float(settled) + 0.1, float(ds.omega.max())))
+    a.set_yscale("log")
+    a.set_ylabel("noise strength $\\Delta$")
+    _omega_axis(a, ds)
+    a.legend(fontsize=6, loc="lower right")
+    a.set_title(f"runs of {full:g}: half the runs hold $\\geq$ N successive avalanches left of each line", fontsize=8)
+    for k, D in enumerate(ds.Delta.values):
+        cell = ds.sel(Delta=D, cf_duration=tau)
+        b.plot(ds.omega, cell.f_CF_pooled, "o", ms=3, color=f"C{k}", label=f"measured, $\\Delta$ = {D:g}")
+        b.plot(ds.omega, cell.renewal_f_CF, "-", color=f"C{k}", lw=1, label="renewal model" if k == 0 else None)
+    b.set_ylabel("$f_{CF}$")
+    _omega_axis(b, ds)
+    b.legend(fontsize=7)
+    b.set_title(f"renewal model from the measured p_short and cf_hazard_rate (cf_duration {tau:g})", fontsize=8)
+    D = nearest(ds.Delta, 0.05)
+    for k, N in enumerate(ds.criterion.values):
+        sel = dict(Delta=D, cf_duration=tau, criterion=N)
+        measured = largest_avalanching_omega(frac.sel(**sel))
+        renewal = largest_avalanching_omega(ds.renewal_avalanching.sel(**sel))
+        c.plot(ds.run_length, measured, "o", color=f"C{4 + k}", label=f"N = {N}: measured")
+        c.plot(ds.run_length, renewal, "x-", ms=7, color=f"C{4 + k}", lw=1, label="renewal model" if k == 0 else None)
+    if det is not None:
+        c.axhline(float(det.omega_T), color="C2", ls=":", lw=1.2)
+    c.set_xscale("log")
+    c.set_xlabel("run length (time)")
+    c.set_ylabel("transition: largest $\\omega$ with half the runs avalanching")
+    c.legend(fontsize=7)
+    c.set_title(f"$\\Delta$ = {D:g}, cf_duration {tau:g}", fontsize=8)
     return fig
 
 

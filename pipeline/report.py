@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from . import store, theory
-from .analysis import crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas, seed_mean, transition_by_criterion
+from .analysis import (avalanching_fraction, crossing, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
+                       nearest, noisy_Deltas, seed_mean, transition_by_criterion)
 from .errors import UsageError
 from .model import Params
 
@@ -266,6 +267,129 @@ def extremes_offset_table(data):
             per = float((c.n_phi_max / c.n_avalanches).mean())
             lines.append(f"| {w:g} | {D:g} | {_pm(lo, lo_se, 2)} | {c_min:+.2f} | {_pm(hi, hi_se, 2)} | {c_max:+.2f} "
                          f"| {per:.3f} |")
+    return lines
+
+
+CF_DURATION = 50.0   # the canonical definition of continuous flow (the nearest one stored)
+MIN_ESCAPES = 5      # hazards from fewer pooled escapes are left out of the escape table
+
+
+def _span(values, digits=2) -> str:
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    return f"{values.min():.{digits}f}–{values.max():.{digits}f}" if values.size else "—"
+
+
+@report("escape", "phase")
+def escape_table(data):
+    ds = data["phase"]
+    tau = nearest(ds.cf_duration, CF_DURATION)
+    lines = [f"Escapes from continuous flow (flowing phases longer than {tau:g}), seeds pooled ({ds.sizes['seed']} "
+             f"of {ds.attrs['measured_time']:g}); at each Delta the omegas with at least {MIN_ESCAPES} escapes and a "
+             "barrier E_b/T > 1. delta_e: energy lost per cycle on the barrier orbit over T (small: energy "
+             "diffusion holds). Ratios measured / predicted, smallest to largest over those omegas; the last "
+             "column compares the hazard with cf_duration 100 and 30 (1 for a memoryless escape).", "",
+             "| Delta | omega | E_b/T | delta_e | / Kramers | / energy diffusion | / Mel'nikov-Meshkov "
+             "| hazard(100) / hazard(30) |", "|---|---|---|---|---|---|---|---|"]
+    for D in ds.Delta.values:
+        cell = ds.sel(Delta=D)
+        escapes = cell.n_escapes.sel(cf_duration=tau).sum("seed")
+        ok = (escapes >= MIN_ESCAPES) & (cell.escape_barrier > 1)
+        if int(ok.sum()) == 0:
+            lines.append(f"| {D:g} | — | — | — | — | — | — | — |")
+            continue
+        rate = cell.cf_hazard_rate_pooled.sel(cf_duration=tau).where(ok)
+        w = cell.omega.where(ok)
+        gamma_k = [cell.escape_barrier.where(ok)]
+        loss = [2 * math.pi * float(theory.escape_barrier(_params(ds), float(x), float(D)))
+                * _params(ds).linearised(float(x))[0] / math.sqrt(_params(ds).linearised(float(x))[1])
+                if math.isfinite(float(x)) else math.nan for x in w.values]
+        ratio = ""
+        if {30.0, 100.0} <= set(ds.cf_duration.values.tolist()):
+            both = (cell.n_escapes.sum("seed") >= MIN_ESCAPES).all("cf_duration") & ok
+            h = cell.cf_hazard_rate_pooled.where(both)
+            ratio = _span(h.sel(cf_duration=100.0) / h.sel(cf_duration=30.0))
+        lines.append(f"| {D:g} | {_span(w)} | {_span(gamma_k[0], 1)} | {_span(loss, 1)} | "
+                     f"{_span(rate / cell.rate_kramers)} | {_span(rate / cell.rate_energy_diffusion)} | "
+                     f"{_span(rate / cell.rate_melnikov_meshkov)} | {ratio or '—'} |")
+    return lines
+
+
+def _params(ds) -> Params:
+    return Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+
+
+@report("phase", "phase", "deterministic")
+def phase_table(data):
+    ds, det = data["phase"], data["deterministic"]
+    tau = nearest(ds.cf_duration, CF_DURATION)
+    full = float(ds.run_length.max())
+    lo, hi = ds.attrs["f_CF_low"], ds.attrs["f_CF_high"]
+    frac = avalanching_fraction(ds)
+    others = [t for t in ds.cf_duration.values if t != tau]
+    longest = int(ds.criterion.max())
+    lines = [f"Regimes over (omega, Delta), seeds pooled ({ds.sizes['seed']} of {full:g}); omega_T = "
+             f"{float(det.omega_T):.4f} (Delta = 0). f_CF crossings by linear interpolation; the N-avalanche "
+             f"transition is the largest omega where half the runs of {full:g} hold N successive avalanches "
+             f"(cf_duration {tau:g}, and {', '.join(f'{t:g}' for t in others)} for N = {longest}); renewal: the "
+             "same from the renewal model. Largest |f_CF - renewal f_CF| over omega in the last column.", "",
+             f"| Delta | f_CF = {lo:g} | f_CF = 0.5 | f_CF = {hi:g} | " + " | ".join(f"N = {N}" for N in ds.criterion.values)
+             + " | " + " | ".join(f"N = {longest}, cf {t:g}" for t in others) + f" | N = {longest} renewal | max "
+             "renewal error |", "|---|---|---|---|" + "---|" * (ds.sizes["criterion"] + len(others) + 2)]
+    for D in ds.Delta.values:
+        f_CF = ds.f_CF_pooled.sel(Delta=D, cf_duration=tau)
+        cross = [crossing(ds.omega, f_CF, level) for level in (lo, 0.5, hi)]
+        row = [f"{D:g}", *(f"{c:.3f}" if c is not None else "—" for c in cross)]
+        for N in ds.criterion.values:
+            row.append(f"{float(largest_avalanching_omega(frac.sel(Delta=D, cf_duration=tau, criterion=N, run_length=full))):.2f}")
+        for t in others:
+            row.append(f"{float(largest_avalanching_omega(frac.sel(Delta=D, cf_duration=t, criterion=longest, run_length=full))):.2f}")
+        renewal = ds.renewal_avalanching.sel(Delta=D, cf_duration=tau, criterion=longest, run_length=full)
+        row.append(f"{float(largest_avalanching_omega(renewal)):.2f}")
+        row.append(f"{float(np.abs(f_CF - ds.renewal_f_CF.sel(Delta=D, cf_duration=tau)).max()):.3f}")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+@report("renewal", "phase", "deterministic")
+def renewal_table(data):
+    ds = data["phase"]
+    tau = nearest(ds.cf_duration, CF_DURATION)
+    frac = avalanching_fraction(ds)
+    lines = [f"The N-avalanche transition against the run length (cf_duration {tau:g}): measured / renewal model, "
+             "the largest omega where half the runs hold N successive avalanches (— : at no omega).", "",
+             "| Delta | N | " + " | ".join(f"run {L:g}" for L in ds.run_length.values) + " |",
+             "|---|---|" + "---|" * ds.sizes["run_length"]]
+
+    def fmt(x):
+        return f"{float(x):.2f}" if np.isfinite(float(x)) else "—"
+
+    for D in ds.Delta.values:
+        for N in ds.criterion.values:
+            sel = dict(Delta=D, cf_duration=tau, criterion=N)
+            measured = largest_avalanching_omega(frac.sel(**sel))
+            renewal = largest_avalanching_omega(ds.renewal_avalanching.sel(**sel))
+            lines.append(f"| {D:g} | {N} | " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(measured, renewal))
+                         + " |")
+    # How long a run N successive avalanches need: M q p^N = ln 2 phases, the Poisson limit of
+    # no_run_probability, valid while p^N << 1 (else a run of N comes within a few N phases).
+    N = int(ds.criterion.max())
+    above = [float(w) for w in ds.omega.values if w > float(data["deterministic"].omega_T)][:3] \
+        if data.get("deterministic") is not None else []
+    if above:
+        lines += ["", f"The run length at which the renewal model puts the N = {N} transition at omega (half the runs "
+                      f"avalanching), ln 2 x (mean time per phase) / ((1 - p_short) p_short^N), just above omega_T (— : "
+                      f"no stops, or p_short^N > 0.01, where a few N phases suffice):", "",
+                  "| Delta | " + " | ".join(f"omega = {w:g}: p_short | run needed" for w in above) + " |",
+                  "|---|" + "---|---|" * len(above)]
+        for D in ds.Delta.values:
+            row = [f"{D:g}"]
+            for w in above:
+                c = ds.sel(Delta=D, omega=w, cf_duration=tau)
+                p, cycle = float(c.p_short_pooled), float(c.renewal_cycle_time)
+                need = math.log(2) * cycle / ((1 - p) * p ** N) if 0 < p < 1 and p ** N < 0.01 else math.nan
+                row += [f"{p:.4f}" if math.isfinite(p) else "—", f"{need:.1e}" if math.isfinite(need) else "—"]
+            lines.append("| " + " | ".join(row) + " |")
     return lines
 
 

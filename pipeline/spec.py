@@ -270,6 +270,40 @@ class Observables:
     avalanche_criterion: int = key(200, kind=COUNT, doc="successive avalanches that make a path avalanching")
 
 
+def _criteria(path, key, value):
+    if not isinstance(value, list):
+        raise SpecError(path, key, "must be a list of integers > 0")
+    return tuple(sorted(_axis(path, key, value, positive=True, integer=True).astype(int).tolist()))
+
+
+CRITERIA = Kind("list of distinct integers > 0", _criteria)
+
+
+def _thresholds(path, key, value):
+    values = _axis(path, key, value, positive=True)
+    if len(values) != 2 or not values[0] < values[1] < 1:
+        raise SpecError(path, key, f"must be two numbers 0 < low < high < 1, got {value!r}")
+    return tuple(values.tolist())
+
+
+THRESHOLDS = Kind("[low, high], 0 < low < high < 1", _thresholds)
+
+
+@dataclass(frozen=True)
+class Phases:
+    """How the phase study classifies a path: flowing phases, runs of avalanches, regimes."""
+
+    cf_duration: np.ndarray = key((30.0, 50.0, 100.0), kind=POSITIVE_AXIS,
+                                  doc="definitions of continuous flow (a longer flowing phase): a dimension")
+    criterion: tuple = key((25, 50, 100, 200), kind=CRITERIA,
+                           doc="N of the N-successive-avalanche criterion: a dimension")
+    run_length: np.ndarray | None = key(None, kind=POSITIVE_AXIS,
+                                        doc="run lengths the criterion is applied to (windows of the measured "
+                                            "time, each at most it); default: the measured time")
+    f_CF_regimes: tuple = key((0.1, 0.9), kind=THRESHOLDS,
+                              doc="f_CF below the first: avalanching; above the second: continuous flow")
+
+
 @dataclass(frozen=True)
 class Output:
     trajectories: tuple = key((), kind=TRAJECTORIES, doc="cells whose trajectory is stored")
@@ -339,6 +373,8 @@ STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
                 "integrator": (SchemesIntegrator, True)},
     "continuous_ramp": {"model": (Model, False), "sweep": (ModelAxes, False), "ramp": (ContinuousRamp, True),
                         "integrator": (ContinuousRampIntegrator, False)},
+    "phase": {"model": (Model, False), "sweep": (NoisySweep, False), "integrator": (NoisyIntegrator, False),
+              "phases": (Phases, False)},
 }
 
 
@@ -359,6 +395,7 @@ class Spec:
     ramp: Ramp | None = None
     rk4: RK4Ladder | None = None
     siem: SiemLadder | None = None
+    phases: Phases | None = None
     overrides: tuple = ()              # the --set KEY=VALUE overrides applied on top of `text`
 
     @property
@@ -550,7 +587,8 @@ def check(spec: Spec) -> None:
     """Impossible combinations, refused before anything runs."""
     _check_model(spec)
     {"deterministic": _check_rk4, "noisy": _check_noisy, "ramp": _check_stable,
-     "accuracy": _check_accuracy, "schemes": _check_schemes, "continuous_ramp": _check_continuous_ramp}[spec.study](spec)
+     "accuracy": _check_accuracy, "schemes": _check_schemes, "continuous_ramp": _check_continuous_ramp,
+     "phase": _check_phase}[spec.study](spec)
     budget.check(spec)
 
 
@@ -613,12 +651,22 @@ def _check_noisy(spec: Spec) -> None:
     if integ.dt >= integ.t_end - integ.transient:
         raise SpecError(spec.path, "integrator.dt", "must be smaller than the measured time t_end - transient")
     _check_stable(spec)
-    for i, cell in enumerate(spec.output.trajectories):
+    for i, cell in enumerate(spec.output.trajectories if spec.output is not None else ()):
         for k in ("omega", "Delta"):
             if not np.any(np.isclose(getattr(spec.sweep, k), getattr(cell, k), rtol=0, atol=1e-12)):
                 raise SpecError(spec.path, f"output.trajectories[{i}].{k}", f"{getattr(cell, k):g} is not in sweep.{k}")
         if cell.seed >= spec.sweep.seeds:
             raise SpecError(spec.path, f"output.trajectories[{i}].seed", f"must be < seeds ({spec.sweep.seeds})")
+
+
+def _check_phase(spec: Spec) -> None:
+    _check_noisy(spec)
+    measured = spec.integrator.t_end - spec.integrator.transient
+    if spec.phases.run_length is not None and np.max(spec.phases.run_length) > measured * (1 + 1e-12):
+        raise SpecError(spec.path, "phases.run_length", f"must be at most the measured time t_end - transient "
+                                                        f"({measured:g}), got {np.max(spec.phases.run_length):g}")
+    if not np.all(spec.sweep.Delta > 0):
+        raise SpecError(spec.path, "sweep.Delta", "must be > 0: without noise no path changes regime")
 
 
 def _check_stable(spec: Spec) -> None:

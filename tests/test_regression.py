@@ -79,6 +79,22 @@ CASES = {
         [ramp]
         epsilon = [1e-3, 3e-4]
         """),
+    # intermittent and continuous flow, the phase log in segments, two definitions of continuous flow
+    "phase": ("phase", MODEL + """
+        [sweep]
+        omega = [0.25, 0.5]
+        Delta = [0.1]
+        seeds = 2
+        base_seed = 4
+        [integrator]
+        dt = 2e-3
+        t_end = 700
+        transient = 100
+        [phases]
+        cf_duration = [10, 30]
+        criterion = [5, 20]
+        run_length = [200, 600]
+        """),
     # one short ladder of each integrator, with and without the bridge
     "accuracy": ("accuracy", MODEL + """
         [rk4]

@@ -1,0 +1,199 @@
+"""Phase study (issue 12, items 4 and 5): how noise turns avalanching into continuous flow, over (omega, Delta).
+
+Each cell is one noisy path started at rest at phi_s, on the noisy study's kernel (lockstep lanes, streams
+keyed by the cell's values), run for `transient` and then measured up to `t_end`. The kernel logs the start
+and end of every flowing phase; phases.py turns the log into counts for each cf_duration (escapes from
+continuous flow and their exposure, short and decided phases, time in continuous flow) and the longest
+run of avalanches in windows of each run_length. A cell stores those counts, so seeds pool exactly and the
+rates, the renewal model's predictions and the transitions follow from the dataset alone.
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from .. import phases as ph
+from .. import theory
+from ..model import Params
+from ..status import Status
+from ..store import cell_grid, cell_values, cf, label_model, over_cells, status_variable
+from . import Plan
+from ._paths import Paths, integrator_note
+
+NUMERICS_VERSION = "phase-1"
+STORES_CELLS = True
+SEGMENT = 500.0       # the path runs in segments this long; the phase log is emptied after each
+LOG_CAPACITY = 4096   # phases a path may end per segment (8 per unit time; a stick-slip period is >= 2)
+BAND = 0.01           # Schmitt band: the extremes are not used here, any band will do
+
+COUNT_ATTRS = {   # per cell and cf_duration: additive over seeds
+    "n_escapes": ("1", "stops ending a flowing phase longer than cf_duration (escapes from continuous flow)"),
+    "cf_exposure": ("1", "time spent flowing beyond cf_duration into a phase (the escapes' exposure)"),
+    "cf_time": ("1", "time inside flowing phases longer than cf_duration"),
+    "n_short": ("1", "phases started in the window that ended within cf_duration"),
+    "n_decided": ("1", "phases started in the window whose class (short or long) is known by its end"),
+    "short_flow_time": ("1", "total duration of those short phases"),
+}
+RATE_ATTRS = {
+    "cf_hazard_rate": ("1", "escapes from continuous flow per unit time beyond cf_duration, n_escapes / cf_exposure"),
+    "cf_hazard_rate_se": ("1", "Poisson standard error of cf_hazard_rate, sqrt(n_escapes) / cf_exposure"),
+    "p_short": ("1", "probability that a flowing phase started from rest ends within cf_duration"),
+    "f_CF": ("1", "fraction of time in continuous-flow episodes (flowing phases longer than cf_duration)"),
+}
+THEORY = {   # name -> (function, long name)
+    "escape_barrier": (theory.escape_barrier, "barrier over temperature of the linearised flow, "
+                                              "gamma (omega^2 + k d^2) / Delta^2 (theory.escape_barrier)"),
+    "rate_kramers": (theory.kramers_low_friction, "Kramers' low-friction escape rate (theory.kramers_low_friction)"),
+    "rate_energy_diffusion": (theory.energy_diffusion_rate,
+                              "inverse mean first-passage time of energy diffusion (theory.energy_diffusion_rate)"),
+    "rate_melnikov_meshkov": (theory.melnikov_meshkov_rate,
+                              "Mel'nikov-Meshkov turnover escape rate (theory.melnikov_meshkov_rate)"),
+}
+
+
+def run_lengths(spec) -> np.ndarray:
+    measured = spec.integrator.t_end - spec.integrator.transient
+    return np.asarray(spec.phases.run_length if spec.phases.run_length is not None else [measured], float)
+
+
+def phase_cells(cells, integrator, taus, criteria, lengths):
+    """Results of a batch of (params, omega, Delta, seed, base_seed) paths advanced together as lanes:
+    status, rest_time, n_stops, and per cf_duration (taus) the counts of phases.counts, the longest streak
+    and, per criterion and run length, the number of windows with a run of at least that many avalanches."""
+    params = [Params(*c[0]) for c in cells]
+    omega = np.array([c[1] for c in cells])
+    paths = Paths(params, [c[2] for c in cells], integrator.dt, BAND, float(taus[0]),
+                  [(c[4], (c[1], c[2], c[3])) for c in cells]).log_phases(LOG_CAPACITY)
+    level = np.array([float(p.phi_CF(w)) for p, w in zip(params, omega)])
+    a, b = integrator.transient, integrator.t_end
+    logs = [[] for _ in cells]
+    for t in sorted({*np.arange(SEGMENT, b, SEGMENT).tolist(), a, b} - {0.0}):
+        status = paths.run(omega, t, level)
+        for i, log in enumerate(paths.take_phases()):
+            logs[i].append(log)
+        if t == a:
+            paths.reset_statistics()
+    results = []
+    for i, st in enumerate(paths.states):
+        log = np.concatenate(logs[i]) if logs[i] else np.zeros((0, 2))
+        path_log = ph.PhaseLog(log[:, 0], log[:, 1], st["flow_start"] if st["flowing"] else np.nan, st["t"])
+        out = {"status": int(status[i]), "rest_time": float(paths.accs[i]["rest"]),
+               "n_stops": ph.counts(path_log, a, b, taus[0])["n_stops"]}
+        per_tau = [ph.counts(path_log, a, b, tau) for tau in taus]
+        for name in COUNT_ATTRS:
+            out[name] = np.array([c[name] for c in per_tau], float)
+        out["longest_streak"] = np.array([ph.longest_streaks(path_log, a, b, tau, b - a)[0] for tau in taus])
+        windows = np.zeros((len(taus), len(criteria), len(lengths)))
+        for j, tau in enumerate(taus):
+            for m, L in enumerate(lengths):
+                best = ph.longest_streaks(path_log, a, b, tau, L)
+                windows[j, :, m] = [np.sum(best >= N) for N in criteria]
+        out["avalanching_windows"] = windows
+        results.append(out)
+    return results
+
+
+def plan(spec) -> Plan:
+    sweep, integ, phases = spec.sweep, spec.integrator, spec.phases
+    grid = cell_grid(spec, {
+        "omega": cf(sweep.omega, ("omega",), "1", "dimensionless rotation rate of the drum"),
+        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
+        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
+    })
+    taus, lengths = np.asarray(phases.cf_duration, float), run_lengths(spec)
+    cells, what, labels = [], [], []
+    for c in cell_values(grid):
+        p, w, D, s = spec.params_at(c), float(c["omega"]), float(c["Delta"]), int(c["seed"])
+        fields = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+        cells.append((fields, w, D, s, sweep.base_seed))
+        what.append({"study": "phase", "numerics": NUMERICS_VERSION, "params": fields, "omega": w, "Delta": D,
+                     "seed": s, "base_seed": sweep.base_seed,
+                     "integrator": {"dt": integ.dt, "t_end": integ.t_end, "transient": integ.transient},
+                     "phases": {"cf_duration": taus.tolist(), "criterion": list(phases.criterion),
+                                "run_length": lengths.tolist()}})
+        labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={w:g}", f"Delta={D:g}",
+                                 f"seed={s}"]))
+    return Plan(cells, what, labels, phase_cells, (integ, taus, phases.criterion, lengths), "paths", grid,
+                batched=True)
+
+
+def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
+    taus, criteria, lengths = plan.const[1], plan.const[2], plan.const[3]
+    measured = spec.integrator.t_end - spec.integrator.transient
+    failed = np.array([r["status"] != Status.OK for r in results])
+
+    def stacked(name, dims=(), shape=()):
+        values = np.array([r[name] for r in results], float).reshape(len(results), *shape)
+        values[failed] = np.nan
+        return ("cell", *dims), values
+
+    ds = plan.grid.assign(status=status_variable(results))
+    ds["n_stops"] = cf(*stacked("n_stops")[::-1], "1", "stops in the measured window")
+    ds["rest_time"] = cf(*stacked("rest_time")[::-1], "1", "time at rest in the measured window")
+    for name, (units, long_name) in COUNT_ATTRS.items():
+        dims, values = stacked(name, ("cf_duration",), (len(taus),))
+        ds[name] = cf(values, dims, units, long_name)
+    dims, values = stacked("longest_streak", ("cf_duration",), (len(taus),))
+    ds["longest_streak"] = cf(values, dims, "1", "longest run of successive avalanches (phases within cf_duration)")
+    dims, values = stacked("avalanching_windows", ("cf_duration", "criterion", "run_length"),
+                           (len(taus), len(criteria), len(lengths)))
+    ds["avalanching_windows"] = cf(values, dims, "1", "windows of run_length with at least `criterion` "
+                                                      "successive avalanches")
+    ds = ds.unstack("cell")
+    ds.coords["cf_duration"] = cf(taus, ("cf_duration",), "1", "a flowing phase longer than this is continuous flow")
+    ds.coords["criterion"] = cf(np.asarray(criteria), ("criterion",), "1", "N of the N-successive-avalanche criterion")
+    ds.coords["run_length"] = cf(lengths, ("run_length",), "1", "length of the windows the criterion is applied to")
+    ds["n_windows"] = cf(np.floor(measured / lengths + 1e-9), ("run_length",), "1", "windows of run_length per path")
+    ds = ds.transpose(*spec.param_dims, "omega", "Delta", "seed", "cf_duration", "criterion", "run_length")
+    label_model(ds, spec)
+    # Per path, and pooled over seeds (sums of the counts): the rates and the renewal model built on them.
+    for name, da in _rates(ds, measured).items():
+        ds[name] = cf(da, da.dims, *RATE_ATTRS.get(name, ("1", "stops per unit time")))
+    ds["stop_rate"].attrs["long_name"] = "all stops per unit time"
+    pooled = _rates(ds.sum("seed", min_count=1), measured * ds.sizes["seed"])
+    for name in RATE_ATTRS:
+        ds[f"{name}_pooled"] = cf(pooled[name], pooled[name].dims, RATE_ATTRS[name][0],
+                                  RATE_ATTRS[name][1] + ", seeds pooled")
+    _renewal(ds, pooled, measured)
+    for name, (fn, long_name) in THEORY.items():
+        ds[name] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
+                              lambda p, c, fn=fn: fn(p, c["omega"], c["Delta"]))
+        ds[name].attrs.update(units="1", long_name=long_name)
+    lo, hi = spec.phases.f_CF_regimes
+    ds.attrs.update({"integrator": integrator_note(spec.integrator.dt), "base_seed": spec.sweep.base_seed,
+                     "measured_time": measured, "f_CF_low": lo, "f_CF_high": hi})
+    return ds
+
+
+def _rates(ds, measured) -> dict:
+    counts = {name: ds[name] for name in (*COUNT_ATTRS, "n_stops")}
+    out = ph.rates(counts, measured)
+    like = ds["cf_exposure"]
+    return {k: (xr.DataArray(v, dims=like.dims, coords=like.coords) if k != "stop_rate" else
+                xr.DataArray(v, dims=ds.n_stops.dims, coords=ds.n_stops.coords)) for k, v in out.items()}
+
+
+def _renewal(ds, pooled, measured):
+    """The two-state renewal model from the pooled p_short and cf_hazard_rate, the mean avalanche and the
+    mean rest after a stop: its f_CF and its chance that a run of each length holds N successive avalanches."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rest = ds.rest_time.sum("seed", min_count=1) / ds.n_stops.sum("seed", min_count=1)
+        short_flow = ds.short_flow_time.sum("seed", min_count=1) / ds.n_short.sum("seed", min_count=1)
+    p, h, tau, short_flow, rest, L = xr.broadcast(pooled["p_short"], pooled["cf_hazard_rate"], ds.cf_duration,
+                                                 short_flow.fillna(0.0), rest.fillna(0.0), ds.run_length)
+    f = theory.renewal_f_CF(p.values, h.values, tau.values, short_flow.values, rest.values)
+    _, cycle = theory.renewal_cycle(p.values, h.values, tau.values, short_flow.values, rest.values)
+    n_phases = theory.renewal_phases(p.values, h.values, tau.values, short_flow.values, rest.values, L.values)
+    known = np.isfinite(p.values) & ~np.isnan(n_phases)
+    trials = np.where(known, np.floor(np.clip(np.nan_to_num(n_phases), 0, 1e6)), 0).astype(np.int64)
+    chance = np.stack([1.0 - theory.no_run_probability(np.nan_to_num(p.values), trials, int(N))
+                       for N in ds.criterion.values], axis=-1)
+    chance[~known] = np.nan
+    ds["renewal_f_CF"] = cf(np.where(known, f, np.nan).take(0, axis=p.dims.index("run_length")),
+                            tuple(d for d in p.dims if d != "run_length"), "1",
+                            "f_CF of the two-state renewal model (theory.renewal_f_CF)")
+    ds["renewal_cycle_time"] = cf(np.where(known, cycle, np.nan).take(0, axis=p.dims.index("run_length")),
+                                  tuple(d for d in p.dims if d != "run_length"), "1",
+                                  "mean time per flowing phase and the rest after it, renewal model")
+    ds["renewal_avalanching"] = cf(chance, (*p.dims, "criterion"), "1", "chance that a run of run_length holds "
+                                                                       "`criterion` successive avalanches, renewal model")
