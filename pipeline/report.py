@@ -371,6 +371,20 @@ def renewal_table(data):
             renewal = largest_avalanching_omega(ds.renewal_avalanching.sel(**sel))
             lines.append(f"| {D:g} | {N} | " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(measured, renewal))
                          + " |")
+    # The model against the direct counts cell by cell: z-scores with the binomial error of the prediction.
+    predicted = ds.renewal_avalanching
+    z = ((frac.transpose(*predicted.dims) - predicted)
+         / np.sqrt(predicted * (1 - predicted) / (ds.sizes["seed"] * ds.n_windows))).where((predicted > 0.05)
+                                                                                         & (predicted < 0.95))
+    lines += ["", "Cell by cell (every omega, Delta, cf_duration, N, run length where the model's chance is in "
+                  "0.05–0.95): (measured fraction - model chance) / its binomial standard error.", "",
+              "| cells | mean z | RMS z | " + " | ".join(f"RMS z, run {L:g}" for L in ds.run_length.values)
+              + " | " + " | ".join(f"mean z, Delta {D:g}" for D in ds.Delta.values) + " |",
+              "|---|---|---|" + "---|" * (ds.sizes["run_length"] + ds.sizes["Delta"])]
+    rms = lambda x: float(np.sqrt((x**2).mean()))  # noqa: E731
+    lines.append(f"| {int(z.notnull().sum())} | {float(z.mean()):+.2f} | {rms(z):.2f} | "
+                 + " | ".join(f"{rms(z.sel(run_length=L)):.2f}" for L in ds.run_length.values) + " | "
+                 + " | ".join(f"{float(z.sel(Delta=D).mean()):+.2f}" for D in ds.Delta.values) + " |")
     # How long a run N successive avalanches need: M q p^N = ln 2 phases, the Poisson limit of
     # no_run_probability, valid while p^N << 1 (else a run of N comes within a few N phases).
     N = int(ds.criterion.max())

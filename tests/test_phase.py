@@ -359,3 +359,20 @@ def test_linear_oscillator_escape_lies_between_the_theories():
     assert theory.escape_barrier(p, omega, Delta) == pytest.approx(z)
     assert theory.melnikov_meshkov_rate(p, omega, Delta) < rate - 3 * se
     assert rate + 3 * se < theory.energy_diffusion_rate(p, omega, Delta)
+
+
+def test_renewal_avalanching_against_the_model(small_phase):
+    """The renewal model's chance that a run of 4000 holds N successive avalanches against the fraction of the
+    model's runs that do (8 seeds), as z-scores with the binomial standard error of the prediction, wherever
+    the prediction is neither near 0 nor near 1: their RMS within three standard errors of 1 (the RMS of n
+    unit normals scatters by 1/sqrt(2n)). Shorter runs are left out: there the fixed number of phases per
+    run that the model assumes is too coarse (RMS 1.5 at runs of 1000 in the canonical dataset)."""
+    ds = small_phase.sel(run_length=4000.0)
+    predicted = ds.renewal_avalanching
+    measured = avalanching_fraction(ds).transpose(*predicted.dims)
+    runs = ds.sizes["seed"] * float(ds.n_windows)
+    z = ((measured - predicted) / np.sqrt(predicted * (1 - predicted) / runs)).where((predicted > 0.05)
+                                                                                     & (predicted < 0.95))
+    n = int(z.notnull().sum())
+    assert n >= 4
+    assert float(np.sqrt((z**2).mean())) < 1 + 3 / math.sqrt(2 * n)

@@ -197,3 +197,4 @@ def _renewal(ds, pooled, measured):
                                   "mean time per flowing phase and the rest after it, renewal model")
     ds["renewal_avalanching"] = cf(chance, (*p.dims, "criterion"), "1", "chance that a run of run_length holds "
                                                                        "`criterion` successive avalanches, renewal model")
+    ds["renewal_avalanching"] = ds.renewal_avalanching.transpose(*[d for d in ds.avalanching_windows.dims if d != "seed"])
