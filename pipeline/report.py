@@ -44,6 +44,11 @@ def _pm(mean, se, digits=4) -> str:
     return f"{mean:.{digits}f} ± {se:.{digits}f}" if math.isfinite(se) else f"{mean:.{digits}f}"
 
 
+def _params(ds) -> Params:
+    """The model parameters a dataset holds as scalar coordinates."""
+    return Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+
+
 @report("omega_T", "deterministic")
 def omega_T_table(data):
     ds = data["deterministic"]
@@ -250,7 +255,7 @@ def width_table(data):
 @report("extremes_offset", "extremes_offset")
 def extremes_offset_table(data):
     ds = data["extremes_offset"]
-    p = Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+    p = _params(ds)
     lines = [f"Stick-slip, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units: (<phi_min>(Delta) - "
              "<phi_min>(0)) / Delta^2 and the same for <phi_max> (the Delta = 0 run of the same step, so the "
              "step's own bias cancels), mean ± s.e.; the prediction c Delta^2 of `theory.avalanche_extremes_offset`; "
@@ -283,6 +288,7 @@ def _span(values, digits=2) -> str:
 @report("escape", "phase")
 def escape_table(data):
     ds = data["phase"]
+    p = _params(ds)
     tau = nearest(ds.cf_duration, CF_DURATION)
     lines = [f"Escapes from continuous flow (flowing phases longer than {tau:g}), seeds pooled ({ds.sizes['seed']} "
              f"of {ds.attrs['measured_time']:g}); at each Delta the omegas with at least {MIN_ESCAPES} escapes and a "
@@ -300,23 +306,16 @@ def escape_table(data):
             continue
         rate = cell.cf_hazard_rate_pooled.sel(cf_duration=tau).where(ok)
         w = cell.omega.where(ok)
-        gamma_k = [cell.escape_barrier.where(ok)]
-        loss = [2 * math.pi * float(theory.escape_barrier(_params(ds), float(x), float(D)))
-                * _params(ds).linearised(float(x))[0] / math.sqrt(_params(ds).linearised(float(x))[1])
-                if math.isfinite(float(x)) else math.nan for x in w.values]
+        loss = [theory.energy_loss(p, float(x), float(D)) for x in w.values if math.isfinite(float(x))]
         ratio = ""
         if {30.0, 100.0} <= set(ds.cf_duration.values.tolist()):
             both = (cell.n_escapes.sum("seed") >= MIN_ESCAPES).all("cf_duration") & ok
             h = cell.cf_hazard_rate_pooled.where(both)
             ratio = _span(h.sel(cf_duration=100.0) / h.sel(cf_duration=30.0))
-        lines.append(f"| {D:g} | {_span(w)} | {_span(gamma_k[0], 1)} | {_span(loss, 1)} | "
+        lines.append(f"| {D:g} | {_span(w)} | {_span(cell.escape_barrier.where(ok), 1)} | {_span(loss, 1)} | "
                      f"{_span(rate / cell.rate_kramers)} | {_span(rate / cell.rate_energy_diffusion)} | "
                      f"{_span(rate / cell.rate_melnikov_meshkov)} | {ratio or '—'} |")
     return lines
-
-
-def _params(ds) -> Params:
-    return Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
 
 
 @report("phase", "phase", "deterministic")

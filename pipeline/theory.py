@@ -201,15 +201,22 @@ def melnikov_depopulation(delta_e: float, n: int = 4000) -> float:
     return math.exp(float(np.sum(integrand)) * (math.pi / n) / (2.0 * math.pi))
 
 
+def energy_loss(p: Params, omega, Delta) -> float:
+    """delta_e = 2 pi gamma (E_b/T) / sqrt(k): the energy lost in one cycle of the barrier orbit, over T.
+    Small delta_e is energy diffusion's regime; large, the barrier's population is depleted."""
+    gamma, k = p.linearised(omega)
+    return 2.0 * math.pi * gamma * escape_barrier(p, omega, Delta) / math.sqrt(k)
+
+
 def melnikov_meshkov_rate(p: Params, omega, Delta) -> float:
     """The turnover rate A(delta_e) sqrt(k)/(2 pi) exp(-E_b/T), delta_e = 2 pi gamma z_b / sqrt(k) the
     energy lost per cycle on the barrier orbit over T. Small delta_e gives kramers_low_friction; large
     delta_e the transition-state rate of the harmonic well: the absorbing wall v = 0 has no saddle and so
     no spatial-diffusion factor of its own."""
-    gamma, k = p.linearised(omega)
-    z = escape_barrier(p, omega, Delta)
+    _, k = p.linearised(omega)
     w0 = math.sqrt(k)
-    return melnikov_depopulation(2.0 * math.pi * gamma * z / w0) * w0 / (2.0 * math.pi) * math.exp(-z)
+    z = escape_barrier(p, omega, Delta)
+    return melnikov_depopulation(energy_loss(p, omega, Delta)) * w0 / (2.0 * math.pi) * math.exp(-z)
 
 
 # ---------------------------------------------------------------------------------------------

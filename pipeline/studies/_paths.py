@@ -175,24 +175,6 @@ class ReferencePath:
         self.state["next_sample"] = self.state["t"]
         return self.traj
 
-    def log_phases(self, capacity):
-        """Every path logs the (start, end) times of its flowing phases that end in a stop, up to
-        `capacity` per run (Paths.run returns them); the phase still flowing at the end is in the state."""
-        self.phases = np.zeros((len(self), capacity, 2))
-        self.lanes["phase_row"] = np.arange(len(self))
-        return self
-
-    def take_phases(self) -> list[np.ndarray]:
-        """The phases logged since the last call, per path, and the log emptied; refuses (RuntimeError) if a
-        path had more than the capacity, since its log would be incomplete."""
-        n = self.lanes["n_phases"]
-        if np.any(n > self.phases.shape[1]):
-            raise RuntimeError(f"a path ended {int(n.max())} flowing phases in one run, more than the log holds "
-                               f"({self.phases.shape[1]}); run shorter segments")
-        out = [self.phases[i, :k].copy() for i, k in enumerate(n)]
-        self.lanes["n_phases"] = 0
-        return out
-
     def run(self, omega, t_stop, level) -> Status:
         return Status(K.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
                                self.traj, self.sample_dt))
