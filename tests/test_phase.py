@@ -376,3 +376,47 @@ def test_renewal_avalanching_against_the_model(small_phase):
     n = int(z.notnull().sum())
     assert n >= 4
     assert float(np.sqrt((z**2).mean())) < 1 + 3 / math.sqrt(2 * n)
+
+
+PHASE_SPEC = """
+name = "p"
+study = "phase"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[sweep]
+omega = [0.3]
+Delta = [0.05]
+seeds = 2
+base_seed = 1
+[integrator]
+t_end = 1200
+transient = 200
+[phases]
+"""
+
+
+@pytest.mark.parametrize("extra, key, constraint", [
+    ("run_length = [500, 2000]", "phases.run_length", "at most the measured time"),
+    ("criterion = [25, 2.5]", "phases.criterion[1]", "must be an integer"),
+    ("f_CF_regimes = [0.9, 0.1]", "phases.f_CF_regimes", "0 < low < high < 1"),
+    ("f_CF_regimes = [0.1, 0.5, 0.9]", "phases.f_CF_regimes", "two numbers"),
+    ("cf_duration = [0, 50]", "phases.cf_duration[0]", "> 0"),
+    ("cf_durations = [50]", "phases.cf_durations", "unknown key"),
+])
+def test_bad_phase_spec_is_refused_naming_the_key(extra, key, constraint):
+    from pipeline.errors import SpecError
+    from pipeline.spec import parse
+
+    with pytest.raises(SpecError) as e:
+        parse(PHASE_SPEC + extra + "\n", "p.toml")
+    assert e.value.key == key and constraint in str(e.value)
+
+
+def test_a_phase_study_without_noise_is_refused():
+    from pipeline.errors import SpecError
+    from pipeline.spec import parse
+
+    with pytest.raises(SpecError, match="must be > 0: without noise"):
+        parse(PHASE_SPEC.replace("Delta = [0.05]", "Delta = [0.0, 0.05]"), "p.toml")

@@ -77,9 +77,8 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
     for i, st in enumerate(paths.states):
         log = np.concatenate(logs[i]) if logs[i] else np.zeros((0, 2))
         path_log = ph.PhaseLog(log[:, 0], log[:, 1], st["flow_start"] if st["flowing"] else np.nan, st["t"])
-        out = {"status": int(status[i]), "rest_time": float(paths.accs[i]["rest"]),
-               "n_stops": ph.counts(path_log, a, b, taus[0])["n_stops"]}
         per_tau = [ph.counts(path_log, a, b, tau) for tau in taus]
+        out = {"status": int(status[i]), "rest_time": float(paths.accs[i]["rest"]), "n_stops": per_tau[0]["n_stops"]}
         for name in COUNT_ATTRS:
             out[name] = np.array([c[name] for c in per_tau], float)
         out["longest_streak"] = np.array([ph.longest_streaks(path_log, a, b, tau, b - a)[0] for tau in taus])
