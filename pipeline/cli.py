@@ -97,8 +97,12 @@ def cmd_figures(args) -> int:
     from . import figures
 
     formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
-    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats):
+    removed = []
+    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats,
+                             removed=removed):
         print(f"{path}: written")
+    for path in removed:
+        print(f"{path}: removed (nothing to draw from its dataset now)")
     return 0
 
 

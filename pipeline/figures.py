@@ -228,8 +228,13 @@ def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     return out
 
 
-def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=False, changing=()) -> list[Path]:
+def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=False, changing=(),
+         removed=None) -> list[Path]:
     """Write the figures of every dataset in results/ (or the named figures). Returns the paths written.
+
+    A figure with nothing to draw from a dataset (its function returns None) leaves no file behind: a
+    PNG drumflow drew there before, from older data, is deleted and appended to `removed` (a list, if
+    given). A file without drumflow's stamp is never touched.
 
     A figure is stale when its PNG is missing or its stamp differs: the stamp holds the spec hash of each
     input dataset (their content) and the hash of the figure code. dry_run: return what would be written,
@@ -274,6 +279,11 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
             view = {d: (select(ds, params) if ds is not None else None) for d, ds in data.items()}
             fig = fn(view)
             if fig is None:
+                old = _as(stem, "png")
+                if png_stamp(old) is not None:
+                    old.unlink()
+                    if removed is not None:
+                        removed.append(old)
                 continue
             outdir.mkdir(parents=True, exist_ok=True)
             for f in formats:

@@ -284,9 +284,12 @@ def make(experiments, results, workers=None, scheduler=None, say=print, use_cach
                            results=results)
         if outcome is not None:
             failed += sum(map(len, outcome.failed.values()))
-    made = figures.make(results, only_stale=True)
+    removed = []
+    made = figures.make(results, only_stale=True, removed=removed)
     for path in made:
         say(f"{path}: written")
+    for path in removed:
+        say(f"{path}: removed (nothing to draw from its dataset now)")
     if not todo and not made:
         say(f"nothing to do: {len(specs)} datasets and their figures are up to date")
     return [s for s, _ in todo], made, failed

@@ -156,3 +156,41 @@ def test_figures_from_stored_dataset_without_numba(small, project):
 def test_figure_without_its_dataset_is_refused(project, capsys):
     assert main(["figures", "fig1"]) == 2
     assert "deterministic.nc" in capsys.readouterr().err
+
+
+STICK_SLIP_SHIFT = """
+name = "phi_shift"
+study = "noisy"
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+[sweep]
+omega = [0.05]
+Delta = [0.05]
+seeds = 2
+base_seed = 1
+[integrator]
+t_end = 30
+transient = 10
+"""
+
+
+@pytest.mark.parametrize("stamped", [True, False])
+def test_a_figure_with_nothing_to_draw_leaves_no_stale_file(project, capsys, stamped):
+    """Every path of this phi_shift dataset sticks, so its figure has nothing to draw: a PNG drumflow drew
+    there before is removed, and said so; a PNG drumflow did not write is left alone."""
+    import matplotlib.pyplot as plt
+
+    from pipeline import figures
+
+    (project / "experiments" / "phi_shift.toml").write_text(STICK_SLIP_SHIFT)
+    old = project / "results" / "figures" / "phi_shift.png"
+    old.parent.mkdir(parents=True)
+    fig = plt.figure()
+    fig.savefig(old, metadata={figures.STAMP_KEY: "from-older-data"} if stamped else None)
+    plt.close(fig)
+    assert main(["make"]) == 0
+    out = capsys.readouterr().out
+    assert old.exists() != stamped
+    assert (f"{old.relative_to(project)}: removed" in out) == stamped
