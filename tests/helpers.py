@@ -13,6 +13,7 @@ from pipeline.studies import deterministic as D
 from pipeline.studies._paths import Paths, ReferencePath, streams
 
 PAPER = Params(0.87, 0.77, 0.1)
+MODEL = "[model]\nphi_s = 0.87\nphi_d = 0.77\ndelta = 0.1\n"   # PAPER as a spec section
 BAND, TAU_CF = 0.01, 50.0   # the canonical observables
 
 

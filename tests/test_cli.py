@@ -10,7 +10,7 @@ import xarray as xr
 from pipeline import store
 from pipeline.cli import main
 
-from .helpers import SMALL_DETERMINISTIC, write_spec
+from .helpers import MODEL, SMALL_DETERMINISTIC, write_spec
 
 PROVENANCE = ("created", "wall_time_s", "git_commit", "history")   # differ from run to run by design
 
@@ -158,13 +158,7 @@ def test_figure_without_its_dataset_is_refused(project, capsys):
     assert "deterministic.nc" in capsys.readouterr().err
 
 
-STICK_SLIP_SHIFT = """
-name = "phi_shift"
-study = "noisy"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
+STICK_SLIP_SHIFT = 'name = "phi_shift"\nstudy = "noisy"\n' + MODEL + """
 [sweep]
 omega = [0.05]
 Delta = [0.05]

@@ -12,7 +12,7 @@ from pipeline import phases as ph
 from pipeline import theory
 from pipeline.analysis import avalanching_fraction, largest_avalanching_omega
 
-from .helpers import PAPER, TAU_CF, noisy_lanes
+from .helpers import MODEL, PAPER, TAU_CF, noisy_lanes
 
 
 def test_counts_of_a_hand_made_log():
@@ -227,13 +227,7 @@ def small_phase(tmp_path_factory):
     """A small phase study: intermittent and continuous flow at Delta = 0.05 and 0.07, 8 seeds of 4000."""
     from pipeline import api
 
-    text = textwrap.dedent("""
-        name = "phase_small"
-        study = "phase"
-        [model]
-        phi_s = 0.87
-        phi_d = 0.77
-        delta = 0.1
+    text = 'name = "phase_small"\nstudy = "phase"\n' + MODEL + textwrap.dedent("""
         [sweep]
         omega = [0.2, 0.3, 0.4]
         Delta = [0.05, 0.07]
@@ -378,13 +372,7 @@ def test_renewal_avalanching_against_the_model(small_phase):
     assert float(np.sqrt((z**2).mean())) < 1 + 3 / math.sqrt(2 * n)
 
 
-PHASE_SPEC = """
-name = "p"
-study = "phase"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
+PHASE_SPEC = 'name = "p"\nstudy = "phase"\n' + MODEL + """
 [sweep]
 omega = [0.3]
 Delta = [0.05]

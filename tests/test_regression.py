@@ -23,6 +23,8 @@ import xarray as xr
 from pipeline.cli import main
 from pipeline.studies import driver
 
+from .helpers import MODEL
+
 VALUES = Path(__file__).parent / "regression" / "values.json"
 RECORD = os.environ.get("DRUMFLOW_RECORD_REGRESSION") == "1" and os.environ.get("CI") != "true"
 TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of the model
@@ -30,7 +32,6 @@ TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of 
 ECHOED = ("phi_s", "phi_d", "delta", "Omega0sq")
 INLINE = 48                                  # longer arrays are stored as a digest of their hex values
 
-MODEL = "[model]\nphi_s = 0.87\nphi_d = 0.77\ndelta = 0.1\n"
 CASES = {
     # stick-slip, a near-tangential stop, continuous flow, a start-up past pi/2; omega_T from the root
     "deterministic": ("deterministic", MODEL + """
