@@ -347,6 +347,16 @@ def phase_table(data):
         row.append(f"{float(largest_avalanching_omega(renewal)):.2f}")
         row.append(f"{float(np.abs(f_CF - ds.renewal_f_CF.sel(Delta=D, cf_duration=tau)).max()):.3f}")
         lines.append("| " + " | ".join(row) + " |")
+    lines += ["", f"The f_CF boundaries for each cf_duration (f_CF = {lo:g} / {hi:g}):", "",
+              "| Delta | " + " | ".join(f"cf_duration {t:g}" for t in ds.cf_duration.values) + " |",
+              "|---|" + "---|" * ds.sizes["cf_duration"]]
+    for D in ds.Delta.values:
+        cells = []
+        for t in ds.cf_duration.values:
+            f_CF = ds.f_CF_pooled.sel(Delta=D, cf_duration=t)
+            cross = [crossing(ds.omega, f_CF, level) for level in (lo, hi)]
+            cells.append(" / ".join(f"{c:.3f}" if c is not None else "—" for c in cross))
+        lines.append(f"| {D:g} | " + " | ".join(cells) + " |")
     return lines
 
 
