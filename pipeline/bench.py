@@ -125,44 +125,24 @@ def _sincos_loop(n, x, s, c):
             s[i], c[i] = trig.sincos(x[i])
 
 
-@njit(**K.JIT)
-def _normals_loop(n, P_, words, t_, xi_, raw_, draw_, wi_, ki_):
-    for _ in range(n):
-        E._normals(P_, words, t_, xi_, raw_, draw_, wi_, ki_, 1)
-
-
-@njit(**K.JIT)
-def _common_loop(n, P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, a6, flag):
-    for _ in range(n):
-        E._common_steps(P_, v, phi, t, xi, a0, a1, a2, a3, a4, a5, a6, flag, DT, math.pi)
-
-
-def where_the_time_goes(lanes=256, n=2000):
-    """ns per lane-step of the lockstep kernel's parts in continuous flow, each alone in a loop:
-    sin and cos, the normals pass, the common-step pass (sin and cos included)."""
+def where_the_time_goes(lanes=256, t_run=40.0, rounds=3):
+    """ns per path-step of the lockstep kernel in continuous flow, split: sin and cos alone in a loop;
+    the normals, as the kernel with Delta = 0.05 less the kernel with Delta = 0 (same steps, no draws,
+    paired in each round); and the rest of the step, the kernel with Delta = 0 (sin and cos included)."""
     omega = 0.8
-    level = float(P.phi_CF(omega))
-    P_ = np.zeros((E.N_ROWS, lanes))
-    P_[E.P_TAN], P_[E.P_DOM], P_[E.P_PHI_S], P_[E.P_OMEGA] = P.tan_phi_d, P.dOm, P.phi_s, omega
-    P_[E.P_NOISE], P_[E.P_T_LAST], P_[E.P_RUN], P_[E.P_FLOWING] = 0.05 * math.sqrt(DT), np.inf, 1.0, 1.0
-    P_[E.P_LOW], P_[E.P_HIGH], P_[E.P_RATE], P_[E.P_NEXT] = -np.inf, np.inf, float(model.bridge_rate(0.05, DT)), np.inf
-    P_[E.P_GO], P_[E.P_DRAW] = 1.0, 1.0
-    words = np.zeros((E.STREAM_WORDS, lanes), np.uint64)
-    for i in range(lanes):
-        E.seed_lane(words, i, *stream_seeds(1, i))
-    x = np.full(lanes, level)
-    arrays = [np.zeros(lanes) for _ in range(11)]
-    raw = np.zeros(lanes, np.uint64)
-
-    def timed(fn, *args):
-        fn(1, *args)
-        return best_of(lambda: fn(n, *args))[0] * 1e9 / (n * lanes)
-
-    trig_ns = timed(_sincos_loop, x, arrays[0], arrays[1])
-    normals_ns = timed(_normals_loop, P_, words, np.zeros(lanes), arrays[2], raw, *arrays[3:6])
-    v, phi = np.full(lanes, omega), np.full(lanes, level)
-    common_ns = timed(_common_loop, P_, v, phi, np.zeros(lanes), arrays[2], *arrays[3:10], arrays[10])
-    return {"sin and cos": trig_ns, "normals": normals_ns, "common steps (sin and cos included)": common_ns}
+    x = np.full(lanes, float(P.phi_CF(omega)))
+    _sincos_loop(1, x, np.zeros(lanes), np.zeros(lanes))
+    trig_ns = best_of(lambda: _sincos_loop(2000, x, np.zeros(lanes), np.zeros(lanes)))[0] * 1e9 / (2000 * lanes)
+    ensemble_run(omega, 0.0, 4, 1.0)   # compile or load
+    noisy, plain = [], []
+    for _ in range(rounds):
+        sec, steps, _ = ensemble_run(omega, 0.05, lanes, t_run)
+        noisy.append(1e9 * sec / steps)
+        sec, steps, _ = ensemble_run(omega, 0.0, lanes, t_run)
+        plain.append(1e9 * sec / steps)
+    return {"sin and cos (alone in a loop)": trig_ns,
+            "normals (Delta = 0.05 less Delta = 0)": float(np.median(np.subtract(noisy, plain))),
+            "the step without normals (Delta = 0; sin and cos included)": float(np.median(plain))}
 
 
 def numpy_ensemble(omegas, Delta, n_seeds, t_run, rng):
@@ -410,7 +390,7 @@ def report(experiments: Path, full: bool, out=print):
                                   ("minimal loop / ensemble", "floor", "target >= 2")):
             m, lo, hi = ratio(t[other], t["ensemble"])
             row(f"  {name}", f"{m:.2f}x", f"[{lo:.2f} .. {hi:.2f}]  {want}")
-    out("where the lockstep kernel's time goes (continuous flow, 256 lanes, each part alone)")
+    out("where the lockstep kernel's time goes (continuous flow, 256 lanes)")
     for name, ns in where_the_time_goes().items():
         row(f"  {name}", f"{ns:.1f} ns/lane-step")
 
