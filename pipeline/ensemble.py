@@ -39,7 +39,7 @@ from .schemes import SIEM
 from .status import Status
 
 JIT = dict(cache=True, nogil=True)
-# The common pass reads and writes two dozen rows, and LLVM's loop vectoriser gives up on a loop that
+# The common pass reads and writes a dozen arrays, and LLVM's loop vectoriser gives up on a loop that
 # needs more runtime alias checks than this ("too many memory checks needed"; default 128 comparisons).
 # Raising the limit changes no arithmetic (no fast-math: lanes are vectorised, never reassociated).
 llvm.set_option("", "-vectorize-memory-check-threshold=1024")
@@ -102,11 +102,6 @@ STEPPED, ENDED, FAILED = 0, 1, 2   # what _full_step did with a lane
 # P_GO: running and flowing; P_DRAW: that, with noise. Derived from P_RUN and P_FLOWING by _set_go
 # whenever those change, so that the hot loops read one row instead of three.
 
-# Rows of H, the lanes' hot values during a call: the path (v, phi, t), this round's xi, the call's
-# integrals, the Schmitt extreme being tracked, the flag for _full_step, and the normals' scratch.
-(H_V, H_PHI, H_T, H_XI, H_TIME, H_APHI, H_APHI2, H_AV, H_PEAK, H_EXT, H_ANOISE, H_FLAG, H_DRAW, H_WI, H_KI,
- N_HOT) = range(16)
-
 
 @njit(inline="always", **JIT)
 def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt):
@@ -150,18 +145,22 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
 
     A round is three passes over the lanes: the normals of the flowing lanes, the ordinary step of every
     lane as selects, then the exact step (_full_step) of the lanes the second pass flagged. The hot
-    values live in H and the per-lane table P for the call; the records get them back at its end.
+    values live in arrays of their own and the per-lane table P for the call; the records get them back
+    at its end.
 
     The first two passes are written out here rather than called: numba counts a reference for every
     array a function takes, inlined or not, and those locked adds and subtracts, a dozen or two a round,
-    were 90 % of a one-lane round and stall every round behind its vector stores (docs/benchmarks.md).
+    were 90 % of a one-lane round (a locked instruction also waits for every store before it;
+    docs/benchmarks.md).
     """
     dt, m_sub, band, phi_bound = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound
     n = states.shape[0]
     m = n if n < MIN_PADDED else -(-n // LANE_BLOCK) * LANE_BLOCK   # padded (see LANE_BLOCK)
     P = np.zeros((N_ROWS, m))
-    H = np.zeros((N_HOT, m))
-    raw_ = np.zeros(m, np.uint64)
+    v_, phi_, t_, xi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    raw_, draw_, wi_, ki_ = np.zeros(m, np.uint64), np.zeros(m), np.zeros(m), np.zeros(m)
+    time_, aphi_, aphi2_, av_, peak_, ext_, anoise_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
+                                                              np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m))
     W = np.zeros((STREAM_WORDS, m), np.uint64)   # the streams, padded; back in `words` at the end
     W[:, :n] = words
     started = np.zeros(n, np.bool_)   # lanes this call advances (not failed before it)
@@ -177,10 +176,10 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         P[P_RATE, i] = ln.rate if (cfg.bridge and ln.noise > 0.0) else np.inf
         P[P_NEXT, i] = st.next_sample if ln.traj_row >= 0 else np.inf
         _schmitt_window(P, i, st.mode, ln.level, band)
-        H[H_V, i], H[H_PHI, i], H[H_T, i], H[H_EXT, i] = st.v, st.phi, st.t, st.ext
+        v_[i], phi_[i], t_[i], ext_[i] = st.v, st.phi, st.t, st.ext
         # This call's integrals start from 0 and join the totals at its end, as in kernels.evolve: small
         # partial sums, and the same rounding as the reference when a path runs in segments.
-        H[H_TIME, i], H[H_APHI, i], H[H_APHI2, i], H[H_AV, i], H[H_PEAK, i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
+        time_[i], aphi_[i], aphi2_[i], av_[i], peak_[i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
     failed = 0
     running = np.sum(started)
     while running > 0:
@@ -193,28 +192,28 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         for j in range(m_sub):
             for i in range(m):
                 a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
-                drawing = (P[P_DRAW, i] > 0.0) & (H[H_T, i] < P[P_T_LAST, i])
+                drawing = (P[P_DRAW, i] > 0.0) & (t_[i] < P[P_T_LAST, i])
                 r, a1, b1, c1, w1 = rng.next_uint64(a, b, c, w)
                 W[GAUSS, i] = a1 if drawing else a
                 W[GAUSS + 1, i] = b1 if drawing else b
                 W[GAUSS + 2, i] = c1 if drawing else c
                 W[GAUSS + 3, i] = w1 if drawing else w
                 raw_[i] = r
-                H[H_DRAW, i] = 1.0 if drawing else 0.0
+                draw_[i] = 1.0 if drawing else 0.0
             for i in range(m):
                 idx = raw_[i] & np.uint64(0xff)
-                H[H_WI, i] = rng.WI[idx]
-                H[H_KI, i] = rng.KI_F[idx]
+                wi_[i] = rng.WI[idx]
+                ki_[i] = rng.KI_F[idx]
             for i in range(m):
-                x, accepted = rng.ziggurat_fast(raw_[i], H[H_WI, i], H[H_KI, i])
-                drawing = H[H_DRAW, i] > 0.0
-                total = x if j == 0 else H[H_XI, i] + x
-                H[H_XI, i] = total if (drawing & accepted) else H[H_XI, i]
-                H[H_DRAW, i] = 1.0 if (drawing & ~accepted) else 0.0
+                x, accepted = rng.ziggurat_fast(raw_[i], wi_[i], ki_[i])
+                drawing = draw_[i] > 0.0
+                total = x if j == 0 else xi_[i] + x
+                xi_[i] = total if (drawing & accepted) else xi_[i]
+                draw_[i] = 1.0 if (drawing & ~accepted) else 0.0
             for i in range(m):
-                if H[H_DRAW, i] > 0.0:
+                if draw_[i] > 0.0:
                     x = rng.normal_finish(W, GAUSS, i, raw_[i])
-                    H[H_XI, i] = x if j == 0 else H[H_XI, i] + x
+                    xi_[i] = x if j == 0 else xi_[i] + x
         # 2. The step of every lane whose step is ordinary, as selects in one loop that LLVM vectorises.
         # Ordinary: running and flowing, stable, inside the domain, no stop possible (phi' > phi_s, or
         # v' > 0 with a bridge crossing chance below exp(-BRIDGE_CUTOFF)), phi' inside the Schmitt window
@@ -222,9 +221,9 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         # running lane is flagged, unchanged; most rounds of a continuous flow flag none.
         flagged = 0
         for i in range(m):
-            v, phi, t, ext = H[H_V, i], H[H_PHI, i], H[H_T, i], H[H_EXT, i]
+            v, phi, t, ext = v_[i], phi_[i], t_[i], ext_[i]
             dOm = P[P_DOM, i]
-            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], H[H_XI, i], dt)
+            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt)
             mode = P[P_MODE, i]
             ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i])
                         & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
@@ -232,37 +231,37 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
                         & ((phi1 > P[P_PHI_S, i]) | ((v1 > 0.0) & (P[P_RATE, i] * v * v1 >= BRIDGE_CUTOFF)))
                         & (phi1 >= P[P_LOW, i]) & (phi1 <= P[P_HIGH, i]) & (t + dt < P[P_NEXT, i]))
             follows = ((mode > 0.0) & (phi1 > ext)) | ((mode < 0.0) & (phi1 < ext))
-            H[H_V, i] = v1 if ordinary else v
-            H[H_PHI, i] = phi1 if ordinary else phi
-            H[H_T, i] = t + dt if ordinary else t
-            H[H_TIME, i] = H[H_TIME, i] + dt if ordinary else H[H_TIME, i]
-            H[H_APHI, i] = H[H_APHI, i] + 0.5 * (phi + phi1) * dt if ordinary else H[H_APHI, i]
-            H[H_APHI2, i] = H[H_APHI2, i] + 0.5 * (phi * phi + phi1 * phi1) * dt if ordinary else H[H_APHI2, i]
-            H[H_AV, i] = H[H_AV, i] + 0.5 * (v + v1) * dt if ordinary else H[H_AV, i]
-            H[H_PEAK, i] = max(H[H_PEAK, i], phi1) if ordinary else H[H_PEAK, i]
-            H[H_ANOISE, i] = H[H_ANOISE, i] + P[P_NOISE, i] * H[H_XI, i] if ordinary else H[H_ANOISE, i]
-            H[H_EXT, i] = phi1 if (ordinary & follows) else ext
+            v_[i] = v1 if ordinary else v
+            phi_[i] = phi1 if ordinary else phi
+            t_[i] = t + dt if ordinary else t
+            time_[i] = time_[i] + dt if ordinary else time_[i]
+            aphi_[i] = aphi_[i] + 0.5 * (phi + phi1) * dt if ordinary else aphi_[i]
+            aphi2_[i] = aphi2_[i] + 0.5 * (phi * phi + phi1 * phi1) * dt if ordinary else aphi2_[i]
+            av_[i] = av_[i] + 0.5 * (v + v1) * dt if ordinary else av_[i]
+            peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
+            anoise_[i] = anoise_[i] + P[P_NOISE, i] * xi_[i] if ordinary else anoise_[i]
+            ext_[i] = phi1 if (ordinary & follows) else ext
             flag = (not ordinary) and P[P_RUN, i] > 0.0
-            H[H_FLAG, i] = 1.0 if flag else 0.0
+            flag_[i] = 1.0 if flag else 0.0
             flagged += 1 if flag else 0
         # 3. The exact step of each flagged lane.
         if flagged:
             for i in range(n):
-                if H[H_FLAG, i] > 0.0:
+                if flag_[i] > 0.0:
                     outcome = _full_step(i, P, states[i], accs[i], lanes[i], W, cfg, traj, sample_dt, phases,
-                                         H, H[H_XI, i])
+                                         v_, phi_, t_, xi_[i], time_, aphi_, aphi2_, av_, peak_, ext_, anoise_)
                     if outcome != STEPPED:
                         running -= 1
                         failed += outcome == FAILED
     for i in range(n):
         st, acc = states[i], accs[i]
-        st.v, st.phi, st.t, st.ext = H[H_V, i], H[H_PHI, i], H[H_T, i], H[H_EXT, i]
-        acc.time += H[H_TIME, i]
-        acc.phi += H[H_APHI, i]
-        acc.phi2 += H[H_APHI2, i]
-        acc.v += H[H_AV, i]
-        acc.phi_peak = H[H_PEAK, i]
-        acc.noise += H[H_ANOISE, i]
+        st.v, st.phi, st.t, st.ext = v_[i], phi_[i], t_[i], ext_[i]
+        acc.time += time_[i]
+        acc.phi += aphi_[i]
+        acc.phi2 += aphi2_[i]
+        acc.v += av_[i]
+        acc.phi_peak = peak_[i]
+        acc.noise += anoise_[i]
         if started[i] and st.flowing and st.t - st.flow_start > cfg.tau_cf:   # a continuous-flow episode still running
             acc.flow_max = max(acc.flow_max, st.t - st.flow_start)
             st.streak = 0
@@ -271,12 +270,13 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
 
 
 @njit(**JIT)
-def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, H, xi):
+def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_, xi,
+               time_, aphi_, aphi2_, av_, peak_, ext_, anoise_):
     """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
     failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns STEPPED, or
     ENDED or FAILED for a lane that stops running."""
     dt, band, tau_cf = cfg.dt, cfg.band, cfg.tau_cf
-    t, v, phi = H[H_T, i], H[H_V, i], H[H_PHI, i]
+    t, v, phi = t_[i], v_[i], phi_[i]
     if t >= P[P_T_LAST, i]:
         P[P_RUN, i] = 0.0
         _set_go(P, i)
@@ -299,29 +299,29 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, H, xi):
         if stop:
             v1 = 0.0
         h = dt
-        H[H_TIME, i] += dt
-        H[H_APHI, i] += 0.5 * (phi + phi1) * dt
-        H[H_APHI2, i] += 0.5 * (phi * phi + phi1 * phi1) * dt
-        H[H_AV, i] += 0.5 * (v + v1) * dt
-        H[H_PEAK, i] = max(H[H_PEAK, i], phi1)
-        H[H_ANOISE, i] += ln.noise * xi
+        time_[i] += dt
+        aphi_[i] += 0.5 * (phi + phi1) * dt
+        aphi2_[i] += 0.5 * (phi * phi + phi1 * phi1) * dt
+        av_[i] += 0.5 * (v + v1) * dt
+        peak_[i] = max(peak_[i], phi1)
+        anoise_[i] += ln.noise * xi
     else:
         # Rest: rigid rotation up to phi_s or the end of the segment (Eq. 5 with v = 0), exactly.
         h = min(max(phi_s - phi, 0.0) / omega, ln.t_stop - t)
         v1, phi1, stop = v, phi + omega * h, False
-        H[H_TIME, i] += h
+        time_[i] += h
         acc.rest += h
-        H[H_APHI, i] += 0.5 * (phi + phi1) * h
-        H[H_APHI2, i] += (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+        aphi_[i] += 0.5 * (phi + phi1) * h
+        aphi2_[i] += (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
     t_new = t + h
-    mode, ext, kind, value = kernels.schmitt(st.mode, H[H_EXT, i], phi1, ln.level + band, ln.level - band)
+    mode, ext, kind, value = kernels.schmitt(st.mode, ext_[i], phi1, ln.level + band, ln.level - band)
     if kind > 0:
         acc.n_max += 1
         acc.sum_max += value
     elif kind < 0:
         acc.n_min += 1
         acc.sum_min += value
-    st.mode, H[H_EXT, i] = mode, ext
+    st.mode, ext_[i] = mode, ext
     _schmitt_window(P, i, mode, ln.level, band)
     if stop:   # the end of a flowing phase: an avalanche if it lasted at most tau_cf
         duration = t_new - st.flow_start
@@ -347,9 +347,9 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, H, xi):
             record_sample(st, traj[row], t_new, v1, phi1)
             st.next_sample += sample_dt
         P[P_NEXT, i] = st.next_sample
-    H[H_T, i], H[H_V, i], H[H_PHI, i] = t_new, v1, phi1
+    t_[i], v_[i], phi_[i] = t_new, v1, phi1
     if not flowing and phi1 >= phi_s:   # released
-        H[H_PHI, i] = phi_s
+        phi_[i] = phi_s
         st.flowing, st.flow_start = True, t_new
     P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
     _set_go(P, i)
