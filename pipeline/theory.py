@@ -225,7 +225,8 @@ def melnikov_meshkov_rate(p: Params, omega, Delta) -> float:
 # the past, else continuous flow lasting tau plus an exponential time of rate h = cf_hazard_rate.
 
 def renewal_cycle(p_short, h, tau, short_flow, rest):
-    """(mean time in continuous flow per phase, mean time per phase) of the renewal picture, elementwise:
+    """(mean time in continuous flow per phase, mean time per phase) of the renewal picture, elementwise
+    (a run of length L then holds L over the second flowing phases):
     q (tau + 1/h) and p (short_flow + rest) + q (tau + 1/h + rest), q = 1 - p_short; short_flow is the
     mean avalanche, rest the mean rest phase after a stop. h = 0 (no escape) makes a long phase endless."""
     p, h = np.asarray(p_short, float), np.asarray(h, float)
@@ -242,12 +243,6 @@ def renewal_f_CF(p_short, h, tau, short_flow, rest):
     flow, cycle = renewal_cycle(p_short, h, tau, short_flow, rest)
     with np.errstate(invalid="ignore"):
         return np.where(np.isinf(cycle), 1.0, flow / cycle)
-
-
-def renewal_phases(p_short, h, tau, short_flow, rest, run_length):
-    """Flowing phases in a run of length L under the renewal picture: L over the mean phase-plus-rest."""
-    _, cycle = renewal_cycle(p_short, h, tau, short_flow, rest)
-    return run_length / cycle
 
 
 def no_run_probability(p, n_trials, N):

@@ -149,7 +149,7 @@ def test_renewal_avalanching_chance_against_the_synthetic_process():
     log = synthetic_log(p_short, h, tau, rest, 4e5, np.random.default_rng(7))
     best = ph.longest_streaks(log, 0.0, 4e5, tau, L)
     measured = np.mean(best >= N)
-    n = theory.renewal_phases(p_short, h, tau, tau / 2, rest, L)
+    n = L / theory.renewal_cycle(p_short, h, tau, tau / 2, rest)[1]
     predicted = 1 - theory.no_run_probability(np.array([p_short]), np.array([int(n)]), N)[0]
     # The model counts a whole number of phases per window and ignores the runs cut by window edges.
     assert abs(measured - predicted) < 3 * math.sqrt(predicted * (1 - predicted) / len(best)) + 1 / n

@@ -121,23 +121,23 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     measured = spec.integrator.t_end - spec.integrator.transient
     failed = np.array([r["status"] != Status.OK for r in results])
 
-    def stacked(name, dims=(), shape=()):
-        values = np.array([r[name] for r in results], float).reshape(len(results), *shape)
+    sizes = {"cf_duration": len(taus), "criterion": len(criteria), "run_length": len(lengths)}
+
+    def column(name, units, long_name, *dims):
+        """The results' `name` over 'cell' and `dims`, NaN where the cell failed."""
+        values = np.array([r[name] for r in results], float).reshape(len(results), *(sizes[d] for d in dims))
         values[failed] = np.nan
-        return ("cell", *dims), values
+        return cf(values, ("cell", *dims), units, long_name)
 
     ds = plan.grid.assign(status=status_variable(results))
-    ds["n_stops"] = cf(*stacked("n_stops")[::-1], "1", "stops in the measured window")
-    ds["rest_time"] = cf(*stacked("rest_time")[::-1], "1", "time at rest in the measured window")
+    ds["n_stops"] = column("n_stops", "1", "stops in the measured window")
+    ds["rest_time"] = column("rest_time", "1", "time at rest in the measured window")
     for name, (units, long_name) in COUNT_ATTRS.items():
-        dims, values = stacked(name, ("cf_duration",), (len(taus),))
-        ds[name] = cf(values, dims, units, long_name)
-    dims, values = stacked("longest_streak", ("cf_duration",), (len(taus),))
-    ds["longest_streak"] = cf(values, dims, "1", "longest run of successive avalanches (phases within cf_duration)")
-    dims, values = stacked("avalanching_windows", ("cf_duration", "criterion", "run_length"),
-                           (len(taus), len(criteria), len(lengths)))
-    ds["avalanching_windows"] = cf(values, dims, "1", "windows of run_length with at least `criterion` "
-                                                      "successive avalanches")
+        ds[name] = column(name, units, long_name, "cf_duration")
+    ds["longest_streak"] = column("longest_streak", "1", "longest run of successive avalanches (phases within "
+                                                         "cf_duration)", "cf_duration")
+    ds["avalanching_windows"] = column("avalanching_windows", "1", "windows of run_length with at least `criterion` "
+                                       "successive avalanches", "cf_duration", "criterion", "run_length")
     ds = ds.unstack("cell")
     ds.coords["cf_duration"] = cf(taus, ("cf_duration",), "1", "a flowing phase longer than this is continuous flow")
     ds.coords["criterion"] = cf(np.asarray(criteria), ("criterion",), "1", "N of the N-successive-avalanche criterion")
@@ -178,22 +178,22 @@ def _renewal(ds, pooled, measured):
     with np.errstate(divide="ignore", invalid="ignore"):
         rest = ds.rest_time.sum("seed", min_count=1) / ds.n_stops.sum("seed", min_count=1)
         short_flow = ds.short_flow_time.sum("seed", min_count=1) / ds.n_short.sum("seed", min_count=1)
-    p, h, tau, short_flow, rest, L = xr.broadcast(pooled["p_short"], pooled["cf_hazard_rate"], ds.cf_duration,
-                                                 short_flow.fillna(0.0), rest.fillna(0.0), ds.run_length)
-    f = theory.renewal_f_CF(p.values, h.values, tau.values, short_flow.values, rest.values)
-    _, cycle = theory.renewal_cycle(p.values, h.values, tau.values, short_flow.values, rest.values)
-    n_phases = theory.renewal_phases(p.values, h.values, tau.values, short_flow.values, rest.values, L.values)
-    known = np.isfinite(p.values) & ~np.isnan(n_phases)
-    trials = np.where(known, np.floor(np.clip(np.nan_to_num(n_phases), 0, 1e6)), 0).astype(np.int64)
-    chance = np.stack([1.0 - theory.no_run_probability(np.nan_to_num(p.values), trials, int(N))
+    p, h, tau, short_flow, rest = xr.broadcast(pooled["p_short"], pooled["cf_hazard_rate"], ds.cf_duration,
+                                              short_flow.fillna(0.0), rest.fillna(0.0))
+    args = (p.values, h.values, tau.values, short_flow.values, rest.values)
+    f = theory.renewal_f_CF(*args)
+    _, cycle = theory.renewal_cycle(*args)
+    n_phases = ds.run_length.values / cycle[..., None]   # phases in a run of each length
+    known = np.isfinite(p.values) & ~np.isnan(cycle)
+    trials = np.where(known[..., None], np.floor(np.clip(np.nan_to_num(n_phases), 0, 1e6)), 0).astype(np.int64)
+    p_runs = np.broadcast_to(np.nan_to_num(p.values)[..., None], trials.shape)
+    chance = np.stack([1.0 - theory.no_run_probability(p_runs, trials, int(N))
                        for N in ds.criterion.values], axis=-1)
     chance[~known] = np.nan
-    ds["renewal_f_CF"] = cf(np.where(known, f, np.nan).take(0, axis=p.dims.index("run_length")),
-                            tuple(d for d in p.dims if d != "run_length"), "1",
+    ds["renewal_f_CF"] = cf(np.where(known, f, np.nan), p.dims, "1",
                             "f_CF of the two-state renewal model (theory.renewal_f_CF)")
-    ds["renewal_cycle_time"] = cf(np.where(known, cycle, np.nan).take(0, axis=p.dims.index("run_length")),
-                                  tuple(d for d in p.dims if d != "run_length"), "1",
+    ds["renewal_cycle_time"] = cf(np.where(known, cycle, np.nan), p.dims, "1",
                                   "mean time per flowing phase and the rest after it, renewal model")
-    ds["renewal_avalanching"] = cf(chance, (*p.dims, "criterion"), "1", "chance that a run of run_length holds "
-                                                                       "`criterion` successive avalanches, renewal model")
+    ds["renewal_avalanching"] = cf(chance, (*p.dims, "run_length", "criterion"), "1", "chance that a run of "
+                                   "run_length holds `criterion` successive avalanches, renewal model")
     ds["renewal_avalanching"] = ds.renewal_avalanching.transpose(*[d for d in ds.avalanching_windows.dims if d != "seed"])
