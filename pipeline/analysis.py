@@ -89,6 +89,20 @@ def largest_avalanching_omega(fraction: xr.DataArray) -> xr.DataArray:
     return fraction.omega.where(fraction >= 0.5).max("omega")
 
 
+CF_DURATION = 50.0   # the phase study's canonical definition of continuous flow, for its figures and tables
+MIN_ESCAPES = 5      # a pooled escape rate from fewer escapes is neither drawn nor tabulated
+
+
+def canonical_cf_duration(ds: xr.Dataset) -> float:
+    """The stored cf_duration nearest CF_DURATION: the one the phase figures and tables show."""
+    return nearest(ds.cf_duration, CF_DURATION)
+
+
+def enough_escapes(n_escapes: xr.DataArray) -> xr.DataArray:
+    """Where the seeds' pooled escapes are enough to give an escape rate (MIN_ESCAPES)."""
+    return n_escapes.sum("seed") >= MIN_ESCAPES
+
+
 def nearest(values, target: float) -> float:
     """The value of a coordinate nearest to target (the canonical cf_duration, say)."""
     values = np.asarray(values, float)

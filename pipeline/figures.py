@@ -21,9 +21,9 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
 from . import store  # noqa: E402
-from .analysis import (avalanching, avalanching_fraction, crossing, first_noisy_Delta,  # noqa: E402
-                       hysteresis_width, largest_avalanching_omega, nearest, noisy_Deltas, seed_mean,
-                       switch_point, transition_by_criterion)
+from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration,  # noqa: E402
+                       crossing, enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
+                       nearest, noisy_Deltas, seed_mean, switch_point, transition_by_criterion)
 from .errors import UsageError  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
@@ -357,14 +357,10 @@ def fig_phi_shift(data):
     return fig
 
 
-CF_DURATION = 50.0   # the canonical definition of continuous flow in the phase figures (the nearest one stored)
-MIN_ESCAPES = 5      # a hazard estimate from fewer escapes is not drawn
-
-
 def _escape_Deltas(ds, tau):
     """The Deltas with at least three omegas whose pooled escapes number MIN_ESCAPES or more."""
-    escapes = ds.n_escapes.sel(cf_duration=tau).sum("seed")
-    return [float(D) for D in ds.Delta.values if int((escapes.sel(Delta=D) >= MIN_ESCAPES).sum()) >= 3]
+    enough = enough_escapes(ds.n_escapes.sel(cf_duration=tau))
+    return [float(D) for D in ds.Delta.values if int(enough.sel(Delta=D).sum()) >= 3]
 
 
 @figure("stop_rate", "phase")
@@ -372,7 +368,7 @@ def fig_stop_rate(data):
     """Issue 12 item 4: the escape rate out of continuous flow against omega, measured (seeds pooled, Poisson
     error bars) with the Kramers, energy-diffusion and Mel'nikov-Meshkov predictions; below, their ratios."""
     ds = data["phase"]
-    tau = nearest(ds.cf_duration, CF_DURATION)
+    tau = canonical_cf_duration(ds)
     Deltas = _escape_Deltas(ds, tau)
     if not Deltas:
         return None
@@ -382,7 +378,7 @@ def fig_stop_rate(data):
               ("rate_melnikov_meshkov", "-", "Mel'nikov-Meshkov"))
     for k, D in enumerate(Deltas):
         cell, color = ds.sel(Delta=D, cf_duration=tau), f"C{k}"
-        enough = cell.n_escapes.sum("seed") >= MIN_ESCAPES
+        enough = enough_escapes(cell.n_escapes)
         rate, se = cell.cf_hazard_rate_pooled.where(enough), cell.cf_hazard_rate_se_pooled.where(enough)
         top.errorbar(ds.omega, rate, se, fmt="o", ms=3, color=color, capsize=2, label=f"measured, $\\Delta$ = {D:g}")
         drawn = enough & (cell.escape_barrier > 1)   # the theories beside the measurement only
@@ -408,7 +404,7 @@ def fig_phase_diagram(data):
     the other cf_durations); (b) f_CF measured and from the renewal model; (c) the transition against the
     run length, measured and from the renewal model."""
     ds, det = data["phase"], data["deterministic"]
-    tau = nearest(ds.cf_duration, CF_DURATION)
+    tau = canonical_cf_duration(ds)
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
     f_CF = ds.f_CF_pooled.sel(cf_duration=tau).transpose("Delta", "omega")
     mesh = a.pcolormesh(ds.omega, ds.Delta, f_CF, shading="nearest", cmap="Greys", vmin=0, vmax=1)

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from . import store, theory
-from .analysis import (avalanching_fraction, crossing, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
-                       nearest, noisy_Deltas, seed_mean, transition_by_criterion)
+from .analysis import (MIN_ESCAPES, avalanching_fraction, canonical_cf_duration, crossing, enough_escapes,
+                       first_noisy_Delta, hysteresis_width, largest_avalanching_omega, noisy_Deltas, seed_mean,
+                       transition_by_criterion)
 from .errors import UsageError
 from .model import Params
 
@@ -275,10 +276,6 @@ def extremes_offset_table(data):
     return lines
 
 
-CF_DURATION = 50.0   # the canonical definition of continuous flow (the nearest one stored)
-MIN_ESCAPES = 5      # hazards from fewer pooled escapes are left out of the escape table
-
-
 def _span(values, digits=2) -> str:
     values = np.asarray(values, float)
     values = values[np.isfinite(values)]
@@ -289,7 +286,7 @@ def _span(values, digits=2) -> str:
 def escape_table(data):
     ds = data["phase"]
     p = _params(ds)
-    tau = nearest(ds.cf_duration, CF_DURATION)
+    tau = canonical_cf_duration(ds)
     lines = [f"Escapes from continuous flow (flowing phases longer than {tau:g}), seeds pooled ({ds.sizes['seed']} "
              f"of {ds.attrs['measured_time']:g}); at each Delta the omegas with at least {MIN_ESCAPES} escapes and a "
              "barrier E_b/T > 1. delta_e: energy lost per cycle on the barrier orbit over T (small: energy "
@@ -299,8 +296,7 @@ def escape_table(data):
              "| hazard(100) / hazard(30) |", "|---|---|---|---|---|---|---|---|"]
     for D in ds.Delta.values:
         cell = ds.sel(Delta=D)
-        escapes = cell.n_escapes.sel(cf_duration=tau).sum("seed")
-        ok = (escapes >= MIN_ESCAPES) & (cell.escape_barrier > 1)
+        ok = enough_escapes(cell.n_escapes.sel(cf_duration=tau)) & (cell.escape_barrier > 1)
         if int(ok.sum()) == 0:
             lines.append(f"| {D:g} | — | — | — | — | — | — | — |")
             continue
@@ -309,7 +305,7 @@ def escape_table(data):
         loss = [theory.energy_loss(p, float(x), float(D)) for x in w.values if math.isfinite(float(x))]
         ratio = ""
         if {30.0, 100.0} <= set(ds.cf_duration.values.tolist()):
-            both = (cell.n_escapes.sum("seed") >= MIN_ESCAPES).all("cf_duration") & ok
+            both = enough_escapes(cell.n_escapes).all("cf_duration") & ok
             h = cell.cf_hazard_rate_pooled.where(both)
             ratio = _span(h.sel(cf_duration=100.0) / h.sel(cf_duration=30.0))
         lines.append(f"| {D:g} | {_span(w)} | {_span(cell.escape_barrier.where(ok), 1)} | {_span(loss, 1)} | "
@@ -321,7 +317,7 @@ def escape_table(data):
 @report("phase", "phase", "deterministic")
 def phase_table(data):
     ds, det = data["phase"], data["deterministic"]
-    tau = nearest(ds.cf_duration, CF_DURATION)
+    tau = canonical_cf_duration(ds)
     full = float(ds.run_length.max())
     lo, hi = ds.attrs["f_CF_low"], ds.attrs["f_CF_high"]
     frac = avalanching_fraction(ds)
@@ -363,7 +359,7 @@ def phase_table(data):
 @report("renewal", "phase", "deterministic")
 def renewal_table(data):
     ds = data["phase"]
-    tau = nearest(ds.cf_duration, CF_DURATION)
+    tau = canonical_cf_duration(ds)
     frac = avalanching_fraction(ds)
     lines = [f"The N-avalanche transition against the run length (cf_duration {tau:g}): measured / renewal model, "
              "the largest omega where half the runs hold N successive avalanches (— : at no omega).", "",
