@@ -393,7 +393,8 @@ def fig_stop_rate(data):
     top.legend(fontsize=7, ncol=2)
     _omega_axis(bottom, ds)
     top.set_title(f"Escapes from continuous flow (phases longer than {tau:g}): {ds.sizes['seed']} seeds of "
-                  f"{ds.attrs['measured_time']:g} pooled; where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes", fontsize=8)
+                  f"{ds.attrs['measured_time']:g} pooled;\ndrawn where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes",
+                  fontsize=8)
     return fig
 
 
