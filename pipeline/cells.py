@@ -17,14 +17,20 @@ import functools
 import hashlib
 import io
 import json
+import os
 import sqlite3
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
+from .errors import Fault, fault_reason
+
 FILE = Path(".cache") / "cells.sqlite"   # under the results folder
-SCHEMA_VERSION = 2   # of the table and the encoding; a store of another version is emptied, not misread
+# Of the table and the encoding; a store of another version is emptied, not misread. 3: each row's checksum.
+SCHEMA_VERSION = 3
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cells (
     key      TEXT PRIMARY KEY,   -- sha256 of `what`
@@ -32,14 +38,40 @@ CREATE TABLE IF NOT EXISTS cells (
     numerics TEXT NOT NULL,
     what     TEXT NOT NULL,      -- canonical JSON of everything that determines the cell's numbers
     result   BLOB NOT NULL,      -- the result, numbers and arrays by name, as one .npy record
+    checksum TEXT NOT NULL,      -- blake2b of key, what and result: a cell that fails it is never served
     created  REAL NOT NULL
 )"""
 TIMEOUT = 60.0   # seconds a process waits for another one's lock on the store
-BATCH = 500   # keys per SELECT (SQLite's default limit on host parameters is 999)
+KEYS_PER_QUERY = 500   # SQLite's default limit on host parameters is 999
+REMEDY = "drumflow clean --store moves it aside and starts a fresh one"
+
+
+class StoreFault(Fault):
+    """The store cannot be used: damaged, full, or unwritable. `exit_code` 2 before any computing, 1 after."""
+
+    def __init__(self, path, what: str, exit_code: int = 2):
+        super().__init__(f"{path}: {what}", exit_code)
+
+
+def canonical(what: dict) -> str:
+    return json.dumps(what, sort_keys=True)
 
 
 def cell_key(what: dict) -> str:
-    return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()[:32]
+    return _key_of(canonical(what))
+
+
+def _key_of(what_text: str) -> str:
+    return hashlib.sha256(what_text.encode()).hexdigest()[:32]
+
+
+def checksum(key: str, what_text: str, blob: bytes) -> str:
+    """Of a row's identity and bytes: any change to the stored key, values or result shows in it."""
+    h = hashlib.blake2b(digest_size=16)
+    for part in (key.encode(), what_text.encode(), bytes(blob)):
+        h.update(len(part).to_bytes(8, "little"))
+        h.update(part)
+    return h.hexdigest()
 
 
 def encode(result: dict) -> bytes:
@@ -80,19 +112,56 @@ def decode(blob: bytes) -> dict:
 
 
 class CellStore:
-    """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction)."""
+    """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction).
+
+    Safe to share between threads (one connection, its calls serialised by a lock: two drumflow.run calls
+    in one notebook may share a store). Every row read is verified (verify); a failing row is never
+    served: `get` drops it, counts it in `rejected`, and the caller recomputes it. Whatever SQLite itself
+    cannot read or write becomes a StoreFault: one line, with the remedy.
+    """
 
     def __init__(self, results, readonly=False):
         self.path = Path(results) / FILE
-        if readonly:   # a dry run: nothing is created or written
-            # Without a write-ahead log every cell is in the main file, and 'immutable' opens it without
-            # creating the -shm file that a read of a WAL database otherwise makes.
-            wal = self.path.with_name(self.path.name + "-wal").exists()
-            self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True, timeout=TIMEOUT)
-            return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.db = sqlite3.connect(self.path, timeout=TIMEOUT)
-        self._initialise()
+        self.rejected = 0   # stored rows that failed their check, so far
+        self._lock = threading.RLock()
+        with self._faults(opening=True):
+            if readonly:   # a dry run: nothing is created or written
+                # Without a write-ahead log every cell is in the main file, and 'immutable' opens it without
+                # creating the -shm file that a read of a WAL database otherwise makes.
+                wal = self.path.with_name(self.path.name + "-wal").exists()
+                self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True,
+                                          timeout=TIMEOUT, check_same_thread=False)
+                self.db.execute("SELECT count(*) FROM sqlite_master").fetchone()   # a file that is no database
+                return
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if not self.path.exists():   # SQLite creates its files 0644; drumflow's files take the umask
+                os.close(os.open(self.path, os.O_CREAT | os.O_WRONLY, 0o666))
+            self.db = sqlite3.connect(self.path, timeout=TIMEOUT, check_same_thread=False)
+            self._initialise()
+
+    @contextmanager
+    def _faults(self, opening=False, exit_code=2):
+        """SQLite's and the OS's errors as one StoreFault line: what happened, and what to do."""
+        try:
+            with self._lock:
+                yield
+        except StoreFault:
+            raise
+        except sqlite3.DatabaseError as e:
+            text = str(e)
+            if "locked" in text or "busy" in text:
+                raise StoreFault(self.path, f"the cell store is locked by another process ({text})", exit_code) \
+                    from None
+            for words, reason in (("disk is full", "no space left on device"), ("disk I/O", "an I/O error"),
+                                  ("readonly", "read-only"), ("unable to open", "cannot be opened")):
+                if words in text:
+                    raise StoreFault(self.path, f"the cell store cannot be written ({reason}); the cells stored "
+                                     f"before are kept: fix that and run again, or use --no-cache", exit_code) from None
+            raise StoreFault(self.path, f"the cell store is damaged ({text}); {REMEDY} "
+                             f"(or remove {self.path}* by hand)", exit_code) from None
+        except OSError as e:
+            raise StoreFault(self.path, f"the cell store cannot be {'opened' if opening else 'written'} "
+                             f"({fault_reason(e)}); use --no-cache to run without it", exit_code) from None
 
     def _initialise(self):
         """WAL mode and the table, retried while another process holds the lock. SQLite answers
@@ -124,45 +193,105 @@ class CellStore:
                 self.db.isolation_level = ""
 
     def get(self, keys) -> dict[str, dict]:
-        """key -> result for the keys that are stored."""
-        keys, out = list(keys), {}
-        for i in range(0, len(keys), BATCH):
-            chunk = keys[i:i + BATCH]
-            rows = self.db.execute(f"SELECT key, result FROM cells WHERE key IN ({','.join('?' * len(chunk))})",
-                                   chunk)
-            out.update((k, decode(blob)) for k, blob in rows)
+        """key -> result for the keys that are stored and pass their check; rows that fail it are deleted
+        (in a writable store) and counted in `rejected`."""
+        keys, out, bad = list(keys), {}, []
+        with self._faults():
+            for i in range(0, len(keys), KEYS_PER_QUERY):
+                chunk = keys[i:i + KEYS_PER_QUERY]
+                rows = self.db.execute(f"SELECT key, what, result, checksum FROM cells WHERE key IN "
+                                       f"({','.join('?' * len(chunk))})", chunk).fetchall()
+                for key, what, blob, check in rows:
+                    result = verified(key, what, blob, check)
+                    if result is None:
+                        bad.append(key)
+                    else:
+                        out[key] = result
+        if bad:
+            self.rejected += len(bad)
+            try:
+                self.delete(bad)
+            except StoreFault:   # a read-only store (a dry run): they are not served, which is what matters
+                pass
         return out
 
     def put(self, entries) -> int:
-        """Store (key, study, numerics, what, result) entries in one transaction; returns how many."""
+        """Store (key, study, numerics, what, result) entries in one transaction; returns how many.
+        Called after computing began: a fault here is exit code 1, with every earlier put kept."""
         now = time.time()
-        rows = [(k, study, numerics, json.dumps(what, sort_keys=True), encode(result), now)
-                for k, study, numerics, what, result in entries]
-        with self.db:
-            self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?)", rows)
+        rows = []
+        for k, study, numerics, what, result in entries:
+            text, blob = canonical(what), encode(result)
+            rows.append((k, study, numerics, text, blob, checksum(k, text, blob), now))
+        with self._faults(exit_code=1), self.db:
+            self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
         return len(rows)
 
     def keys(self) -> set[str]:
-        return {k for (k,) in self.db.execute("SELECT key FROM cells")}
+        with self._faults():
+            return {k for (k,) in self.db.execute("SELECT key FROM cells")}
 
     def delete(self, keys) -> int:
         keys = list(keys)
-        with self.db:
-            for i in range(0, len(keys), BATCH):
-                chunk = keys[i:i + BATCH]
+        with self._faults(), self.db:
+            for i in range(0, len(keys), KEYS_PER_QUERY):
+                chunk = keys[i:i + KEYS_PER_QUERY]
                 self.db.execute(f"DELETE FROM cells WHERE key IN ({','.join('?' * len(chunk))})", chunk)
         return len(keys)
+
+    def check(self) -> tuple[int, int]:
+        """(cells, cells failing their check), after SQLite's own quick_check of every page: a StoreFault
+        when the file itself is damaged."""
+        with self._faults():
+            problems = [r for (r,) in self.db.execute("PRAGMA quick_check")]
+            if problems != ["ok"]:
+                raise sqlite3.DatabaseError(f"database disk image is malformed: {problems[0]}")
+            n = bad = 0
+            for key, what, blob, check in self.db.execute("SELECT key, what, result, checksum FROM cells"):
+                n += 1
+                bad += verified(key, what, blob, check) is None
+            return n, bad
 
     def size(self) -> int:
         """Bytes on disk, the write-ahead log included."""
         return sum(p.stat().st_size for p in self.path.parent.glob(self.path.name + "*"))
 
     def compact(self):
-        self.db.execute("VACUUM")   # in WAL mode it writes to the log, which the checkpoint then truncates
-        self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        with self._faults():
+            self.db.execute("VACUUM")   # in WAL mode it writes to the log, which the checkpoint then truncates
+            self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
 
     def close(self):
-        self.db.close()
+        with self._lock:
+            self.db.close()
+
+
+def verified(key, what, blob, check) -> dict | None:
+    """A stored row's result, or None when any part of it fails: its checksum, its key against its own
+    values, or its decoding."""
+    try:
+        if not isinstance(what, str) or not isinstance(check, str) or blob is None:
+            return None
+        if checksum(key, what, blob) != check or _key_of(what) != key:
+            return None
+        return decode(blob)
+    except Exception:   # a header that no longer parses: damaged in a way the checksum missed
+        return None
+
+
+def set_aside(results) -> Path | None:
+    """Move a results folder's store (and its log and shared-memory files) aside, to
+    cells.sqlite.damaged-TIME; the next run starts a fresh one. Returns the new path, or None: no store."""
+    path = Path(results) / FILE
+    if not path.exists():
+        return None
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    aside = path.with_name(f"{path.name}.damaged-{stamp}")
+    for suffix in ("", "-wal", "-shm"):
+        part = path.with_name(path.name + suffix)
+        if part.exists():
+            os.replace(part, aside.with_name(aside.name + suffix))
+    return aside
 
 
 class NoStore:

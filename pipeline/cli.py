@@ -12,7 +12,7 @@ from pathlib import Path
 
 from . import __version__
 from . import orchestration as orch
-from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError
+from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError, exit_code
 from .spec import load, named
 
 
@@ -71,6 +71,13 @@ def cmd_diff(args) -> int:
 
 
 def cmd_clean(args) -> int:
+    if args.store:
+        from . import cells
+
+        aside = cells.set_aside(args.results)
+        print(f"{Path(args.results) / cells.FILE}: " + (f"moved aside to {aside}; the next run starts a fresh store"
+                                                        if aside else "no cell store there"))
+        return 0
     removed, freed = orch.clean(args.experiments, args.results)
     print(f"removed {removed} stored cells that no spec in {args.experiments} references; freed {freed / 1e6:.2f} MB")
     return 0
@@ -90,6 +97,7 @@ def cmd_status(args) -> int:
             for line in tracking.why_stale(store.read(out).attrs, spec, orch.numerics_version(spec.study),
                                            FORMAT_VERSION):
                 print(f"    {line}")
+    print(orch.store_status(args.results))
     return 1 if args.check and behind else 0
 
 
@@ -97,12 +105,18 @@ def cmd_figures(args) -> int:
     from . import figures
 
     formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
-    removed = []
-    for path in figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats,
-                             removed=removed):
+    removed, refused = [], None
+    try:
+        made = figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats,
+                            removed=removed)
+    except figures.NotOurs as e:
+        made, refused = e.written, e
+    for path in made:
         print(f"{path}: written")
     for path in removed:
         print(f"{path}: removed (nothing to draw from its dataset now)")
+    if refused is not None:
+        raise refused
     return 0
 
 
@@ -174,7 +188,9 @@ def parser() -> argparse.ArgumentParser:
     s = verb("status", "each spec: up to date, stale, missing or corrupt", cmd_status)
     s.add_argument("-v", "--verbose", action="store_true", help="for a stale dataset, the keys that changed")
     s.add_argument("--check", action="store_true", help="exit 1 when any dataset is not up to date")
-    verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
+    c = verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
+    c.add_argument("--store", action="store_true",
+                   help="move the whole cell store aside (a damaged one) and start a fresh one")
     m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)
     m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")
     lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
@@ -206,7 +222,7 @@ def main(argv=None) -> int:
         return EXIT_INTERRUPTED
     except DrumflowError as e:
         print(f"drumflow: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return exit_code(e)
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()
         return 0

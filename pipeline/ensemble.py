@@ -294,8 +294,10 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
         stop = phi1 <= phi_s and v1 <= 0.0
         if phi1 <= phi_s and not stop and cfg.bridge and ln.noise > 0.0 and v > 0.0:
             a = ln.rate * v * v1
-            if a < BRIDGE_CUTOFF and rng.uniform(W, UNIF, i) < math.exp(-a):
-                stop = True
+            if a < BRIDGE_CUTOFF:
+                u, chance = rng.uniform(W, UNIF, i), math.exp(-a)
+                acc.bridge += chance
+                stop = u < chance
         if stop:
             v1 = 0.0
         h = dt

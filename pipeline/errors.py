@@ -32,3 +32,37 @@ class ParameterError(ValueError):
         super().__init__(f"{key}: {constraint}")
         self.key = key
         self.constraint = constraint
+
+
+EXIT_FAULT = 1   # a fault after the work began (disk full, an I/O error): one line; what was finished is kept
+
+
+class Fault(DrumflowError):
+    """A file that could not be written or read once computing had begun (exit code EXIT_FAULT), or, with
+    exit_code=EXIT_BAD_INPUT, before anything ran."""
+
+    def __init__(self, message: str, exit_code: int = EXIT_FAULT):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+# errno names a person reads, for the faults a results folder meets
+_REASONS = {"ENOSPC": "no space left on device", "EFBIG": "file too large (the file-size limit, ulimit -f)",
+            "EDQUOT": "disk quota exceeded", "EROFS": "read-only file system", "EACCES": "permission denied",
+            "EPERM": "operation not permitted", "ENAMETOOLONG": "file name too long", "EIO": "an I/O error",
+            "ENOENT": "no such file or folder", "EISDIR": "is a folder", "ENOTDIR": "a part of the path is no folder"}
+
+
+def fault_reason(e: BaseException) -> str:
+    """What an OSError means, in words (its errno's name where it has one); other errors by their text."""
+    import errno
+
+    if isinstance(e, OSError) and e.errno is not None:
+        name = errno.errorcode.get(e.errno, "")
+        return _REASONS.get(name, (e.strerror or name).lower())
+    text = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def exit_code(e: DrumflowError) -> int:
+    return getattr(e, "exit_code", EXIT_BAD_INPUT)

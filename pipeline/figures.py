@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import zlib
 from pathlib import Path
 
 import matplotlib
@@ -172,24 +173,53 @@ def code_hash() -> str:
 
 
 def png_stamp(path) -> str | None:
-    """The drumflow stamp in a PNG's text chunks (None: none, or not a PNG)."""
+    """The drumflow stamp of a complete PNG (None: none, not a PNG, or one that does not open: a chunk cut
+    short or failing its CRC, or no IEND). Such a file is stale, whatever stamp it carries."""
     try:
         data = Path(path).read_bytes()
     except OSError:
         return None
     if not data.startswith(b"\x89PNG\r\n\x1a\n"):
         return None
-    i = 8
-    while i + 8 <= len(data):   # PNG chunks: length, type, data, CRC
+    i, stamp = 8, None
+    while i + 12 <= len(data):   # PNG chunks: length, type, data, CRC
         length, kind = int.from_bytes(data[i:i + 4], "big"), data[i + 4:i + 8]
+        body = data[i + 8:i + 8 + length]
+        if len(body) < length or i + 12 + length > len(data) or \
+                zlib.crc32(kind + body) != int.from_bytes(data[i + 8 + length:i + 12 + length], "big"):
+            return None
         if kind == b"tEXt":
-            key, _, value = data[i + 8:i + 8 + length].partition(b"\0")
+            key, _, value = body.partition(b"\0")
             if key.decode("latin-1") == STAMP_KEY:
-                return value.decode("latin-1")
+                stamp = value.decode("latin-1")
         if kind == b"IEND":
-            break
+            return stamp
         i += 12 + length
     return None
+
+
+def owned(path) -> bool:
+    """A file drumflow may replace: absent, or a regular file (never a link) that carries drumflow's stamp,
+    complete or cut short by a crash."""
+    path = Path(path)
+    if not (path.exists() or path.is_symlink()):
+        return True
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            return STAMP_KEY.encode() in f.read()
+    except OSError:
+        return False
+
+
+def _save(fig, out: Path, fmt: str, dpi: int, stamp: str):
+    """fig to `out`, written to a temporary beside it and renamed into place. Each format carries the stamp:
+    a PNG text chunk, a PDF's Keywords, an SVG's Description; a PDF gets no CreationDate, so that the same
+    figure is the same file."""
+    metadata = {"png": {STAMP_KEY: stamp}, "pdf": {"Keywords": f"{STAMP_KEY}:{stamp}", "CreationDate": None},
+                "svg": {"Description": f"{STAMP_KEY}:{stamp}", "Date": None}}[fmt]
+    store.replace_atomically(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, metadata=metadata))
 
 
 def _datasets(results):
@@ -255,7 +285,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
                 if needed.exists():
                     store.read(needed)   # there, but unreadable: say why
                 raise UsageError(f"figure {name} needs {needed}: run its spec first (drumflow make)")
-    code, written = code_hash(), []
+    code, written, refused = code_hash(), [], []
     for name, dname, outdir in chosen:
         inputs, along, fn = FIGURES[name]
         if dry_run and not store.dataset_path(results, dname).exists():   # about to be made
@@ -280,7 +310,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
             fig = fn(view)
             if fig is None:
                 old = _as(stem, "png")
-                if png_stamp(old) is not None:
+                if not old.is_symlink() and png_stamp(old) is not None:
                     old.unlink()
                     if removed is not None:
                         removed.append(old)
@@ -288,10 +318,26 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
             outdir.mkdir(parents=True, exist_ok=True)
             for f in formats:
                 out = _as(stem, f)
-                fig.savefig(out, dpi=DPI.get(name, 130), metadata={STAMP_KEY: stamp} if f == "png" else None)
+                if not owned(out):
+                    refused.append(out)
+                    continue
+                _save(fig, out, f, DPI.get(name, 130), stamp)
                 written.append(out)
             plt.close(fig)
+    if refused:
+        raise NotOurs(written, refused)
     return written
+
+
+class NotOurs(UsageError):
+    """Figure paths held by files drumflow did not write (or links): refused, after every other figure was
+    written. `written` and `refused` list the paths."""
+
+    def __init__(self, written, refused):
+        self.written, self.refused = written, refused
+        super().__init__(f"{refused[0]}: exists and is not a figure drumflow wrote (or is a link); drumflow "
+                         f"does not overwrite it: move it away to have it drawn"
+                         + (f" (and {len(refused) - 1} more such paths)" if len(refused) > 1 else ""))
 
 
 # ------------------------------------------------------------------------ stochastic studies

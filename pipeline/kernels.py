@@ -290,6 +290,10 @@ ACCUMULATORS = np.dtype([
     ("streak_max", "i8"), ("flow_max", "f8"),   # longest run of avalanches, longest flowing phase
     ("phi_peak", "f8"),
     ("noise", "f8"),   # the noise sum: Delta W, the sum of noise * xi over the flowing steps
+    # The sum of the bridge's crossing chances exp(-a) over the steps that test it: the expected number of
+    # bridge stops, an estimator of their rate without the uniforms' noise. It also puts the chance itself
+    # into every dataset's numbers, so the regression test sees any change to it (a flipped stop is rare).
+    ("bridge", "f8"),
 ])
 NO_TRAJECTORY = np.zeros((0, 3))
 
@@ -448,8 +452,10 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 stop = True
             elif bridge and Delta > 0.0 and v > 0.0:
                 a = rate * v * v1
-                if a < BRIDGE_CUTOFF and unif.random() < math.exp(-a):
-                    stop = True
+                if a < BRIDGE_CUTOFF:
+                    u, chance = unif.random(), math.exp(-a)
+                    acc.bridge += chance
+                    stop = u < chance
         if stop:
             v1 = 0.0
         a_time += dt

@@ -19,7 +19,7 @@ import xarray as xr
 
 from . import budget, store, tracking
 from . import cells as cellstore
-from .errors import DrumflowError, SpecError, UsageError
+from .errors import DrumflowError, Fault, SpecError, UsageError, fault_reason
 from .spec import FORMAT_VERSION, Spec, load
 from .status import Status, message
 
@@ -90,6 +90,10 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     plan = study.plan(spec)
     keys = [cellstore.cell_key(w) if w is not None else None for w in plan.what]
     stored = cells.get(k for k in keys if k is not None)
+    rejected = getattr(cells, "rejected", 0)
+    if rejected:
+        print(f"drumflow: warning: {cells.path}: {rejected} stored cells failed their check (damaged or edited) "
+              f"and are recomputed", file=sys.stderr)
     usable = getattr(study, "usable", lambda result, cell: True)
     results = [stored[k] if k in stored and usable(stored[k], c) else None for k, c in zip(keys, plan.cells)]
     todo = [i for i, r in enumerate(results) if r is None]
@@ -141,9 +145,14 @@ def warn_failures(failed: dict, out=None, shown=3) -> None:
 @contextmanager
 def lock(results, name):
     """Hold the lock of dataset `name`: a second drumflow computing the same dataset waits, then reuses."""
-    path = Path(results) / cellstore.FILE.parent / "locks" / f"{name}.lock"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as f:
+    path = Path(results) / cellstore.FILE.parent / "locks" / f"{_file_stem(name)}.lock"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(path, "w")
+    except OSError as e:
+        raise Fault(f"{path}: the lock of {name} cannot be made ({fault_reason(e)}); use --no-cache to run "
+                    f"without the cell store", exit_code=2) from None
+    with f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -159,13 +168,19 @@ def stores_cells(spec: Spec) -> bool:
 
 
 def open_cells(results, use_cache=True):
-    if not use_cache:
-        return cellstore.NoStore()
+    """The cell store of a results folder (a StoreFault line when it cannot be used), or NoStore."""
+    return cellstore.CellStore(results) if use_cache else cellstore.NoStore()
+
+
+def cached_count(results, keys) -> int:
+    """How many of `keys` a results folder's store holds and verifies, read-only (a dry run): 0 without one."""
+    if not keys or not (Path(results) / cellstore.FILE).exists():
+        return 0
+    ro = cellstore.CellStore(results, readonly=True)
     try:
-        return cellstore.CellStore(results)
-    except Exception as e:   # sqlite3.OperationalError, OSError: an unwritable or broken store
-        raise UsageError(f"{Path(results) / cellstore.FILE}: the cell store cannot be opened ({e}); "
-                         f"use --no-cache to run without it") from None
+        return len(ro.get(keys))
+    finally:
+        ro.close()
 
 
 def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=False, say=print,
@@ -204,15 +219,19 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
             with Executor(workers=workers, scheduler=scheduler, progress=not quiet) as ex:
                 record["workers"] = ex.workers
                 outcome = compute(spec, ex, cells, say)
-            store.write(outcome.dataset, out)
+            n_failed = sum(map(len, outcome.failed.values()))
+            counts = dict(cells_total=outcome.total, cells_cached=outcome.cached, cells_computed=outcome.computed,
+                          cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3))
+            try:
+                store.write(outcome.dataset, out)
+            except Fault:
+                _record(results, **record, **counts, exit_status=1)
+                raise
     except Interrupted as e:
-        tracking.record_run(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
-                            cells_failed=0, wall_time_s=None, exit_status=130)
+        _record(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
+                cells_failed=0, wall_time_s=None, exit_status=130)
         raise
-    n_failed = sum(map(len, outcome.failed.values()))
-    tracking.record_run(results, **record, cells_total=outcome.total, cells_cached=outcome.cached,
-                        cells_computed=outcome.computed, cells_failed=n_failed,
-                        wall_time_s=round(outcome.wall_time, 3), exit_status=3 if n_failed else 0)
+    _record(results, **record, **counts, exit_status=3 if n_failed else 0)
     warn_failures(outcome.failed)
     rate = f", {outcome.computed / outcome.wall_time:.3g} cells/s" if outcome.computed and outcome.wall_time else ""
     say(f"{out}: written in {outcome.wall_time:.2f} s{rate}" + (f"; {n_failed} cells failed (status variable)"
@@ -221,17 +240,67 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
 
 
 def _tee(results, name, say):
-    """A log file RESULTS/logs/NAME-TIME.log, and a `say` that writes each line there too."""
+    """A log file RESULTS/logs/NAME-TIME.log, and a `say` that writes each line there too. The log is a
+    convenience: where it cannot be written (a read-only results folder, a name too long, a full disk) a
+    warning says so once and the run goes on without it."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    path = Path(results) / "logs" / f"{name}-{stamp}.log"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    log = open(path, "a")
+    path = Path(results) / "logs" / f"{_file_stem(name)}-{stamp}.log"
+    state = {"log": None}
+
+    def lost(e):
+        print(f"drumflow: warning: {path}: the run log cannot be written ({fault_reason(e)}); the run goes on "
+              f"without it", file=sys.stderr)
+        if state["log"] is not None:
+            try:
+                state["log"].close()
+            except OSError:
+                pass
+        state["log"] = None
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        state["log"] = open(path, "a", encoding="utf-8")
+    except OSError as e:
+        lost(e)
 
     def tee(line):
         say(line)
-        log.write(line + "\n")
-        log.flush()
-    return log, tee
+        if state["log"] is not None:
+            try:
+                state["log"].write(line + "\n")
+                state["log"].flush()
+            except OSError as e:
+                lost(e)
+
+    class _Log:
+        @staticmethod
+        def close():
+            if state["log"] is not None:
+                try:
+                    state["log"].close()
+                except OSError:
+                    pass
+    return _Log, tee
+
+
+def _file_stem(name: str) -> str:
+    """A file-name stem for a dataset name: the name itself, or for a long one its start and a digest (the
+    logs' and locks' names add to it, and a file system takes 255 bytes)."""
+    if len(name.encode()) <= 100:
+        return name
+    import hashlib
+
+    return name[:60] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
+
+
+def _record(results, **fields):
+    """Append a run to the history; one warning where the history cannot be written, never a failure (the
+    dataset is written by then)."""
+    try:
+        tracking.record_run(results, **fields)
+    except OSError as e:
+        print(f"drumflow: warning: {Path(results) / tracking.HISTORY}: this run is not recorded in the history "
+              f"({fault_reason(e)})", file=sys.stderr)
 
 
 def dry_run(experiments, results, say=print) -> list:
@@ -245,13 +314,7 @@ def dry_run(experiments, results, say=print) -> list:
         reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
                                                                   numerics_version(spec.study), FORMAT_VERSION)
         plan = driver(spec.study).plan(spec)
-        keys = [cellstore.cell_key(w) for w in plan.what if w is not None]
-        db = Path(results) / cellstore.FILE
-        cached = 0
-        if keys and db.exists():
-            ro = cellstore.CellStore(results, readonly=True)
-            cached = len(ro.get(keys))
-            ro.close()
+        cached = cached_count(results, [cellstore.cell_key(w) for w in plan.what if w is not None])
         per_cell = tracking.seconds_per_cell(results, spec.name)
         to_compute = len(plan.cells) - cached
         eta = f"~{per_cell * to_compute:.0f} s from the run history" if per_cell is not None else "no estimate"
@@ -273,26 +336,63 @@ def _nothing():
 
 
 def make(experiments, results, workers=None, scheduler=None, say=print, use_cache=True) -> tuple[list, list, int]:
-    """Run every stale spec, then regenerate the stale figures. Returns (specs run, figures written, cells failed)."""
+    """Run every stale spec, then regenerate the stale figures. Returns (specs run, figures written, cells
+    failed). A dataset or figure path held by somebody's file is refused in one line (stderr) and the others
+    go on; then MakeRefused (exit code 2) names how many were refused."""
     from . import figures
 
     specs = specs_in(experiments)
     todo = stale(specs, results)
-    failed = 0
+    failed, refused = 0, []
     for spec, out in todo:
-        outcome = run_spec(spec, out, workers=workers, scheduler=scheduler, say=say, use_cache=use_cache,
-                           results=results)
+        try:
+            outcome = run_spec(spec, out, workers=workers, scheduler=scheduler, say=say, use_cache=use_cache,
+                               results=results)
+        except store.ForeignFile as e:
+            print(f"drumflow: {e}", file=sys.stderr)
+            refused.append(e.path)
+            continue
         if outcome is not None:
             failed += sum(map(len, outcome.failed.values()))
     removed = []
-    made = figures.make(results, only_stale=True, removed=removed)
+    try:
+        made = figures.make(results, only_stale=True, removed=removed)
+    except figures.NotOurs as e:
+        made = e.written
+        for path in e.refused:
+            print(f"drumflow: {path}: exists and is not a figure drumflow wrote (or is a link); drumflow does not "
+                  f"overwrite it: move it away to have it drawn", file=sys.stderr)
+        refused += e.refused
     for path in made:
         say(f"{path}: written")
     for path in removed:
         say(f"{path}: removed (nothing to draw from its dataset now)")
+    if refused:
+        raise MakeRefused(refused)
     if not todo and not made:
         say(f"nothing to do: {len(specs)} datasets and their figures are up to date")
     return [s for s, _ in todo], made, failed
+
+
+class MakeRefused(UsageError):
+    def __init__(self, paths):
+        self.paths = paths
+        super().__init__(f"make: {len(paths)} output paths refused (above); everything else was made")
+
+
+def store_status(results) -> str:
+    """One line on a results folder's cell store: its cells and size, or what is wrong with it (read-only)."""
+    path = Path(results) / cellstore.FILE
+    if not path.exists():
+        return f"{path}: no cell store"
+    ro = cellstore.CellStore(results, readonly=True)
+    try:
+        n, bad = ro.check()
+        size = ro.size()
+    finally:
+        ro.close()
+    return f"{path}: {n} cells, {size / 1e6:.1f} MB" + (
+        f"; {bad} fail their check and will be recomputed" if bad else ", every one verified")
 
 
 def clean(experiments, results) -> tuple[int, int]:

@@ -12,7 +12,6 @@ import os
 import sys
 import time
 
-import dask.callbacks
 import dask.threaded
 
 from .errors import UsageError
@@ -52,17 +51,19 @@ class Progress:
                   end=end, file=sys.stderr, flush=True)
 
 
-class _ChunkDone(dask.callbacks.Callback):
-    """Hands each finished chunk of the threaded scheduler to a function (called in the calling thread)."""
+def _chunk_callbacks(on_chunk):
+    """dask's callback tuple (start, start_state, pretask, posttask, finish) that hands each finished chunk of
+    one threaded computation to `on_chunk` (called in the calling thread).
 
-    def __init__(self, on_chunk):
-        super().__init__()
-        self.on_chunk = on_chunk
-
-    def _posttask(self, key, result, dsk, state, worker_id):
+    Passed to that computation alone (dask.threaded.get(callbacks=...)), never through
+    dask.callbacks.Callback: dask keeps one active set of those for the whole process, so two computations
+    in two threads (two drumflow.run calls in a notebook) received each other's chunks.
+    """
+    def posttask(key, result, dsk, state, worker_id):
         name = key[0] if isinstance(key, tuple) else key
         if str(name).startswith("chunk-"):
-            self.on_chunk(int(str(name).rsplit("-", 1)[1]), result)
+            on_chunk(int(str(name).rsplit("-", 1)[1]), result)
+    return [(None, None, None, posttask, None)]
 
 
 class Executor:
@@ -141,8 +142,7 @@ class Executor:
                 raise
         else:
             tasks = {f"chunk-{k}": (_run_chunk, func, c, const, batched) for k, c in enumerate(chunks)}
-            with _ChunkDone(finished):
-                dask.threaded.get(tasks, list(tasks), num_workers=self.workers)
+            dask.threaded.get(tasks, list(tasks), num_workers=self.workers, callbacks=_chunk_callbacks(finished))
         return ordered
 
 

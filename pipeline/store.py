@@ -10,6 +10,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import re
+import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -18,7 +20,7 @@ import numpy as np
 import xarray as xr
 
 from . import __version__
-from .errors import UsageError
+from .errors import Fault, UsageError, fault_reason
 from .model import default_Omega0sq
 from .status import Status
 
@@ -72,28 +74,90 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
     return attrs
 
 
+def _start_time(pid: int) -> int | None:
+    """A process's start time in clock ticks since boot (Linux /proc), None where it cannot be read: with
+    the PID, it names one process, so a PID the system has since given to another is not mistaken for it."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return int(stat.rsplit(")", 1)[1].split()[19])   # field 22; the name in () may hold spaces
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+_TMP = re.compile(r"^\.(?P<name>.+)\.drumflow-(?P<pid>\d+)-(?P<start>\d+)\.[A-Za-z0-9_]{8}\.tmp$")
+
+
+def temporary(path) -> Path:
+    """A new, empty temporary file beside `path`, named .NAME.drumflow-PID-START.XXXXXXXX.tmp (the pattern
+    remove_stale_temporaries knows), with the mode the umask gives any new file (mkstemp alone: 0600)."""
+    path = Path(path)
+    pid = os.getpid()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:100]}.drumflow-{pid}-{_start_time(pid) or 0}.", suffix=".tmp",
+                               dir=path.parent)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return Path(tmp)
+
+
+def replace_atomically(path, write) -> Path:
+    """write(tmp) into a temporary beside `path`, then rename it into place: a complete file or none, never a
+    partial one; the temporary is removed on any failure, and a fault is one line (errors.Fault)."""
+    path = Path(path)
+    tmp = None
+    try:
+        tmp = temporary(path)
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException as e:
+        if tmp is not None and tmp.exists():
+            tmp.unlink()
+        if isinstance(e, (OSError, RuntimeError)):   # netCDF reports a full disk as RuntimeError: HDF error
+            raise Fault(f"{path}: cannot be written ({_write_fault(e, path)}); the file there before, if any, "
+                        f"is unchanged") from None
+        raise
+    return path
+
+
+def _write_fault(e, path) -> str:
+    """Why a write failed, in words: the errno where there is one, else what the folder and limits show."""
+    import resource
+
+    if isinstance(e, OSError) and e.errno is not None:
+        return fault_reason(e)
+    try:
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        free = shutil.disk_usage(Path(path).parent).free
+    except (OSError, ValueError):
+        return fault_reason(e)
+    if free < 1 << 20:
+        return f"no space left on device; {free / 1e6:.1f} MB free"
+    if limit != resource.RLIM_INFINITY:
+        return f"file too large? the file-size limit (ulimit -f) is {limit / 1e6:.1f} MB; {fault_reason(e)}"
+    return fault_reason(e)
+
+
 def write(ds: xr.Dataset, path) -> Path:
     """Write ds to path atomically: complete file or no file, never a partial one.
 
     Coordinates get no _FillValue (CF forbids missing coordinate values); the file gets the mode the
-    umask gives, as any new file would (mkstemp alone makes it 0600).
+    umask gives, as any new file would.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        encoding = {name: {"_FillValue": None} for name in ds.coords if ds[name].dtype.kind == "f"}
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=encoding)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    encoding = {name: {"_FillValue": None} for name in ds.coords if ds[name].dtype.kind == "f"}
+    return replace_atomically(path, lambda tmp: ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4",
+                                                             encoding=encoding))
+
+
+class ForeignFile(UsageError):
+    """A file drumflow did not write, at the path of one of its outputs: refused, never overwritten."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        super().__init__(f"{path}: exists and is not a drumflow dataset; drumflow does not overwrite it: move it "
+                         f"away (mv {path} {path}.mine) and run again")
 
 
 NETCDF_SIGNATURES = (b"\x89HDF\r\n\x1a\n", b"CDF\x01", b"CDF\x02")
@@ -128,7 +192,7 @@ def check_writable(path, create_parent=True) -> None:
         if path.is_dir():
             raise UsageError(f"{path}: is a folder, not a dataset path")
         if not replaceable(path):
-            raise UsageError(f"{path}: exists and is not a drumflow dataset; drumflow does not overwrite it")
+            raise ForeignFile(path)
     parent = path.parent
     if not parent.is_dir():
         if parent.exists() or not create_parent:
@@ -138,27 +202,27 @@ def check_writable(path, create_parent=True) -> None:
         except OSError as e:
             raise UsageError(f"{path}: cannot create its folder {parent} ({e.strerror})") from None
     try:
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=parent)
-        os.close(fd)
-        os.unlink(probe)
+        temporary(path).unlink()
     except OSError as e:
-        raise UsageError(f"{path}: cannot be written ({e.strerror})") from None
+        raise UsageError(f"{path}: cannot be written ({fault_reason(e)})") from None
 
 
 def remove_stale_temporaries(folder) -> list[Path]:
-    """Remove the temporary files of writes whose process is gone (killed while writing)."""
+    """Remove the temporary files of drumflow's own writes whose process is gone (killed while writing):
+    only names of temporary()'s pattern, and only when no process with that PID and start time runs."""
     removed = []
-    for tmp in Path(folder).glob(".*.nc.*.tmp"):
-        try:
-            pid = int(tmp.name.rsplit(".", 3)[-3])
-        except (ValueError, IndexError):
+    for tmp in Path(folder).glob(".*.drumflow-*.tmp"):
+        m = _TMP.match(tmp.name)
+        if m is None or not tmp.is_file() or tmp.is_symlink():
             continue
-        if not _alive(pid):
-            try:
-                tmp.unlink()
-                removed.append(tmp)
-            except OSError:
-                pass
+        pid, start = int(m["pid"]), int(m["start"])
+        if _alive(pid) and (start == 0 or _start_time(pid) in (None, start)):
+            continue
+        try:
+            tmp.unlink()
+            removed.append(tmp)
+        except OSError:
+            pass
     return removed
 
 
@@ -188,19 +252,26 @@ def read(path) -> xr.Dataset:
 
 
 def state(path, spec_hash: str) -> str:
-    """'up to date', 'stale', 'missing', or 'unreadable (reason)' / 'corrupt (reason)'."""
+    """'up to date', 'stale', 'missing', 'unreadable (reason)', 'corrupt (reason)' (a damaged drumflow
+    dataset, which make recomputes) or 'foreign (reason)' (somebody's file, which make refuses to replace)."""
     path = Path(path)
-    if not path.exists():
+    if not (path.exists() or path.is_symlink()):
         return "missing"
+    if path.is_symlink() or not path.is_file():
+        return "foreign (a link or not a regular file; make will not replace it: move it away)"
     if not os.access(path, os.R_OK):
         return "unreadable (permission denied)"
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             stored = ds.attrs.get("spec_hash")
+            ours = "drumflow_version" in ds.attrs
     except Exception as e:   # truncated or not netCDF: HDF and netCDF raise OSError, ValueError and others
-        return f"corrupt ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'cannot be opened'})"
-    if stored is None:
-        return "corrupt (no spec_hash attribute: not a drumflow dataset)"
+        if replaceable(path):
+            return f"corrupt ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'cannot be opened'}; " \
+                   f"make recomputes it)"
+        return "foreign (not a netCDF file; make will not replace it: move it away)"
+    if stored is None or not ours:
+        return "foreign (a netCDF file without drumflow's provenance; make will not replace it: move it away)"
     return "up to date" if stored == spec_hash else "stale"
 
 

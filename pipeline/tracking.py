@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,23 +28,62 @@ def record_run(results, **fields) -> dict:
               **{k: fields.get(k) for k in RECORD_KEYS if k != "time"}}
     path = Path(results) / HISTORY
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:   # one write of one line: appends from two processes do not interleave
+    with open(path, "a", encoding="utf-8") as f:   # one write of one line: appends from two processes do not interleave
         f.write(json.dumps(record, sort_keys=True) + "\n")
     return record
 
 
-def history(results, name=None) -> list[dict]:
-    path = Path(results) / HISTORY
-    if not path.exists():
-        return []
-    runs = []
-    for line in path.read_text().splitlines():
-        try:
-            run = json.loads(line)
-        except json.JSONDecodeError:   # a line cut by a crash: skip it, keep the rest
+# The type each field of a record must have (None allowed except for the first three): a line of another
+# shape (somebody's JSON, a record cut or edited by hand) is skipped, never half-read.
+_FIELD_TYPES = {"time": str, "name": str, "exit_status": int, "spec_path": str, "spec_hash": str, "git_commit": str,
+                "numerics_version": str, "cells_total": int, "cells_cached": int, "cells_computed": int,
+                "cells_failed": int, "wall_time_s": (int, float), "workers": int, "scheduler": str, "overrides": list}
+_REQUIRED = ("time", "name", "exit_status")
+
+
+def _run_record(line: bytes) -> dict | None:
+    """One history line as a run record with every field of RECORD_KEYS, or None when it is not one."""
+    try:
+        run = json.loads(line.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):   # a line cut by a crash, or somebody's bytes
+        return None
+    if not isinstance(run, dict):
+        return None
+    for key, kind in _FIELD_TYPES.items():
+        value = run.get(key)
+        if value is None and key not in _REQUIRED:
             continue
-        if name is None or run.get("name") == name:
+        if isinstance(value, bool) or not isinstance(value, kind):
+            return None
+    if not all(isinstance(o, str) for o in run.get("overrides") or []):
+        return None
+    return {k: run.get(k) for k in RECORD_KEYS}
+
+
+def history(results, name=None, warn=True) -> list[dict]:
+    """The run records of RESULTS/runs.jsonl (of dataset `name`), oldest first. Lines that are not run
+    records are skipped, and counted in one warning line on stderr (warn)."""
+    path = Path(results) / HISTORY
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    except OSError as e:
+        if warn:
+            print(f"drumflow: warning: {path}: the run history cannot be read ({e.strerror})", file=sys.stderr)
+        return []
+    runs, skipped = [], 0
+    for line in data.splitlines():
+        if not line.strip():
+            continue
+        run = _run_record(line)
+        if run is None:
+            skipped += 1
+        elif name is None or run["name"] == name:
             runs.append(run)
+    if skipped and warn:
+        print(f"drumflow: warning: {path}: {skipped} lines skipped (not UTF-8, not JSON, or not a drumflow run "
+              f"record)", file=sys.stderr)
     return runs
 
 
@@ -62,7 +102,8 @@ def log_table(runs) -> str:
 
 def seconds_per_cell(results, name) -> float | None:
     """From the history: wall seconds per computed cell of the finished runs of `name` (None: no estimate)."""
-    runs = [r for r in history(results, name) if r["exit_status"] in (0, 3) and (r["cells_computed"] or 0) > 0]
+    runs = [r for r in history(results, name) if r["exit_status"] in (0, 3) and (r["cells_computed"] or 0) > 0
+            and r["wall_time_s"] is not None]
     if not runs:
         return None
     return sum(r["wall_time_s"] for r in runs) / sum(r["cells_computed"] for r in runs)

@@ -154,15 +154,23 @@ def _first_difference(expected: dict, got: dict) -> str:
     return "no difference"
 
 
+def run_case(case, folder, cache=False) -> dict:
+    """The numbers of a case's dataset, run through the CLI in `folder` (its own results folder); without
+    the cell store unless `cache`, so that the numbers are always computed by the code under test."""
+    study, body = CASES[case]
+    spec = folder / f"{case}.toml"
+    spec.write_text(f'name = "{case}"\nstudy = "{study}"\n' + textwrap.dedent(body))
+    out = folder / f"{case}.nc"
+    args = ["--results", str(folder / "results"), "run", str(spec), "--out", str(out), "--workers", "2", "--force"]
+    assert main(args + ([] if cache else ["--no-cache"])) == 0
+    with xr.open_dataset(out) as ds:
+        return numbers(ds.load())
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_numbers_are_those_recorded_for_the_numerics_version(case, tmp_path):
-    study, body = CASES[case]
-    spec = tmp_path / f"{case}.toml"
-    spec.write_text(f'name = "{case}"\nstudy = "{study}"\n' + textwrap.dedent(body))
-    out = tmp_path / f"{case}.nc"
-    assert main(["run", str(spec), "--out", str(out), "--workers", "2"]) == 0
-    with xr.open_dataset(out) as ds:
-        got = numbers(ds.load())
+    study = CASES[case][0]
+    got = run_case(case, tmp_path)
     version = driver(study).NUMERICS_VERSION
     recorded = _recorded()
     if version not in recorded.get(case, {}):
@@ -185,3 +193,30 @@ def test_numbers_are_those_recorded_for_the_numerics_version(case, tmp_path):
         f"the numbers of the {study} study changed, but its NUMERICS_VERSION is still {version!r} "
         f"({_first_difference(expected, got)}). If the change is meant, bump NUMERICS_VERSION in "
         f"pipeline/studies/{study}.py, say why in the commit, and record the new values; otherwise it is a bug.")
+
+
+def test_the_regression_computes_even_with_a_store_that_serves_other_numbers(tmp_path, capsys):
+    """The guard of every later change: a store beside the run, whose cells were computed by other code
+    (here: every stored number scaled by 1.001, checksums made anew, as a store filled before a change of
+    the drift without a version bump would be), must not reach the regression's numbers."""
+    from pipeline import cells as cellstore
+
+    case = "noisy"
+    first = run_case(case, tmp_path, cache=True)
+    db = cellstore.CellStore(tmp_path / "results")
+    rows = db.db.execute("SELECT key, what, result FROM cells").fetchall()
+    assert rows, "the first run stored its cells"
+    with db.db:
+        for key, what, blob in rows:
+            result = cellstore.decode(blob)
+            result = {k: (v * 1.001 if k == "phi_mean" else v) for k, v in result.items()}
+            new = cellstore.encode(result)
+            db.db.execute("UPDATE cells SET result = ?, checksum = ? WHERE key = ?",
+                          (new, cellstore.checksum(key, what, new), key))
+    db.close()
+    capsys.readouterr()
+    second = run_case(case, tmp_path)
+    said = capsys.readouterr().out
+    assert f"{len(rows)} total, 0 cached, {len(rows)} to compute" in said
+    assert second == first
+    assert run_case(case, tmp_path, cache=True) != first, "the doctored store does serve a run that asks for it"

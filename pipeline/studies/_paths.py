@@ -149,6 +149,7 @@ def statistics(a) -> dict:
         "n_phi_max": float(a["n_max"]),
         "longest_streak": float(a["streak_max"]),
         "longest_flow": a["flow_max"],
+        "bridge_stops_expected": a["bridge"],
     }
 
 
@@ -219,6 +220,8 @@ STAT_ATTRS = {
     "n_phi_max": ("1", "number of maxima of phi behind phi_max_mean"),
     "longest_streak": ("1", "longest run of successive avalanches (no flowing phase longer than cf_duration)"),
     "longest_flow": ("1", "longest flowing phase (time)"),
+    "bridge_stops_expected": ("1", "sum of the Brownian-bridge crossing chances over the steps that test "
+                                   "one: the expected number of bridge stops"),
 }
 COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk; -1 marks a failed cell
 

@@ -17,7 +17,7 @@ from ..store import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_c
 from . import Plan
 from ._paths import STAT_ATTRS, Paths, integrator_note, statistics_variables
 
-NUMERICS_VERSION = "noisy-lanes-6"   # 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
+NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
 STATS = tuple(STAT_ATTRS)
 CV_WINDOWS = 10   # windows of the measured run: phi_mean_cv's standard error is their scatter
