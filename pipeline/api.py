@@ -12,6 +12,8 @@ The same validation, cell store and numbers as the command line: `drumflow run S
 """
 from __future__ import annotations
 
+import os
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import xarray as xr
@@ -21,9 +23,80 @@ from .errors import UsageError
 from .spec import Spec, load, parse
 
 
+def _overrides(set) -> tuple:
+    """`set=` as KEY=VALUE strings: a list of them (the documented form), or a mapping {"integrator.dt": 5e-4}
+    whose values are TOML text or Python numbers, strings, booleans and lists of them."""
+    if set is None:
+        return ()
+    if isinstance(set, Mapping):
+        items = []
+        for key, value in set.items():
+            if not isinstance(key, str):
+                raise TypeError(f"set: keys must be dotted spec keys as strings, got {key!r}")
+            items.append(f"{key}={_toml_value(key, value)}")
+        return tuple(items)
+    if isinstance(set, (str, bytes)) or not isinstance(set, Iterable):
+        raise TypeError(f"set: a list of 'KEY=VALUE' strings or a mapping {{KEY: value}}, got "
+                        f"{type(set).__name__} {set!r:.60}" + (" (wrap a single override in a list)"
+                                                              if isinstance(set, str) else ""))
+    items = tuple(set)
+    bad = [i for i in items if not isinstance(i, str)]
+    if bad:
+        raise TypeError(f"set: each override is a 'KEY=VALUE' string, got {type(bad[0]).__name__} {bad[0]!r:.60}")
+    return items
+
+
+def _toml_value(key, value) -> str:
+    """A Python value as TOML text, for set={KEY: value}."""
+    import json
+    import math
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)) and not (isinstance(value, float) and not math.isfinite(value)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(key, v) for v in value) + "]"
+    raise TypeError(f"set: {key}: a number, string, boolean or list of them, got {type(value).__name__} {value!r:.60}")
+
+
+def _workers(workers):
+    if workers is None:
+        return None
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise (ValueError if isinstance(workers, int) and not isinstance(workers, bool) else TypeError)(
+            f"workers: a positive int (local threads) or None (all cores), got {workers!r:.60}")
+    return workers
+
+
+def _path(name, value, optional=True):
+    if value is None and optional:
+        return None
+    if not isinstance(value, (str, os.PathLike)):
+        raise TypeError(f"{name}: a path (str or os.PathLike), got {type(value).__name__} {value!r:.60}")
+    return value
+
+
+def _client(client):
+    """client=: a distributed.Client (used as it is) or a scheduler address string (connected to here)."""
+    if client is None or isinstance(client, str):
+        return client
+    try:
+        from distributed import Client
+    except ImportError:   # pragma: no cover (distributed is a dependency)
+        Client = ()
+    if not isinstance(client, Client):
+        raise TypeError(f"client: a distributed.Client or a scheduler address such as 'tcp://host:8786', got "
+                        f"{type(client).__name__} {client!r:.60}")
+    return client
+
+
 def load_spec(path, set=None) -> Spec:
-    """The validated spec of a file, with dotted-key overrides ["integrator.dt=5e-4", ...] (TOML values)."""
-    return load(path, tuple(set or ()))
+    """The validated spec of a file, with dotted-key overrides ["integrator.dt=5e-4", ...] (TOML values), or a
+    mapping {"integrator.dt": 5e-4}."""
+    return load(_path("path", path, optional=False), _overrides(set))
 
 
 def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results="results",
@@ -36,16 +109,23 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
     """
     from .runner import Executor
 
+    overrides, workers, client = _overrides(set), _workers(workers), _client(client)
+    _path("out", out), _path("results", results, optional=False)
     if isinstance(spec_or_path, Spec):
-        spec = parse(spec_or_path.text, spec_or_path.path, (*spec_or_path.overrides, *(set or ()))) if set else \
-            spec_or_path
+        spec = parse(spec_or_path.text, spec_or_path.path, (*spec_or_path.overrides, *overrides)) if overrides \
+            else spec_or_path
+    elif isinstance(spec_or_path, (str, os.PathLike)):
+        spec = load_spec(spec_or_path, overrides)
     else:
-        spec = load_spec(spec_or_path, set)
+        raise TypeError(f"spec_or_path: a Spec (drumflow.load_spec) or the path of a spec file, got "
+                        f"{type(spec_or_path).__name__} {spec_or_path!r:.60}")
     if out is not None:
         store.check_writable(out, create_parent=False)
+    scheduler = client if isinstance(client, str) else None
+    client = None if isinstance(client, str) else client
     cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec))
     try:
-        with Executor(workers=workers, client=client, progress=progress) as ex:
+        with Executor(workers=workers, scheduler=scheduler, client=client, progress=progress) as ex:
             outcome = orchestration.compute(spec, ex, cells, say=lambda line: None)
     finally:
         cells.close()
@@ -57,7 +137,7 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
 
 def open(name_or_path, results="results") -> xr.Dataset:   # noqa: A001 (drumflow.open, as xarray's)
     """A stored dataset by name (RESULTS/NAME.nc) or path, loaded into memory."""
-    path = Path(name_or_path)
+    path = Path(_path("name_or_path", name_or_path, optional=False))
     if path.suffix != ".nc" and not path.exists():
         path = store.dataset_path(results, str(name_or_path))
     if not path.exists():
@@ -73,6 +153,11 @@ def figure(name, datasets):
     """
     from . import figures
 
+    if not isinstance(name, str):
+        raise TypeError(f"name: a figure name (str), got {type(name).__name__} {name!r:.60}")
+    if not isinstance(datasets, (xr.Dataset, Mapping)):
+        raise TypeError(f"datasets: an xarray.Dataset or a mapping {{dataset name: Dataset}}, got "
+                        f"{type(datasets).__name__} {datasets!r:.60}")
     if name not in figures.FIGURES:
         raise UsageError(f"unknown figure {name!r} (known: {', '.join(figures.FIGURES)})")
     inputs, _, fn = figures.FIGURES[name]

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Fault, fault_reason
+from .errors import Fault, fault_reason, write_fault
 
 FILE = Path(".cache") / "cells.sqlite"   # under the results folder
 # Of the table and the encoding; a store of another version is emptied, not misread. 3: each row's checksum.
@@ -148,13 +148,14 @@ class CellStore:
         except StoreFault:
             raise
         except sqlite3.DatabaseError as e:
-            text = str(e)
+            text = " ".join(str(e).split())[:160]   # SQLite may quote a schema across lines: one line, and short
             if "locked" in text or "busy" in text:
                 raise StoreFault(self.path, f"the cell store is locked by another process ({text})", exit_code) \
                     from None
-            for words, reason in (("disk is full", "no space left on device"), ("disk I/O", "an I/O error"),
+            for words, reason in (("disk is full", None), ("disk I/O", "an I/O error"),
                                   ("readonly", "read-only"), ("unable to open", "cannot be opened")):
                 if words in text:
+                    reason = reason or write_fault(e, self.path)
                     raise StoreFault(self.path, f"the cell store cannot be written ({reason}); the cells stored "
                                      f"before are kept: fix that and run again, or use --no-cache", exit_code) from None
             raise StoreFault(self.path, f"the cell store is damaged ({text}); {REMEDY} "

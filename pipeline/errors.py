@@ -66,3 +66,24 @@ def fault_reason(e: BaseException) -> str:
 
 def exit_code(e: DrumflowError) -> int:
     return getattr(e, "exit_code", EXIT_BAD_INPUT)
+
+
+def write_fault(e: BaseException, path) -> str:
+    """Why a write to `path` failed, in words: the errno where there is one, else what the folder's free space
+    and the file-size limit show (netCDF and SQLite report a full disk or the limit without an errno)."""
+    import resource
+    import shutil
+    from pathlib import Path
+
+    if isinstance(e, OSError) and e.errno is not None:
+        return fault_reason(e)
+    try:
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        free = shutil.disk_usage(Path(path).parent).free
+    except (OSError, ValueError):
+        return fault_reason(e)
+    if free < 1 << 20:
+        return f"no space left on device; {free / 1e6:.1f} MB free"
+    if limit != resource.RLIM_INFINITY:
+        return f"file too large for the file-size limit (ulimit -f) of {limit / 1e6:.2f} MB; {fault_reason(e)}"
+    return fault_reason(e)

@@ -43,12 +43,18 @@ FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
 
 
-def figure(name, *inputs, along=(), requires=()):
+WANTS = {}             # name -> predicate on a Spec: False where the figure would have nothing to draw
+
+
+def figure(name, *inputs, along=(), requires=(), wants=None):
     """Register fn(datasets) -> matplotlib Figure (or None: nothing to draw) under `name`; `inputs` are
-    canonical dataset names, the first the one the figure is drawn for."""
+    canonical dataset names, the first the one the figure is drawn for. wants(spec): whether a dataset
+    about to be made from `spec` gives the figure something to draw (make -n lists only those)."""
     def register(fn):
         FIGURES[name] = (inputs, along, fn)
         REQUIRES[name] = requires
+        if wants is not None:
+            WANTS[name] = wants
         return fn
     return register
 
@@ -268,7 +274,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
 
     A figure is stale when its PNG is missing or its stamp differs: the stamp holds the spec hash of each
     input dataset (their content) and the hash of the figure code. dry_run: return what would be written,
-    counting datasets named in `changing` as about to change.
+    counting the datasets named in `changing` ({name: Spec}) as about to change.
     """
     results = Path(results)
     unknown = [n for n in (names or ()) if n not in FIGURES]
@@ -277,7 +283,8 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
     bad = [f for f in formats if f not in FORMATS]
     if bad:
         raise UsageError(f"--format {bad[0]}: must be one of {', '.join(FORMATS)}")
-    chosen = targets(results, names, changing if dry_run else None)
+    changing = dict(changing)   # dataset name -> the Spec it is about to be made from (a dry run)
+    chosen = targets(results, names, {n: s.study for n, s in changing.items()} if dry_run else None)
     if names:
         for name in names:
             if not any(t[0] == name for t in chosen):
@@ -288,6 +295,8 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
     code, written, refused = code_hash(), [], []
     for name, dname, outdir in chosen:
         inputs, along, fn = FIGURES[name]
+        if dry_run and dname in changing and name in WANTS and not WANTS[name](changing[dname]):
+            continue   # the dataset about to be made gives this figure nothing to draw
         if dry_run and not store.dataset_path(results, dname).exists():   # about to be made
             written.append(outdir / f"{name}.png")
             continue
@@ -303,11 +312,13 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
                 png_stamp(_as(stem, "png")) == stamp for stem in stems):
             continue
         for params, stem in zip(sets, stems):
-            if dry_run:
-                written += [_as(stem, f) for f in formats]
-                continue
             view = {d: (select(ds, params) if ds is not None else None) for d, ds in data.items()}
             fig = fn(view)
+            if dry_run:   # drawn and dropped: make -n lists exactly what make would write
+                if fig is not None:
+                    plt.close(fig)
+                    written += [_as(stem, f) for f in formats]
+                continue
             if fig is None:
                 old = _as(stem, "png")
                 if not old.is_symlink() and png_stamp(old) is not None:
@@ -316,6 +327,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
                         removed.append(old)
                 continue
             outdir.mkdir(parents=True, exist_ok=True)
+            store.remove_stale_temporaries(outdir)
             for f in formats:
                 out = _as(stem, f)
                 if not owned(out):
@@ -533,7 +545,7 @@ def fig_criterion(data):
     return fig
 
 
-@figure("trajectories", "fig3")
+@figure("trajectories", "fig3", wants=lambda spec: bool(spec.output is not None and spec.output.trajectories))
 def fig_trajectories(data):
     """The trajectories a spec asked for: phi(t) and v(t)."""
     ds = data["fig3"]

@@ -24,6 +24,9 @@ from .spec import FORMAT_VERSION, Spec, load
 from .status import Status, message
 
 
+LARGE_SWEEP = 100_000   # cells: from here on the estimate is printed before the cells are planned and looked up
+
+
 class Interrupted(DrumflowError):
     """Ctrl-C during a run: what was finished is kept in the cell store."""
 
@@ -87,6 +90,9 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     study = driver(spec.study)
     cells = cells or cellstore.NoStore()
     t0 = time.perf_counter()
+    whole = budget.estimate(spec)
+    if whole.cells >= LARGE_SWEEP:   # planning and looking up a large sweep takes a while: the estimate first
+        say(f"planning {whole.cells} cells; for the whole sweep, " + whole.describe(executor.workers))
     plan = study.plan(spec)
     keys = [cellstore.cell_key(w) if w is not None else None for w in plan.what]
     stored = cells.get(k for k in keys if k is not None)
@@ -99,7 +105,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     todo = [i for i, r in enumerate(results) if r is None]
     say(f"cells: {len(results)} total, {len(results) - len(todo)} cached, {len(todo)} to compute")
     if todo:
-        whole, share = budget.estimate(spec), len(todo) / len(results)
+        share = len(todo) / len(results)
         say(whole._replace(cells=len(todo), steps=whole.steps * share, core_seconds=whole.core_seconds * share)
             .describe(executor.workers))
     def finished(positions, outs):
@@ -259,7 +265,8 @@ def _tee(results, name, say):
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        state["log"] = open(path, "a", encoding="utf-8")
+        # surrogateescape: a file name read under a C locale goes out as the bytes it came in as
+        state["log"] = open(path, "a", encoding="utf-8", errors="surrogateescape")
     except OSError as e:
         lost(e)
 
@@ -323,7 +330,7 @@ def dry_run(experiments, results, say=print) -> list:
         for reason in reasons:
             say(f"    {reason}")
     for path in figures.make(results, only_stale=True, dry_run=True,
-                             changing={spec.name: spec.study for spec, _ in todo}):
+                             changing={spec.name: spec for spec, _ in todo}):
         say(f"would write {path}")
     if not todo:
         say("nothing to compute")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from contextlib import contextmanager
 
 import dask.threaded
 
@@ -172,7 +173,56 @@ def connect(address: str):
         raise
     except (OSError, ValueError, TypeError) as e:
         raise refuse(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+    reason = _not_a_scheduler(address)
+    if reason:
+        raise refuse(reason)
     try:
-        return Client(address, set_as_default=False, timeout=CONNECT_TIMEOUT)
+        with _quiet("distributed"):
+            return Client(address, set_as_default=False, timeout=CONNECT_TIMEOUT)
     except Exception as e:   # distributed raises OSError, TimeoutError and its own comm errors
         raise refuse(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+
+
+@contextmanager
+def _quiet(logger):
+    """distributed logs a failed handshake as an error with a traceback; the refusal's one line says it."""
+    import logging
+
+    log = logging.getLogger(logger)
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+
+
+def _not_a_scheduler(address) -> str | None:
+    """Why `address` is not a dask scheduler (None: it answers as one), asked within CONNECT_TIMEOUT: its
+    identity over distributed's own comm. Something else at that port (a web server, another protocol)
+    would otherwise be read as a frame length ('Unable to allocate 3.07 EiB') and retried for 30 s."""
+    import asyncio
+
+    from distributed.comm import connect as comm_connect
+
+    async def identity():
+        comm = await comm_connect(address, timeout=CONNECT_TIMEOUT / 2)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            await comm.close()
+
+    async def ask():
+        return await asyncio.wait_for(identity(), CONNECT_TIMEOUT / 2)
+
+    try:
+        with _quiet("distributed"):
+            answer = asyncio.run(ask())
+    except (asyncio.TimeoutError, TimeoutError):
+        return "no answer as a dask scheduler within the timeout"
+    except Exception as e:   # garbage frames: MemoryError, ValueError, comm errors
+        return f"it answers, but not as a dask scheduler ({type(e).__name__})"
+    if not isinstance(answer, dict) or answer.get("type") != "Scheduler":
+        return "it answers, but not as a dask scheduler"
+    return None

@@ -448,6 +448,9 @@ def apply_overrides(doc: dict, overrides, path) -> dict:
     for item in overrides:
         key, sep, value = item.partition("=")
         key = key.strip()
+        if "\n" in item or "\r" in item:
+            raise SpecError(path, f"--set {key}", "a value on one line: a newline in --set would be dropped or read "
+                                                 "as a second key")
         if not sep or not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*", key):
             raise SpecError(path, f"--set {item}", "must be KEY=VALUE with a dotted key, e.g. integrator.dt=5e-4")
         try:
@@ -637,10 +640,19 @@ def _check_model(spec: Spec) -> None:
         if getattr(spec.model, k) is None and getattr(spec.sweep, k) is None:
             raise SpecError(spec.path, f"model.{k}", "missing")
     try:
-        spec.param_grid()
+        grid = spec.param_grid()
     except ParameterError as e:
         section = "sweep" if getattr(spec.sweep, e.key) is not None else "model"
         raise SpecError(spec.path, f"{section}.{e.key}", e.constraint) from None
+    for _, p in grid:   # a friction so large that the step bounds overflow: blame it, not the step
+        with np.errstate(over="ignore"):
+            finite = math.isfinite(p.dOm) and math.isfinite(p.max_relaxation_rate(1.0))
+        if not finite:
+            key = "Omega0sq" if spec.model.Omega0sq is not None and spec.model.Omega0sq > 1e100 else "delta"
+            section = "sweep" if getattr(spec.sweep, key) is not None else "model"
+            raise SpecError(spec.path, f"{section}.{key}", f"delta * Omega0sq = {p.delta * p.Omega0sq:g} overflows "
+                                                             f"the friction term delta Omega0sq v^2 (the paper's delta "
+                                                             f"is 0.1); must be finite and far below 1e300")
 
 
 def _check_noisy(spec: Spec) -> None:

@@ -11,7 +11,6 @@ import datetime as _dt
 import json
 import os
 import re
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -20,7 +19,7 @@ import numpy as np
 import xarray as xr
 
 from . import __version__
-from .errors import Fault, UsageError, fault_reason
+from .errors import Fault, UsageError, fault_reason, write_fault
 from .model import default_Omega0sq
 from .status import Status
 
@@ -43,6 +42,12 @@ def git_commit() -> str:
         return "unknown"
 
 
+def _readable(path: str) -> str:
+    """A path as text netCDF can store: a name read under a C locale holds its bytes as surrogates
+    (os.fsdecode), which are decoded here as the UTF-8 they are, or replaced."""
+    return os.fsencode(path).decode("utf-8", "replace")
+
+
 def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
     from .spec import to_toml
 
@@ -52,11 +57,12 @@ def provenance(spec, numerics_version: str, wall_time_s: float) -> dict:
         "institution": "drumflow",
         "source": f"drumflow {__version__}: {spec.study} study of the minimal model of granular surface flow "
                   f"(numerics {numerics_version})",
-        "history": f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}: drumflow run {spec.path}",
+        "history": f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}: drumflow run "
+                   f"{_readable(spec.path)}",
         "references": REFERENCE,
         "study": spec.study,
         "spec_name": spec.name,
-        "spec_path": spec.path,
+        "spec_path": _readable(spec.path),
         "spec_text": spec.text,
         "spec_effective": to_toml(spec),
         "spec_overrides": "; ".join(spec.overrides),
@@ -114,28 +120,10 @@ def replace_atomically(path, write) -> Path:
         if tmp is not None and tmp.exists():
             tmp.unlink()
         if isinstance(e, (OSError, RuntimeError)):   # netCDF reports a full disk as RuntimeError: HDF error
-            raise Fault(f"{path}: cannot be written ({_write_fault(e, path)}); the file there before, if any, "
+            raise Fault(f"{path}: cannot be written ({write_fault(e, path)}); the file there before, if any, "
                         f"is unchanged") from None
         raise
     return path
-
-
-def _write_fault(e, path) -> str:
-    """Why a write failed, in words: the errno where there is one, else what the folder and limits show."""
-    import resource
-
-    if isinstance(e, OSError) and e.errno is not None:
-        return fault_reason(e)
-    try:
-        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
-        free = shutil.disk_usage(Path(path).parent).free
-    except (OSError, ValueError):
-        return fault_reason(e)
-    if free < 1 << 20:
-        return f"no space left on device; {free / 1e6:.1f} MB free"
-    if limit != resource.RLIM_INFINITY:
-        return f"file too large? the file-size limit (ulimit -f) is {limit / 1e6:.1f} MB; {fault_reason(e)}"
-    return fault_reason(e)
 
 
 def write(ds: xr.Dataset, path) -> Path:
@@ -188,6 +176,13 @@ def check_writable(path, create_parent=True) -> None:
     file of that name, which also catches read-only folders and names too long for the file system.
     """
     path = Path(path)
+    try:
+        limit = os.pathconf(path.parent if path.parent.is_dir() else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(os.fsencode(path.name)) > limit:
+        raise UsageError(f"{path}: cannot be written (file name too long: {len(os.fsencode(path.name))} bytes, the "
+                         f"file system takes {limit})")
     if path.exists() or path.is_symlink():
         if path.is_dir():
             raise UsageError(f"{path}: is a folder, not a dataset path")

@@ -258,7 +258,7 @@ def test_outputs_that_are_not_drumflow_datasets_are_never_overwritten(project, c
     os.mkfifo(fifo)
     for out, words in ((spec, "not a drumflow dataset"), (fifo, "not a drumflow dataset"),
                        (project / "results", "is a folder"), (project / "nowhere" / "x.nc", "does not exist"),
-                       (project / ("x" * 250 + ".nc"), "cannot be written")):
+                       (project / ("x" * 253 + ".nc"), "file name too long")):
         assert main(["run", str(spec), "--out", str(out)]) == 2, out
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and words in err, err
@@ -268,7 +268,7 @@ def test_outputs_that_are_not_drumflow_datasets_are_never_overwritten(project, c
 def test_stale_temporaries_of_a_killed_write_are_removed(project, capsys):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    litter = project / "results" / f".noisy.nc.{dead.pid}.abc123.tmp"
+    litter = project / "results" / f".noisy.nc.drumflow-{dead.pid}-5.abcdefgh.tmp"
     litter.write_bytes(b"half a file")
     run(project, capsys, noisy())
     assert not litter.exists()

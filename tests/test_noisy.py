@@ -8,7 +8,7 @@ from pipeline import store
 from pipeline.cli import main
 
 from .helpers import PAPER as P
-from .helpers import avalanche, linearised_variances, noisy_path, write_spec
+from .helpers import MODEL, avalanche, linearised_variances, noisy_path, write_spec
 
 
 NOISY = """\
@@ -161,3 +161,33 @@ def test_trajectory_cell_must_be_in_the_sweep(project, capsys):
     spec = write_spec(project / "experiments", text)
     assert main(["run", str(spec)]) == 2
     assert "output.trajectories[0].omega" in capsys.readouterr().err
+
+
+def test_a_cell_alone_equals_the_same_cell_in_a_batch_bit_for_bit():
+    """Every number of a cell, phi_mean_cv and its error included, is the same computed alone as among other
+    cells: numpy's sum over the windows was pairwise for a lone path and row by row for several, which
+    changed the last bits of a lone cell's phi_mean_cv (found by the store's bit-flip test, issue 16)."""
+    import math
+
+    from pipeline.spec import parse
+    from pipeline.studies import noisy
+
+    spec = parse('name = "b"\nstudy = "noisy"\n' + MODEL + """
+[sweep]
+omega = [0.3, 0.6, 0.9]
+Delta = [0.05]
+seeds = 2
+base_seed = 7
+[integrator]
+dt = 2e-3
+t_end = 30
+transient = 5
+""")
+    plan = noisy.plan(spec)
+    together = plan.compute(plan.cells, *plan.const)
+    for i, cell in enumerate(plan.cells):
+        alone = plan.compute([cell], *plan.const)[0]
+        for name, value in together[i].items():
+            a = alone[name]
+            assert a == value or (isinstance(a, float) and math.isnan(a) and math.isnan(value)), (i, name)
+    assert any(math.isfinite(r["phi_mean_cv"]) for r in together)

@@ -86,11 +86,23 @@ def _phi_mean_cv(windows, gamma, k, dt):
                                        b["noise"] - a["noise"], dt)
             estimates.append((b["phi"] - a["phi"]) / T - z)
             weights.append(T)
-        estimates, weights = np.array(estimates), np.array(weights)
-        mean = np.sum(estimates * weights, axis=0) / np.sum(weights, axis=0)
-        se = np.std(estimates, axis=0, ddof=1) / np.sqrt(len(estimates))
+        # Sums over the windows in one fixed order per path: numpy sums a (windows, paths) array row by row
+        # for two paths or more, but pairwise for a lone one, which gave a cell computed alone other last
+        # bits than the same cell in a batch. These are the row-by-row sums, for any number of paths.
+        mean = _ordered_sum(e * w for e, w in zip(estimates, weights)) / _ordered_sum(weights)
+        centre = _ordered_sum(estimates) / len(estimates)
+        var = _ordered_sum((e - centre) * (e - centre) for e in estimates) / (len(estimates) - 1)
+        se = np.sqrt(var) / np.sqrt(len(estimates))
     flowed = (last["stops"] == first["stops"]) & (last["rest"] == first["rest"])
     return np.where(flowed, mean, np.nan), np.where(flowed, se, np.nan)
+
+
+def _ordered_sum(rows):
+    """Rows (one value per path each) added first to last, elementwise."""
+    total = 0.0
+    for row in rows:
+        total = total + row
+    return total
 
 
 def plan(spec) -> Plan:
