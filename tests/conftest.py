@@ -7,6 +7,17 @@ import pytest
 ROOT = Path(__file__).parents[1]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_folder(tmp_path_factory):
+    """The working directory while module- and session-scoped fixtures run (set up before them)."""
+    import os
+
+    before = os.getcwd()
+    os.chdir(tmp_path_factory.mktemp("session"))
+    yield
+    os.chdir(before)
+
+
 @pytest.fixture(autouse=True)
 def _own_folder(tmp_path, monkeypatch):
     """The working directory of every test: a relative results/ (the CLI's and the API's default) is the

@@ -45,7 +45,7 @@ def accuracy(tmp_path_factory):
     spec = write_spec(root, SMALL, "accuracy.toml")
     out = root / "results" / "accuracy.nc"
     out.parent.mkdir()
-    assert main(["run", str(spec), "--out", str(out), "--workers", "2"]) == 0
+    assert main(["--results", str(root / "results"), "run", str(spec), "--out", str(out), "--workers", "2"]) == 0
     return store.read(out), root / "results"
 
 
