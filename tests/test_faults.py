@@ -477,3 +477,30 @@ def test_make_n_lists_exactly_what_make_writes(project, capsys):
     assert main(["make"]) == 0
     wrote = {line.split(": written")[0] for line in capsys.readouterr().out.splitlines() if line.endswith(": written")}
     assert would == wrote and not any("trajectories" in p for p in wrote), (would, wrote)
+
+
+def _read_only_results(project, argv):
+    """drumflow ARGV with results/ bind-mounted read-only, in a mount namespace of its own (root only)."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        pytest.skip("a read-only bind mount needs root and unshare")
+    cmd = (f"mount --bind -o ro results results && {sys.executable} -m pipeline "
+           + " ".join(f"'{a}'" for a in argv))
+    r = subprocess.run(["unshare", "-m", "bash", "-c", cmd], cwd=project, capture_output=True, text=True, timeout=300)
+    if "mount:" in r.stderr:
+        pytest.skip(f"no bind mount here: {r.stderr.strip()}")
+    return r
+
+
+def test_a_read_only_results_folder(project):
+    """The dataset path itself read-only: refused before computing, one line. Elsewhere, with the store off:
+    the run writes its dataset; the log and the history, which live in results/, only warn."""
+    write_spec(project / "experiments", tiny(), "tiny.toml")
+    r = _read_only_results(project, ["run", "experiments/tiny.toml"])
+    assert r.returncode == 2 and "read-only file system" in one_line(r.stderr), r.stderr
+    assert "computing" not in r.stdout
+    r = _read_only_results(project, ["run", "experiments/tiny.toml", "--out", "elsewhere.nc", "--no-cache"])
+    assert r.returncode == 0, r.stderr
+    assert "the run log cannot be written" in r.stderr and "not recorded in the history" in r.stderr
+    assert (project / "elsewhere.nc").exists() and not list((project / "results").iterdir())
