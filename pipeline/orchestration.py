@@ -196,6 +196,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
     out = Path(out)
     store.check_writable(out, create_parent=not explicit_out)
+    _check_space(out, budget.estimate(spec).cells)
     store.remove_stale_temporaries(out.parent)
     version = numerics_version(spec.study)
     if not force and state(spec, out) == "up to date":
@@ -209,6 +210,24 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     finally:
         cells.close()
         log.close()
+
+
+MIN_BYTES_PER_CELL = 256   # a lower bound of a cell's share of its dataset on disk (20 float64s and labels)
+
+
+def _check_space(out, cells):
+    """Refuse, before computing, a dataset that cannot fit in its folder's free space: a lower bound of its
+    size (MIN_BYTES_PER_CELL a cell, and 1 MB), so that no run that could fit is refused."""
+    import shutil
+
+    try:
+        free = shutil.disk_usage(Path(out).parent).free
+    except OSError:
+        return
+    needed = cells * MIN_BYTES_PER_CELL + 1e6
+    if free < needed:
+        raise UsageError(f"{out}: cannot be written (no space left on device: {free / 1e6:.1f} MB free, at least "
+                         f"{needed / 1e6:.1f} MB needed for {cells} cells); free some space and run again")
 
 
 def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells):

@@ -117,11 +117,12 @@ def replace_atomically(path, write) -> Path:
         write(tmp)
         os.replace(tmp, path)
     except BaseException as e:
+        # The reason first: the disk is seen full only while the temporary still fills it.
+        reason = write_fault(e, path) if isinstance(e, (OSError, RuntimeError)) else None
         if tmp is not None and tmp.exists():
             tmp.unlink()
-        if isinstance(e, (OSError, RuntimeError)):   # netCDF reports a full disk as RuntimeError: HDF error
-            raise Fault(f"{path}: cannot be written ({write_fault(e, path)}); the file there before, if any, "
-                        f"is unchanged") from None
+        if reason is not None:   # netCDF reports a full disk as RuntimeError: HDF error
+            raise Fault(f"{path}: cannot be written ({reason}); the file there before, if any, is unchanged") from None
         raise
     return path
 

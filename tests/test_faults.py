@@ -504,3 +504,40 @@ def test_a_read_only_results_folder(project):
     assert r.returncode == 0, r.stderr
     assert "the run log cannot be written" in r.stderr and "not recorded in the history" in r.stderr
     assert (project / "elsewhere.nc").exists() and not list((project / "results").iterdir())
+
+
+def _on_small_disk(project, free_kb, argv):
+    """drumflow ARGV with results/ on a tmpfs that has about FREE_KB free (a mount namespace of its own)."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        pytest.skip("a tmpfs of a set size needs root and unshare")
+    fill = (f"{sys.executable} -c \"import shutil; f = shutil.disk_usage('results').free - {free_kb} * 1024; "
+            f"open('results/filler', 'wb').write(b'x' * max(f, 0))\"")
+    cmd = (f"mount -t tmpfs -o size={free_kb + 600}k tmpfs results && {fill} && {sys.executable} -m pipeline "
+           + " ".join(f"'{a}'" for a in argv) + "; code=$?; ls -a results; exit $code")
+    r = subprocess.run(["unshare", "-m", "bash", "-c", cmd], cwd=project, capture_output=True, text=True, timeout=300)
+    if "mount:" in r.stderr:
+        pytest.skip(f"no tmpfs here: {r.stderr.strip()}")
+    return r
+
+
+def test_a_full_disk_is_refused_before_computing_where_it_can_be_known(project):
+    write_spec(project / "experiments", tiny(), "tiny.toml")
+    r = _on_small_disk(project, 300, ["run", "experiments/tiny.toml", "--no-cache"])
+    assert r.returncode == 2 and "no space left on device" in one_line(r.stderr), r.stderr
+    assert "computing" not in r.stdout
+
+
+def test_a_disk_that_fills_during_the_write_is_one_line(project):
+    """Two long trajectories make the dataset larger than the free space the early check asks for: the write
+    fails with ENOSPC, said in one line (exit 1), and no temporary is left."""
+    write_spec(project / "experiments", tiny(t_end=60) + """[output]
+trajectories = [{ omega = 0.1, Delta = 0.05, seed = 0 }, { omega = 0.6, Delta = 0.05, seed = 1 }]
+trajectory_dt = 2e-3
+trajectory_t = 55
+""", "tiny.toml")
+    r = _on_small_disk(project, 1100, ["run", "experiments/tiny.toml", "--no-cache"])
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "results/tiny.nc: cannot be written" in one_line(r.stderr) and "no space left" in r.stderr
+    assert ".tmp" not in r.stdout.split("computing")[-1].split("written")[-1]   # the folder's listing
