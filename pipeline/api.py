@@ -20,7 +20,8 @@ import xarray as xr
 
 from . import orchestration, store
 from .errors import UsageError
-from .spec import Spec, load, parse
+from .spec import Spec
+from .studies import load, parse
 
 
 def _overrides(set) -> tuple:

@@ -30,7 +30,7 @@ from . import model, orchestration, trig
 from .jitcache import track_sources
 from .model import Params
 from .runner import Executor
-from .spec import load
+from .studies import load
 from .studies import deterministic
 from .studies._paths import Paths, ReferencePath, stream_seeds, streams
 
@@ -353,7 +353,7 @@ from dataclasses import replace
 from pipeline import cells as cellstore, orchestration
 from pipeline.bench import _synthetic_noisy_result
 from pipeline.runner import Executor
-from pipeline.spec import load
+from pipeline.studies import load
 from pipeline.studies import noisy
 spec = load(sys.argv[1])
 spec = replace(spec, sweep=replace(spec.sweep, Delta=np.linspace(0.01, 0.2, 20)), output=replace(spec.output, trajectories=()))

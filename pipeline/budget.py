@@ -11,8 +11,6 @@ import math
 import os
 from typing import NamedTuple
 
-import numpy as np
-
 from .errors import SpecError
 
 NS_PER_NOISY_STEP = 30.0       # a step of a lockstep lane (13.5 ns measured on Fig. 3), margin for small batches
@@ -25,10 +23,16 @@ MAX_SAMPLES = 10_000_000       # trajectory samples of one recorded cell
 
 
 class Estimate(NamedTuple):
+    """What a study (its `estimate`) expects a spec to cost; the keys name what to change when it is too much."""
+
     cells: int
     steps: float
     core_seconds: float
     bytes: float
+    steps_per_cell: float = 0.0             # the longest cell's steps (0: not limited)
+    steps_key: str = "integrator.t_end"     # what sets steps_per_cell
+    size_key: str | None = None             # what sets the memory (None: the largest sweep key)
+    time_key: str | None = None             # what sets the core time (None: the largest sweep key)
 
     def describe(self, workers: int) -> str:
         return (f"estimate: {self.cells} cells, {self.steps:.2g} steps, ~{_duration(self.core_seconds / workers)} "
@@ -49,85 +53,36 @@ def _duration(seconds: float) -> str:
     return f"{seconds:.0f} s"
 
 
-def estimate(spec) -> Estimate:
-    """Cells, steps, core time and memory of a validated spec."""
-    params = 1
+def param_sets(spec) -> int:
+    """How many parameter sets a spec's swept model parameters make."""
+    n = 1
     for d in spec.param_dims:
-        params *= len(getattr(spec.sweep, d))
-    if spec.study == "deterministic":
-        cells = params * len(spec.sweep.omega)
-        steps = cells * min(spec.integrator.t_max, 100.0) / spec.integrator.dt   # an avalanche ends within ~100
-        return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
-    if spec.study == "continuous_ramp":   # the ramp runs up to omega_T, (omega_T - omega0) / epsilon in time
-        cells = len(spec.ramp.epsilon)
-        steps = float(np.sum(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
-            / spec.integrator.dt
-        return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
-    if spec.study == "schemes":   # a sweep over omega, then ~40 root iterations, per (scheme, dt)
-        cells = params * len(spec.integrator.schemes) * len(spec.integrator.dt)
-        steps = params * len(spec.integrator.schemes) * (len(spec.sweep.omega) + 40) * \
-            float(np.sum(min(spec.integrator.t_max, 100.0) / spec.integrator.dt))
-        return Estimate(cells, steps, steps * NS_PER_RK4_STEP * 1e-9, cells * BYTES_PER_CELL)
-    if spec.study in ("noisy", "phase"):
-        cells = params * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
-        steps = cells * spec.integrator.t_end / spec.integrator.dt
-        if spec.study == "phase":
-            return Estimate(cells, steps, steps * NS_PER_NOISY_STEP * 1e-9, cells * BYTES_PER_CELL)
-        samples = spec.output.trajectory_t / spec.output.trajectory_dt
-        memory = cells * BYTES_PER_CELL + len(spec.output.trajectories) * 2 * samples * 3 * 8 * 3
-        return Estimate(cells, steps, steps * NS_PER_NOISY_STEP * 1e-9, memory)
-    if spec.study == "ramp":
-        tps = np.atleast_1d(spec.ramp.time_per_step)
-        cells = params * len(tps) * len(spec.sweep.Delta) * spec.sweep.seeds
-        steps = cells / len(tps) * 2 * len(spec.ramp.omega) * float(np.sum(tps)) / spec.integrator.dt
-        return Estimate(cells, steps, steps * NS_PER_NOISY_STEP * 1e-9,
-                        cells * (BYTES_PER_CELL + 2 * len(spec.ramp.omega) * 7 * 8 * 3))
-    rk4, siem = spec.rk4, spec.siem
-    rk4_steps = sum(100.0 / dt for dt in rk4.dt) * (rk4.repeats * 3 + 1)          # 3 timing rounds
-    per_level = (siem.flow_seeds * siem.flow_t + siem.stop_trials * siem.stop_t
-                 + siem.variance_seeds * 1.1 * siem.variance_t)
-    siem_steps = sum(per_level / (m * siem.fine_dt) * (m + 3) for m in siem.levels) + per_level / siem.fine_dt
-    cells = len(rk4.dt) + 2 * len(siem.levels) + 2
-    return Estimate(cells, rk4_steps + siem_steps,
-                    rk4_steps * NS_PER_RK4_STEP * 1e-9 + siem_steps * NS_PER_NOISY_STEP * 1e-9,
-                    siem.stop_trials * 24 * 2 * len(siem.levels) + cells * BYTES_PER_CELL)
+        n *= len(getattr(spec.sweep, d))
+    return n
 
 
-def check(spec) -> Estimate:
-    """Refuse a spec of absurd size, naming the key; returns its estimate otherwise."""
+def check(spec, est: Estimate) -> Estimate:
+    """Refuse a spec of absurd size (a study's estimate of it), naming the key to change; returns est."""
     path = spec.path
-    if spec.study == "noisy":
-        samples = spec.output.trajectory_t / spec.output.trajectory_dt
-        if spec.output.trajectories and samples > MAX_SAMPLES:
-            raise SpecError(path, "output.trajectory_dt", f"trajectory_t / trajectory_dt = {samples:.3g} samples per "
-                                                          f"trajectory; at most {MAX_SAMPLES:.0e}")
-    if spec.study in ("noisy", "ramp", "phase"):
-        span = spec.integrator.t_end if spec.study != "ramp" else \
-            2 * len(spec.ramp.omega) * float(np.max(spec.ramp.time_per_step))
-        per_cell = span / spec.integrator.dt
-        if per_cell > MAX_STEPS_PER_CELL:
-            key = "integrator.dt" if spec.integrator.dt < 1e-7 else \
-                ("integrator.t_end" if spec.study != "ramp" else "ramp.time_per_step")
-            raise SpecError(path, key, f"{per_cell:.3g} steps per cell (simulated time / dt); at most "
-                                       f"{MAX_STEPS_PER_CELL:.0e}")
-    est = estimate(spec)
+    if est.steps_per_cell > MAX_STEPS_PER_CELL:
+        key = "integrator.dt" if spec.integrator.dt < 1e-7 else est.steps_key
+        raise SpecError(path, key, f"{est.steps_per_cell:.3g} steps per cell (simulated time / dt); at most "
+                                   f"{MAX_STEPS_PER_CELL:.0e}")
     memory = machine_memory()
     if est.bytes > memory:
-        raise SpecError(path, _largest_key(spec), f"the run would need ~{est.bytes / 1e9:.3g} GB, more than this "
-                                                  f"machine's {memory / 1e9:.3g} GB")
+        raise SpecError(path, est.size_key or largest_sweep_key(spec),
+                        f"the run would need ~{est.bytes / 1e9:.3g} GB, more than this machine's {memory / 1e9:.3g} GB")
     if est.core_seconds > MAX_CORE_SECONDS:
-        key = "rk4.repeats" if spec.study == "accuracy" else _largest_key(spec)
-        raise SpecError(path, key, f"the run would take ~{_duration(est.core_seconds)} of one core; at most "
-                                   f"{_duration(MAX_CORE_SECONDS)}")
+        raise SpecError(path, est.time_key or largest_sweep_key(spec),
+                        f"the run would take ~{_duration(est.core_seconds)} of one core; at most "
+                        f"{_duration(MAX_CORE_SECONDS)}")
     return est
 
 
-def _largest_key(spec) -> str:
+def largest_sweep_key(spec) -> str:
     """The sweep key with the most values: where a run's size comes from."""
-    if spec.study == "accuracy":
-        return "siem.stop_trials"
     sizes = {f"sweep.{d}": len(getattr(spec.sweep, d)) for d in (*spec.param_dims, "omega", "Delta")
              if getattr(spec.sweep, d, None) is not None}
     if getattr(spec.sweep, "seeds", None):
         sizes["sweep.seeds"] = spec.sweep.seeds
-    return max(sizes, key=sizes.get)
+    return max(sizes, key=sizes.get) if sizes else "sweep"

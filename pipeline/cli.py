@@ -1,7 +1,7 @@
 """Command line: drumflow run | make | status | figures | report | log | show | diff | clean | bench (also python -m pipeline).
 
 Bad input (a spec error, a missing dataset) is one line on stderr and exit code 2. The figure
-path imports no numba: study drivers are imported only by `run` and `make` when a spec is stale.
+path imports no numba: a study's kernels are imported only when `run` or `make` computes its cells.
 """
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from pathlib import Path
 from . import __version__
 from . import orchestration as orch
 from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, DrumflowError, exit_code
-from .spec import load, named
+from .spec import named
+from .studies import load
 
 
 EXIT_CELLS_FAILED = 3   # the dataset was written, but some of its cells failed (its status variable says which)

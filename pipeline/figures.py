@@ -26,6 +26,7 @@ from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical
                        crossing, enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
                        nearest, noisy_Deltas, seed_mean, switch_point, transition_by_criterion)
 from .errors import UsageError  # noqa: E402
+from .studies import registry  # noqa: E402
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 FIGURES = {}           # name -> (dataset names, model parameters plotted along, function(datasets) -> Figure)
@@ -35,9 +36,13 @@ MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 DPI = {"trajectories": 110, "fig4": 120}   # the rest at 130
 # The canonical datasets the figures are written for, and their studies: a dataset of another name gets
 # the figures of its study, in results/figures/NAME/.
-STUDY_OF = {"deterministic": "deterministic", "omega_T_delta": "deterministic", "fig3": "noisy", "ramp": "ramp",
-            "ramp_rate": "ramp", "accuracy": "accuracy", "omega_T_scheme": "schemes",
-            "ramp_continuous": "continuous_ramp", "phi_shift": "noisy", "phase": "phase"}
+
+
+def study_of() -> dict:
+    """Canonical dataset name -> its study, as each study declares (Study.datasets)."""
+    return {name: study.name for study in registry().values() for name in study.datasets}
+
+
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
@@ -247,14 +252,14 @@ def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     planned: {name: study} of datasets about to be made (a dry run), counted as if they were there."""
     results = Path(results)
     found = {**{n: (store.dataset_path(results, n), st) for n, st in (planned or {}).items()}, **_datasets(results)}
-    out = []
+    out, canonical = [], study_of()
     for name, (inputs, _, _) in FIGURES.items():
         if names and name not in names:
             continue
         if inputs[0] in found:
             out.append((name, inputs[0], results / "figures"))
         for dname, (path, study) in found.items():
-            if dname in STUDY_OF or study != STUDY_OF[inputs[0]]:
+            if dname in canonical or study != canonical.get(inputs[0]):
                 continue
             if REQUIRES[name] and path.exists():
                 with xr.open_dataset(path, engine="netcdf4") as ds:

@@ -2,8 +2,8 @@
 
 A run plans its spec's cells, takes the ones the cell store has, computes the others (storing each
 chunk as its task ends), and assembles the dataset. The CLI, the benchmark and the tests drive the
-pipeline through these functions. Study drivers (and with them numba) are imported only when a spec
-has to be computed.
+pipeline through these functions. The study declarations are light (studies/__init__.py); a study's
+kernels, and with them numba, are imported only when its cells are computed.
 """
 from __future__ import annotations
 
@@ -17,10 +17,11 @@ from typing import NamedTuple
 
 import xarray as xr
 
-from . import budget, store, tracking
+from . import store, tracking
 from . import cells as cellstore
 from .errors import DrumflowError, Fault, SpecError, UsageError, fault_reason
-from .spec import FORMAT_VERSION, Spec, load
+from .spec import FORMAT_VERSION, Spec
+from .studies import driver, load
 from .status import Status, message
 
 
@@ -46,8 +47,6 @@ class Outcome(NamedTuple):
 
 
 def numerics_version(study: str) -> str:
-    from .studies import driver
-
     return driver(study).NUMERICS_VERSION
 
 
@@ -85,12 +84,10 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
 
     `cells` is the cell store (a CellStore or NoStore; default: none is used).
     """
-    from .studies import driver
-
     study = driver(spec.study)
     cells = cells or cellstore.NoStore()
     t0 = time.perf_counter()
-    whole = budget.estimate(spec)
+    whole = study.estimate(spec)
     if whole.cells >= LARGE_SWEEP:   # planning and looking up a large sweep takes a while: the estimate first
         say(f"planning {whole.cells} cells; for the whole sweep, " + whole.describe(executor.workers))
     plan = study.plan(spec)
@@ -100,7 +97,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     if rejected:
         print(f"drumflow: warning: {cells.path}: {rejected} stored cells failed their check (damaged or edited) "
               f"and are recomputed", file=sys.stderr)
-    usable = getattr(study, "usable", lambda result, cell: True)
+    usable = study.usable
     results = [stored[k] if k in stored and usable(stored[k], c) else None for k, c in zip(keys, plan.cells)]
     todo = [i for i, r in enumerate(results) if r is None]
     say(f"cells: {len(results)} total, {len(results) - len(todo)} cached, {len(todo)} to compute")
@@ -168,8 +165,6 @@ def lock(results, name):
 
 
 def stores_cells(spec: Spec) -> bool:
-    from .studies import driver
-
     return driver(spec.study).STORES_CELLS
 
 
@@ -196,7 +191,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
     out = Path(out)
     store.check_writable(out, create_parent=not explicit_out)
-    _check_space(out, budget.estimate(spec).cells)
+    _check_space(out, driver(spec.study).estimate(spec).cells)
     store.remove_stale_temporaries(out.parent)
     version = numerics_version(spec.study)
     if not force and state(spec, out) == "up to date":
@@ -332,8 +327,6 @@ def _record(results, **fields):
 def dry_run(experiments, results, say=print) -> list:
     """What make would do and why, computing and writing nothing. Returns the stale (spec, path) pairs."""
     from . import figures
-    from .studies import driver
-
     todo = stale(specs_in(experiments), results)
     for spec, out in todo:
         st = state(spec, out)
@@ -423,8 +416,6 @@ def store_status(results) -> str:
 
 def clean(experiments, results) -> tuple[int, int]:
     """Remove stored cells that no spec in `experiments` references. Returns (cells removed, bytes freed)."""
-    from .studies import driver
-
     path = Path(results) / cellstore.FILE
     if not path.exists():
         return 0, 0

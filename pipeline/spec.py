@@ -358,26 +358,6 @@ class ContinuousRampIntegrator:
     t_max: float = key(1e8, kind=POSITIVE, doc="give up at this time (a slow ramp takes (omega_T - omega0) / epsilon)")
 
 
-# Which sections each study takes: name -> (dataclass, required). A missing [sweep] is refused by the
-# first of its required keys, which names what to add.
-STUDIES: dict[str, dict[str, tuple[type, bool]]] = {
-    "deterministic": {"model": (Model, False), "sweep": (DeterministicSweep, False),
-                      "integrator": (DeterministicIntegrator, False)},
-    "noisy": {"model": (Model, False), "sweep": (NoisySweep, False), "integrator": (NoisyIntegrator, False),
-              "observables": (Observables, False), "output": (Output, False)},
-    "ramp": {"model": (Model, False), "sweep": (RampSweep, False), "ramp": (Ramp, True),
-             "integrator": (RampIntegrator, False), "observables": (Observables, False)},
-    "accuracy": {"model": (Model, False), "sweep": (ModelAxes, False), "rk4": (RK4Ladder, True),
-                 "siem": (SiemLadder, True)},
-    "schemes": {"model": (Model, False), "sweep": (DeterministicSweep, False),
-                "integrator": (SchemesIntegrator, True)},
-    "continuous_ramp": {"model": (Model, False), "sweep": (ModelAxes, False), "ramp": (ContinuousRamp, True),
-                        "integrator": (ContinuousRampIntegrator, False)},
-    "phase": {"model": (Model, False), "sweep": (NoisySweep, False), "integrator": (NoisyIntegrator, False),
-              "phases": (Phases, False)},
-}
-
-
 @dataclass(frozen=True)
 class Spec:
     """A validated experiment: what to compute, with every default filled in. Sections a study does not
@@ -397,6 +377,14 @@ class Spec:
     siem: SiemLadder | None = None
     phases: Phases | None = None
     overrides: tuple = ()              # the --set KEY=VALUE overrides applied on top of `text`
+    section_names: tuple = ()          # the sections its study takes, in the order the study declares them
+    more: dict = field(default_factory=dict)   # sections of a study's own, by name (spec.NAME reads them too)
+
+    def __getattr__(self, name):
+        more = self.__dict__.get("more")
+        if more is not None and name in more:
+            return more[name]
+        raise AttributeError(f"{type(self).__name__} has no section or attribute {name!r}")
 
     @property
     def param_dims(self) -> list[str]:
@@ -414,7 +402,7 @@ class Spec:
                 for idx in itertools.product(*(range(len(getattr(self.sweep, d))) for d in dims))]
 
     def sections(self) -> dict:
-        return {name: getattr(self, name) for name in STUDIES[self.study]}
+        return {name: getattr(self, name) for name in self.section_names}
 
     def canonical(self) -> dict:
         """Everything that determines the dataset, as plain JSON types: every key with its default filled in."""
@@ -542,19 +530,21 @@ def read_section(path, name: str, table, cls):
     return cls(**values)
 
 
-def load(path, overrides=()) -> Spec:
-    """Parse and validate a spec file, with dotted-key overrides ["integrator.dt=5e-4", ...]; raises SpecError."""
+def read_text(path) -> str:
+    """A spec file's text; a file that cannot be read, or is not UTF-8, is a SpecError."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as e:
         raise SpecError(path, "file", f"cannot be read ({e.strerror})") from None
     except UnicodeDecodeError as e:
         raise SpecError(path, "file", f"is not UTF-8 text (byte {e.start}: {e.reason}); a spec is TOML in UTF-8") from None
-    return parse(text, path, overrides)
 
 
-def parse(text: str, path="<spec>", overrides=()) -> Spec:
+def read(text: str, path, overrides, schemas: dict) -> Spec:
+    """The Spec of TOML text with overrides applied, every section read by its declared keys. `schemas`:
+    study name -> {section: (dataclass, required)} (studies.schemas()). The checks across keys are the
+    studies layer's (studies.parse), which knows each study's own."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -570,29 +560,25 @@ def parse(text: str, path="<spec>", overrides=()) -> Spec:
     name, study = doc["name"], doc["study"]
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name):
         raise SpecError(path, "name", "must be letters, digits, '_', '-', '.' (it names results/<name>.nc)")
-    if study not in STUDIES:
-        raise SpecError(path, "study", f"must be one of {', '.join(STUDIES)}, got {study!r}")
-    schema = STUDIES[study]
+    if study not in schemas:
+        raise SpecError(path, "study", f"must be one of {', '.join(schemas)}, got {study!r}")
+    schema = schemas[study]
     _no_unknown(path, "", doc, ("name", "study", *schema))
-    sections = {}
+    known = {f.name for f in fields(Spec)}
+    sections, more = {}, {}
     for section, (cls, required) in schema.items():
         if section not in doc and required:
             raise SpecError(path, section, "missing section")
-        sections[section] = read_section(path, section, doc.get(section, {}), cls)
-    spec = Spec(str(path), text, name, study, **sections, overrides=tuple(overrides))
-    check(spec)
-    return spec
+        (sections if section in known else more)[section] = read_section(path, section, doc.get(section, {}), cls)
+    return Spec(str(path), text, name, study, **sections, overrides=tuple(overrides), section_names=tuple(schema),
+                more=more)
 
 
 # ---------------------------------------------------------------- physics checks across keys
 
-def check(spec: Spec) -> None:
-    """Impossible combinations, refused before anything runs."""
-    _check_model(spec)
-    {"deterministic": _check_rk4, "noisy": _check_noisy, "ramp": _check_stable,
-     "accuracy": _check_accuracy, "schemes": _check_schemes, "continuous_ramp": _check_continuous_ramp,
-     "phase": _check_phase}[spec.study](spec)
-    budget.check(spec)
+def check_size(spec: Spec, estimate) -> None:
+    """The generic size limits (budget.check) on a study's estimate."""
+    budget.check(spec, estimate)
 
 
 def rk4_stable_dt(p: Params, omega_max: float, scheme=RK4) -> float:
@@ -601,7 +587,7 @@ def rk4_stable_dt(p: Params, omega_max: float, scheme=RK4) -> float:
     return scheme.stability / p.max_spectral_rate(omega_max)
 
 
-def _check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str) -> None:
+def check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str) -> None:
     from .schemes import SCHEMES as BY_NAME
 
     scheme = BY_NAME[scheme_name]
@@ -612,27 +598,7 @@ def _check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str)
                                         f"{round_down(stable):g} here")
 
 
-def _check_rk4(spec: Spec) -> None:
-    _check_deterministic_step(spec, spec.integrator.scheme, spec.integrator.dt, "integrator.dt")
-
-
-def _check_continuous_ramp(spec: Spec) -> None:
-    if spec.param_dims:
-        raise SpecError(spec.path, f"sweep.{spec.param_dims[0]}", "the continuous ramp takes one parameter set")
-    if spec.ramp.omega0 >= spec.ramp.omega_max:
-        raise SpecError(spec.path, "ramp.omega0", f"must be below omega_max ({spec.ramp.omega_max:g})")
-    stable = rk4_stable_dt(spec.param_grid()[0][1], spec.ramp.omega_max)
-    if spec.integrator.dt > stable:
-        raise SpecError(spec.path, "integrator.dt", f"dt={spec.integrator.dt:g} cannot be stable: the largest stable "
-                                                    f"step is {round_down(stable):g} here")
-
-
-def _check_schemes(spec: Spec) -> None:
-    for name in spec.integrator.schemes:
-        _check_deterministic_step(spec, name, float(np.max(spec.integrator.dt)), "integrator.dt")
-
-
-def _check_model(spec: Spec) -> None:
+def check_model(spec: Spec) -> None:
     for k in model.KEYS:
         if getattr(spec.model, k) is not None and getattr(spec.sweep, k) is not None:
             raise SpecError(spec.path, f"sweep.{k}", "also given in [model]; give it in one place")
@@ -655,71 +621,13 @@ def _check_model(spec: Spec) -> None:
                                                              f"is 0.1); must be finite and far below 1e300")
 
 
-def _check_noisy(spec: Spec) -> None:
-    integ = spec.integrator
-    if integ.transient >= integ.t_end:
-        raise SpecError(spec.path, "integrator.transient",
-                        f"must be < t_end ({integ.t_end:g}), got {integ.transient:g}")
-    if integ.dt >= integ.t_end - integ.transient:
-        raise SpecError(spec.path, "integrator.dt", "must be smaller than the measured time t_end - transient")
-    _check_stable(spec)
-    for i, cell in enumerate(spec.output.trajectories if spec.output is not None else ()):
-        for k in ("omega", "Delta"):
-            if not np.any(np.isclose(getattr(spec.sweep, k), getattr(cell, k), rtol=0, atol=1e-12)):
-                raise SpecError(spec.path, f"output.trajectories[{i}].{k}", f"{getattr(cell, k):g} is not in sweep.{k}")
-        if cell.seed >= spec.sweep.seeds:
-            raise SpecError(spec.path, f"output.trajectories[{i}].seed", f"must be < seeds ({spec.sweep.seeds})")
-
-
-def _check_phase(spec: Spec) -> None:
-    _check_noisy(spec)
-    measured = spec.integrator.t_end - spec.integrator.transient
-    if spec.phases.run_length is not None and np.max(spec.phases.run_length) > measured * (1 + 1e-12):
-        raise SpecError(spec.path, "phases.run_length", f"must be at most the measured time t_end - transient "
-                                                        f"({measured:g}), got {np.max(spec.phases.run_length):g}")
-    if not np.all(spec.sweep.Delta > 0):
-        raise SpecError(spec.path, "sweep.Delta", "must be > 0: without noise no path changes regime")
-
-
-def _check_stable(spec: Spec) -> None:
+def check_stable(spec: Spec) -> None:
     stable = max_stable_dt(spec)
     if spec.integrator.dt > stable:
         raise SpecError(spec.path, "integrator.dt",
                         f"dt={spec.integrator.dt:g} cannot be stable: the explicit velocity update needs "
                         f"dt <= {round_down(stable):g} here ({SIEM.stability:g} / (2 delta Omega0sq v cos phi) at the "
                         f"largest expected velocity)")
-
-
-def _check_accuracy(spec: Spec) -> None:
-    path, rk4, siem = spec.path, spec.rk4, spec.siem
-    if spec.param_dims:
-        raise SpecError(path, f"sweep.{spec.param_dims[0]}",
-                        "the accuracy study takes one parameter set: give it in [model]")
-    stable = rk4_stable_dt(spec.param_grid()[0][1], rk4.omega)
-    if np.max(rk4.dt) > stable:
-        raise SpecError(path, "rk4.dt", f"dt={np.max(rk4.dt):g} cannot be stable: RK4 needs dt * (Jacobian "
-                                        f"spectral radius) < {RK4.stability:g}; the largest stable step is "
-                                        f"{round_down(stable):g} here")
-    if rk4.reference_dt >= np.min(rk4.dt):
-        raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4.dt):g})")
-    p = spec.param_grid()[0][1]
-    if siem.stop_omega * siem.stop_t >= p.phi_s - p.phi_d:
-        raise SpecError(path, "siem.stop_omega",
-                        "stop_omega * stop_t must be < phi_s - phi_d: a stopped pile must stay at rest "
-                        "until stop_t, so that its rest time measures the first stop")
-    coarse = max(siem.levels) * siem.fine_dt
-    stable = stable_dt(p, max(siem.flow_omega, siem.stop_omega))
-    if coarse > stable:
-        raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
-                                             f"stable: the explicit velocity update needs dt <= {round_down(stable):g}")
-    # Averaging windows that end between steps would add an O(dt) error of erratic size.
-    for name, span in (("flow_t", siem.flow_t), ("stop_t", siem.stop_t),
-                       ("variance_t", 0.1 * siem.variance_t)):   # its transient is a tenth of it
-        for m in siem.levels:
-            n = span / (m * siem.fine_dt)
-            if abs(n - round(n)) > 1e-9 * n:
-                raise SpecError(path, f"siem.{name}", f"{span:g} must be a whole number of every ladder step: "
-                                                      f"{span:g} / ({m} * fine_dt) = {n:g}")
 
 
 def stable_dt(p: Params, omega_max: float) -> float:
@@ -736,18 +644,19 @@ def max_stable_dt(spec: Spec) -> float:
 
 # ---------------------------------------------------------------- the schema, as docs
 
-def schema_markdown() -> str:
-    """The key tables of docs/spec-keys.md, generated from the section dataclasses."""
-    lines = ["<!-- generated by pipeline.spec.schema_markdown(); tests/test_spec.py checks it -->", "",
+def schema_markdown(schemas: dict) -> str:
+    """The key tables of docs/spec-keys.md, generated from the section dataclasses of every study
+    (`schemas`: studies.schemas())."""
+    lines = ["<!-- generated by pipeline.spec.schema_markdown(studies.schemas()); tests/test_spec.py checks it -->", "",
              "| study | sections (required ones in bold) |", "|---|---|"]
-    for study, schema in STUDIES.items():
+    for study, schema in schemas.items():
         names = [f"**[{s}]**" if required else f"[{s}]" for s, (_, required) in schema.items()]
         lines.append(f"| {study} | {', '.join(names)} |")
-    tables = [("model", Model, list(STUDIES)), ("sweep", ModelAxes, list(STUDIES))]
-    for study, schema in STUDIES.items():
+    tables = [("model", Model, list(schemas)), ("sweep", ModelAxes, list(schemas))]
+    for study, schema in schemas.items():
         for section, (cls, _) in schema.items():
             if all(cls is not c for _, c, _ in tables):
-                tables.append((section, cls, [s for s, sch in STUDIES.items() if sch.get(section, (None,))[0] is cls]))
+                tables.append((section, cls, [s for s, sch in schemas.items() if sch.get(section, (None,))[0] is cls]))
     for section, cls, users in tables:
         own = [f for f in fields(cls) if cls is ModelAxes or not issubclass(cls, ModelAxes) or f.name not in model.KEYS]
         doc = (cls.__doc__ or "").strip()

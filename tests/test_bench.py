@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import bench
-from pipeline.spec import load
+from pipeline.studies import load
 from pipeline.studies._paths import streams
 
 from .helpers import PAPER as P

@@ -37,7 +37,7 @@ def test_readme_is_short_and_cites_the_paper():
 def test_report_block_was_made_from_the_current_spec(name):
     """Checkable without the dataset: the block names the hash of the spec and numerics it came from."""
     from pipeline.orchestration import numerics_version
-    from pipeline.spec import load
+    from pipeline.studies import load
 
     header = re.search(r"\(spec `(?P<spec>[\w.-]+)`, hash (?P<hash>[0-9a-f]{16})\)", BLOCKS[name])
     spec = load(ROOT / "experiments" / header["spec"])

@@ -10,8 +10,8 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache"},
     {"model", "rng", "trig", "theory"},
-    {"spec", "kernels", "ensemble", "observables", "phases", "runner", "store", "cells"},
-    {"studies", "studies._paths", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
+    {"spec", "kernels", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
+    {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase"},
     {"analysis"},
     {"figures", "report", "tracking"},
@@ -66,3 +66,15 @@ def test_figure_path_does_not_import_numba():
                                if isinstance(n, ast.Import)} | {
             (n.module or "").split(".")[0] for n in ast.walk(ast.parse(source)) if isinstance(n, ast.ImportFrom)
             and n.level == 0}, name
+
+
+def test_reading_specs_and_the_study_declarations_import_no_numba():
+    """Every study module is imported to read a spec (its declaration); none may pull in the kernels then."""
+    import subprocess
+    import sys
+
+    code = ("import sys, pipeline.studies as s, pipeline.figures, pipeline.orchestration; s.registry(); "
+            "s.load(sys.argv[1]); print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(PACKAGE.parent / "experiments" / "fig3.toml")],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"

@@ -169,7 +169,7 @@ def test_a_cell_alone_equals_the_same_cell_in_a_batch_bit_for_bit():
     changed the last bits of a lone cell's phi_mean_cv (found by the store's bit-flip test, issue 16)."""
     import math
 
-    from pipeline.spec import parse
+    from pipeline.studies import parse
     from pipeline.studies import noisy
 
     spec = parse('name = "b"\nstudy = "noisy"\n' + MODEL + """

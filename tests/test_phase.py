@@ -395,7 +395,7 @@ transient = 200
 ])
 def test_bad_phase_spec_is_refused_naming_the_key(extra, key, constraint):
     from pipeline.errors import SpecError
-    from pipeline.spec import parse
+    from pipeline.studies import parse
 
     with pytest.raises(SpecError) as e:
         parse(PHASE_SPEC + extra + "\n", "p.toml")
@@ -404,7 +404,7 @@ def test_bad_phase_spec_is_refused_naming_the_key(extra, key, constraint):
 
 def test_a_phase_study_without_noise_is_refused():
     from pipeline.errors import SpecError
-    from pipeline.spec import parse
+    from pipeline.studies import parse
 
     with pytest.raises(SpecError, match="must be > 0: without noise"):
         parse(PHASE_SPEC.replace("Delta = [0.05]", "Delta = [0.0, 0.05]"), "p.toml")

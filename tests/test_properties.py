@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from pipeline import tracking
 from pipeline.errors import SpecError
-from pipeline.spec import parse
+from pipeline.studies import parse
 
 from .helpers import MODEL
 

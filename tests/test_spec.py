@@ -8,7 +8,8 @@ import pytest
 
 from pipeline.cli import main
 from pipeline.errors import SpecError
-from pipeline.spec import STUDIES, load, schema_markdown
+from pipeline.spec import schema_markdown
+from pipeline.studies import load, schemas
 
 from .helpers import SMALL_DETERMINISTIC, write_spec
 
@@ -73,7 +74,7 @@ def test_no_traceback_from_the_console(project):
 
 
 def test_every_key_declares_kind_units_and_doc():
-    for study, schema in STUDIES.items():
+    for study, schema in schemas().items():
         for section, (cls, _) in schema.items():
             for f in fields(cls):
                 m = f.metadata
@@ -83,7 +84,7 @@ def test_every_key_declares_kind_units_and_doc():
 def test_docs_key_tables_are_the_schema():
     text = (Path(__file__).parents[1] / "docs" / "spec-keys.md").read_text()
     generated = text[text.index("<!-- generated"):]
-    assert generated == schema_markdown(), ("docs/spec-keys.md is out of date with pipeline/spec.py: "
+    assert generated == schema_markdown(schemas()), ("docs/spec-keys.md is out of date with pipeline/spec.py: "
                                             "regenerate the part below the marker with schema_markdown()")
 
 

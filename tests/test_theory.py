@@ -8,7 +8,7 @@ import pytest
 
 from pipeline import theory
 from pipeline.model import Params
-from pipeline.spec import load
+from pipeline.studies import load
 from pipeline.studies import noisy
 
 from .helpers import PAPER, linearised, linearised_variances

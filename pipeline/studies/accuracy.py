@@ -34,16 +34,16 @@ import time
 import numpy as np
 import xarray as xr
 
-from .. import kernels as K
 from .. import theory
 from ..errors import SpecError
 from ..model import Params
 from ..observables import observed_order
 from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
 from ..status import Status, message
-from ..store import cf
-from ._paths import Paths
-from . import Plan
+from ..labels import cf
+from .. import budget
+from .. import spec as S
+from . import Plan, Study
 from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-3"   # 3: the lockstep ensemble kernel, a stream per stop trial
@@ -97,6 +97,8 @@ def rk4_wall_time(p: Params, rk4, dt):
 def _paths(p, siem, Delta, dt, m_sub, bridge, tag, n):
     """n paths (lanes of one ensemble), path k on the streams of (tag, k): the same increments at every
     level of the ladder."""
+    from ._paths import Paths
+
     return Paths(p, Delta, dt, BAND, TAU_CF, [(siem.base_seed, (tag, k)) for k in range(n)], m_sub=m_sub,
                  bridge=bridge)
 
@@ -254,6 +256,8 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     p, rk4, siem = plan.const
     rk4_dts = sorted(map(float, rk4.dt), reverse=True)
     n_rk4 = len(rk4_dts) + 1
+    from .. import kernels as K
+
     rk4_outs = [K.Avalanche(**r) for r in results[:n_rk4]]
     siem_outs = [(r["status"], r) for r in results[n_rk4:]]
     for out, dt in zip(rk4_outs, [*rk4_dts, rk4.reference_dt]):
@@ -332,3 +336,56 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     })
     return ds
 
+
+
+def estimate(spec) -> budget.Estimate:
+    rk4, siem = spec.rk4, spec.siem
+    rk4_steps = sum(100.0 / dt for dt in rk4.dt) * (rk4.repeats * 3 + 1)          # 3 timing rounds
+    per_level = (siem.flow_seeds * siem.flow_t + siem.stop_trials * siem.stop_t
+                 + siem.variance_seeds * 1.1 * siem.variance_t)
+    siem_steps = sum(per_level / (m * siem.fine_dt) * (m + 3) for m in siem.levels) + per_level / siem.fine_dt
+    cells = len(rk4.dt) + 2 * len(siem.levels) + 2
+    return budget.Estimate(cells, rk4_steps + siem_steps,
+                           rk4_steps * budget.NS_PER_RK4_STEP * 1e-9 + siem_steps * budget.NS_PER_NOISY_STEP * 1e-9,
+                           siem.stop_trials * 24 * 2 * len(siem.levels) + cells * budget.BYTES_PER_CELL,
+                           size_key="siem.stop_trials", time_key="rk4.repeats")
+
+
+def check(spec) -> None:
+    path, rk4, siem = spec.path, spec.rk4, spec.siem
+    if spec.param_dims:
+        raise SpecError(path, f"sweep.{spec.param_dims[0]}",
+                        "the accuracy study takes one parameter set: give it in [model]")
+    stable = S.rk4_stable_dt(spec.param_grid()[0][1], rk4.omega)
+    if np.max(rk4.dt) > stable:
+        raise SpecError(path, "rk4.dt", f"dt={np.max(rk4.dt):g} cannot be stable: RK4 needs dt * (Jacobian "
+                                        f"spectral radius) < {RK4.stability:g}; the largest stable step is "
+                                        f"{S.round_down(stable):g} here")
+    if rk4.reference_dt >= np.min(rk4.dt):
+        raise SpecError(path, "rk4.reference_dt", f"must be below every rk4.dt ({np.min(rk4.dt):g})")
+    p = spec.param_grid()[0][1]
+    if siem.stop_omega * siem.stop_t >= p.phi_s - p.phi_d:
+        raise SpecError(path, "siem.stop_omega",
+                        "stop_omega * stop_t must be < phi_s - phi_d: a stopped pile must stay at rest "
+                        "until stop_t, so that its rest time measures the first stop")
+    coarse = max(siem.levels) * siem.fine_dt
+    stable = S.stable_dt(p, max(siem.flow_omega, siem.stop_omega))
+    if coarse > stable:
+        raise SpecError(path, "siem.levels", f"the coarsest step {coarse:g} (levels * fine_dt) cannot be "
+                                             f"stable: the explicit velocity update needs dt <= {S.round_down(stable):g}")
+    # Averaging windows that end between steps would add an O(dt) error of erratic size.
+    for name, span in (("flow_t", siem.flow_t), ("stop_t", siem.stop_t),
+                       ("variance_t", 0.1 * siem.variance_t)):   # its transient is a tenth of it
+        for m in siem.levels:
+            n = span / (m * siem.fine_dt)
+            if abs(n - round(n)) > 1e-9 * n:
+                raise SpecError(path, f"siem.{name}", f"{span:g} must be a whole number of every ladder step: "
+                                                      f"{span:g} / ({m} * fine_dt) = {n:g}")
+
+
+STUDY = Study(
+    name="accuracy", doc="error against run time of every integrator: work-precision ladders",
+    sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "rk4": (S.RK4Ladder, True),
+              "siem": (S.SiemLadder, True)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, datasets=("accuracy",))

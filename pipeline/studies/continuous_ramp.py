@@ -11,11 +11,12 @@ import math
 import numpy as np
 import xarray as xr
 
-from .. import kernels as K
 from ..observables import observed_order
 from ..status import Status
-from ..store import cf, label_model, status_variable
-from . import Plan
+from ..labels import cf, label_model, status_variable
+from .. import budget
+from .. import spec as S
+from . import Plan, Study
 from .deterministic import omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "continuous-ramp-rk4-1"
@@ -23,6 +24,8 @@ STORES_CELLS = False   # a few cells, each a single deterministic path
 
 
 def ramp_cell(cell, omega0, omega_max, dt, t_max) -> dict:
+    from .. import kernels as K
+
     coefficients, eps = cell
     out = K.ramp_switch(coefficients, omega0, eps, rk4_config(dt, t_max), omega_max)
     return {"status": int(out.status), "switch_omega": out.switch_omega, "avalanches": float(out.avalanches)}
@@ -59,3 +62,30 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds.attrs.update({"integrator": f"RK4, dt={dt:g}, stops located on the step length",
                      "omega0": spec.ramp.omega0, "omega_max": spec.ramp.omega_max})
     return ds
+
+
+def estimate(spec) -> budget.Estimate:
+    """The ramp runs up to omega_T, (omega_T - omega0) / epsilon in time."""
+    cells = len(spec.ramp.epsilon)
+    steps = float(np.sum(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
+        / spec.integrator.dt
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+
+
+def check(spec) -> None:
+    if spec.param_dims:
+        raise SpecError(spec.path, f"sweep.{spec.param_dims[0]}", "the continuous ramp takes one parameter set")
+    if spec.ramp.omega0 >= spec.ramp.omega_max:
+        raise SpecError(spec.path, "ramp.omega0", f"must be below omega_max ({spec.ramp.omega_max:g})")
+    stable = S.rk4_stable_dt(spec.param_grid()[0][1], spec.ramp.omega_max)
+    if spec.integrator.dt > stable:
+        raise SpecError(spec.path, "integrator.dt", f"dt={spec.integrator.dt:g} cannot be stable: the largest stable "
+                                                    f"step is {S.round_down(stable):g} here")
+
+
+STUDY = Study(
+    name="continuous_ramp", doc="a deterministic up-ramp omega(t) = omega0 + epsilon t, and its switch point",
+    sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "ramp": (S.ContinuousRamp, True),
+              "integrator": (S.ContinuousRampIntegrator, False)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, datasets=("ramp_continuous",))

@@ -9,13 +9,14 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from .. import kernels as K
 from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
 from ..schemes import SCHEMES
 from ..status import Status
-from ..store import cell_grid, cell_values, cf, label_model, status_variable
-from . import Plan
+from ..labels import cell_grid, cell_values, cf, label_model, status_variable
+from .. import budget
+from .. import spec as S
+from . import Plan, Study
 
 NUMERICS_VERSION = "deterministic-rk4-1"
 STORES_CELLS = False   # a cell costs less than storing it
@@ -25,6 +26,7 @@ OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step
 
 def rk4_config(dt, t_max, scheme="rk4") -> K.RK4Config:
     """The kernel's configuration for a scheme named in schemes.DETERMINISTIC (default RK4)."""
+    from .. import kernels as K
     from ..schemes import DETERMINISTIC
 
     return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND, [s.name for s in DETERMINISTIC].index(scheme))
@@ -32,6 +34,8 @@ def rk4_config(dt, t_max, scheme="rk4") -> K.RK4Config:
 
 def avalanche_cell(cell, cfg: K.RK4Config) -> K.Avalanche:
     """One avalanche of a (model.Coefficients, omega) cell."""
+    from .. import kernels as K
+
     coefficients, omega = cell
     return K.avalanche(coefficients, omega, cfg)
 
@@ -123,3 +127,21 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     scheme = SCHEMES[spec.integrator.scheme]
     ds.attrs["integrator"] = f"{scheme.summary} (order {scheme.order:g}), dt={spec.integrator.dt:g}"
     return ds
+
+
+def estimate(spec) -> budget.Estimate:
+    cells = budget.param_sets(spec) * len(spec.sweep.omega)
+    steps = cells * min(spec.integrator.t_max, 100.0) / spec.integrator.dt   # an avalanche ends within ~100
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+
+
+def check(spec) -> None:
+    S.check_deterministic_step(spec, spec.integrator.scheme, spec.integrator.dt, "integrator.dt")
+
+
+STUDY = Study(
+    name="deterministic", doc="Figs. 1 and 2 and omega_T: one avalanche per (parameters, omega)",
+    sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
+              "integrator": (S.DeterministicIntegrator, False)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, datasets=("deterministic", "omega_T_delta"))

@@ -13,9 +13,12 @@ import xarray as xr
 from .. import theory
 from ..model import Params
 from ..status import Status
-from ..store import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells, status_variable
-from . import Plan
-from ._paths import STAT_ATTRS, Paths, integrator_note, statistics_variables
+from ..labels import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells, status_variable
+from .. import budget
+from .. import spec as S
+from ..errors import SpecError
+from . import Plan, Study
+from ._lanes import STAT_ATTRS, integrator_note, statistics_variables
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
@@ -34,6 +37,8 @@ def noisy_cells(cells, integrator, observables):
 
     cell = (model fields, omega, Delta, seed, base_seed, record), record None or (trajectory_dt, trajectory_t).
     """
+    from ._paths import Paths
+
     params = [Params(*c[0]) for c in cells]
     omega = np.array([c[1] for c in cells])
     paths = Paths(params, [c[2] for c in cells], integrator.dt, observables.extrema_band, observables.cf_duration,
@@ -183,3 +188,40 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
 
 def _wanted(wanted, w, D, s):
     return any(abs(w - a) < 1e-12 and abs(D - b) < 1e-12 and s == c for a, b, c in wanted)
+
+
+def estimate(spec) -> budget.Estimate:
+    cells = budget.param_sets(spec) * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
+    per_cell = spec.integrator.t_end / spec.integrator.dt
+    samples = spec.output.trajectory_t / spec.output.trajectory_dt
+    memory = cells * budget.BYTES_PER_CELL + len(spec.output.trajectories) * 2 * samples * 3 * 8 * 3
+    return budget.Estimate(cells, cells * per_cell, cells * per_cell * budget.NS_PER_NOISY_STEP * 1e-9, memory,
+                           steps_per_cell=per_cell)
+
+
+def check(spec) -> None:
+    integ = spec.integrator
+    if integ.transient >= integ.t_end:
+        raise SpecError(spec.path, "integrator.transient",
+                        f"must be < t_end ({integ.t_end:g}), got {integ.transient:g}")
+    if integ.dt >= integ.t_end - integ.transient:
+        raise SpecError(spec.path, "integrator.dt", "must be smaller than the measured time t_end - transient")
+    S.check_stable(spec)
+    samples = spec.output.trajectory_t / spec.output.trajectory_dt if spec.output is not None else 0
+    if samples and spec.output.trajectories and samples > budget.MAX_SAMPLES:
+        raise SpecError(spec.path, "output.trajectory_dt", f"trajectory_t / trajectory_dt = {samples:.3g} samples "
+                                                           f"per trajectory; at most {budget.MAX_SAMPLES:.0e}")
+    for i, cell in enumerate(spec.output.trajectories if spec.output is not None else ()):
+        for k in ("omega", "Delta"):
+            if not np.any(np.isclose(getattr(spec.sweep, k), getattr(cell, k), rtol=0, atol=1e-12)):
+                raise SpecError(spec.path, f"output.trajectories[{i}].{k}", f"{getattr(cell, k):g} is not in sweep.{k}")
+        if cell.seed >= spec.sweep.seeds:
+            raise SpecError(spec.path, f"output.trajectories[{i}].seed", f"must be < seeds ({spec.sweep.seeds})")
+
+
+STUDY = Study(
+    name="noisy", doc="Fig. 3: noisy paths over (omega, Delta, seed), their time averages and extremes",
+    sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
+              "observables": (S.Observables, False), "output": (S.Output, False)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"))

@@ -16,9 +16,12 @@ from .. import phases as ph
 from .. import theory
 from ..model import Params
 from ..status import Status
-from ..store import cell_grid, cell_values, cf, label_model, over_cells, status_variable
-from . import Plan
-from ._paths import Paths, integrator_note
+from ..labels import cell_grid, cell_values, cf, label_model, over_cells, status_variable
+from .. import budget
+from .. import spec as S
+from ..errors import SpecError
+from . import Plan, Study, noisy
+from ._lanes import integrator_note
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -60,6 +63,8 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
     """Results of a batch of (params, omega, Delta, seed, base_seed) paths advanced together as lanes:
     status, rest_time, n_stops, and per cf_duration (taus) the counts of phases.counts, the longest streak
     and, per criterion and run length, the number of windows with a run of at least that many avalanches."""
+    from ._paths import Paths
+
     params = [Params(*c[0]) for c in cells]
     omega = np.array([c[1] for c in cells])
     paths = Paths(params, [c[2] for c in cells], integrator.dt, BAND, float(taus[0]),
@@ -197,3 +202,28 @@ def _renewal(ds, pooled, measured):
     ds["renewal_avalanching"] = cf(chance, (*p.dims, "run_length", "criterion"), "1", "chance that a run of "
                                    "run_length holds `criterion` successive avalanches, renewal model")
     ds["renewal_avalanching"] = ds.renewal_avalanching.transpose(*[d for d in ds.avalanching_windows.dims if d != "seed"])
+
+
+def estimate(spec) -> budget.Estimate:
+    cells = budget.param_sets(spec) * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
+    per_cell = spec.integrator.t_end / spec.integrator.dt
+    return budget.Estimate(cells, cells * per_cell, cells * per_cell * budget.NS_PER_NOISY_STEP * 1e-9,
+                           cells * budget.BYTES_PER_CELL, steps_per_cell=per_cell)
+
+
+def check(spec) -> None:
+    noisy.check(spec)
+    measured = spec.integrator.t_end - spec.integrator.transient
+    if spec.phases.run_length is not None and np.max(spec.phases.run_length) > measured * (1 + 1e-12):
+        raise SpecError(spec.path, "phases.run_length", f"must be at most the measured time t_end - transient "
+                                                        f"({measured:g}), got {np.max(spec.phases.run_length):g}")
+    if not np.all(spec.sweep.Delta > 0):
+        raise SpecError(spec.path, "sweep.Delta", "must be > 0: without noise no path changes regime")
+
+
+STUDY = Study(
+    name="phase", doc="escapes from continuous flow and the (omega, Delta) phase diagram",
+    sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
+              "phases": (S.Phases, False)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, datasets=("phase",))

@@ -11,9 +11,11 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..store import cell_grid, cell_values, cf, label_model, status_variable
-from . import Plan
-from ._paths import Paths, integrator_note, statistics_variables
+from ..labels import cell_grid, cell_values, cf, label_model, status_variable
+from .. import budget
+from .. import spec as S
+from . import Plan, Study
+from ._lanes import integrator_note, statistics_variables
 
 NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
@@ -25,6 +27,8 @@ DIRECTIONS = ("up", "down")
 def ramp_cells(cells, dt, observables, omegas):
     """Results of a batch of ramp paths (lanes of one ensemble): each one's status and each statistic
     as an array (direction, omega). A path that fails keeps NaN from its failing step on."""
+    from ._paths import Paths
+
     params = [Params(*c[0]) for c in cells]
     paths = Paths(params, [c[1] for c in cells], dt, observables.extrema_band, observables.cf_duration,
                   [(c[4], (c[1], c[2], c[3])) for c in cells])
@@ -95,3 +99,21 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         "omega_step": float(omegas[1] - omegas[0]) if len(omegas) > 1 else 0.0,
     })
     return ds
+
+
+def estimate(spec) -> budget.Estimate:
+    tps = np.atleast_1d(spec.ramp.time_per_step)
+    cells = budget.param_sets(spec) * len(tps) * len(spec.sweep.Delta) * spec.sweep.seeds
+    steps = cells / len(tps) * 2 * len(spec.ramp.omega) * float(np.sum(tps)) / spec.integrator.dt
+    per_cell = 2 * len(spec.ramp.omega) * float(np.max(tps)) / spec.integrator.dt
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_NOISY_STEP * 1e-9,
+                           cells * (budget.BYTES_PER_CELL + 2 * len(spec.ramp.omega) * 7 * 8 * 3),
+                           steps_per_cell=per_cell, steps_key="ramp.time_per_step")
+
+
+STUDY = Study(
+    name="ramp", doc="Fig. 4: staircase ramps of omega up and down, statistics per step",
+    sections={"model": (S.Model, False), "sweep": (S.RampSweep, False), "ramp": (S.Ramp, True),
+              "integrator": (S.RampIntegrator, False), "observables": (S.Observables, False)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"))

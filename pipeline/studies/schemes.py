@@ -11,8 +11,10 @@ import numpy as np
 import xarray as xr
 
 from ..schemes import SCHEMES
-from ..store import cf, label_model, status_variable
-from . import Plan
+from ..labels import cf, label_model, status_variable
+from .. import budget
+from .. import spec as S
+from . import Plan, Study
 from .deterministic import OMEGA_T_XTOL, omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "schemes-1"
@@ -51,3 +53,24 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     label_model(ds, spec)
     ds.attrs["integrator"] = "; ".join(f"{s}: {SCHEMES[s].summary} (order {SCHEMES[s].order:g})" for s in integ.schemes)
     return ds
+
+
+def estimate(spec) -> budget.Estimate:
+    """A sweep over omega, then ~40 root iterations, per (scheme, dt)."""
+    params, integ = budget.param_sets(spec), spec.integrator
+    cells = params * len(integ.schemes) * len(integ.dt)
+    steps = params * len(integ.schemes) * (len(spec.sweep.omega) + 40) * float(np.sum(min(integ.t_max, 100.0) / integ.dt))
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+
+
+def check(spec) -> None:
+    for name in spec.integrator.schemes:
+        S.check_deterministic_step(spec, name, float(np.max(spec.integrator.dt)), "integrator.dt")
+
+
+STUDY = Study(
+    name="schemes", doc="omega_T against the step of each deterministic integrator",
+    sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
+              "integrator": (S.SchemesIntegrator, True)},
+    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, check=check, datasets=("omega_T_scheme",))
