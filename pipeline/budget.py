@@ -65,7 +65,8 @@ def check(spec, est: Estimate) -> Estimate:
     """Refuse a spec of absurd size (a study's estimate of it), naming the key to change; returns est."""
     path = spec.path
     if est.steps_per_cell > MAX_STEPS_PER_CELL:
-        key = "integrator.dt" if spec.integrator.dt < 1e-7 else est.steps_key
+        dt = getattr(spec.integrator, "dt", None)
+        key = "integrator.dt" if dt is not None and dt < 1e-7 else est.steps_key
         raise SpecError(path, key, f"{est.steps_per_cell:.3g} steps per cell (simulated time / dt); at most "
                                    f"{MAX_STEPS_PER_CELL:.0e}")
     memory = machine_memory()

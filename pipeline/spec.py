@@ -621,11 +621,13 @@ def check_model(spec: Spec) -> None:
                                                              f"is 0.1); must be finite and far below 1e300")
 
 
-def check_stable(spec: Spec) -> None:
+def check_stable(spec: Spec, dt: float | None = None, key: str = "integrator.dt") -> None:
+    """Refuse a noisy step `dt` (default: spec.integrator.dt, named by `key`) beyond the a priori bound."""
+    dt = spec.integrator.dt if dt is None else dt
     stable = max_stable_dt(spec)
-    if spec.integrator.dt > stable:
-        raise SpecError(spec.path, "integrator.dt",
-                        f"dt={spec.integrator.dt:g} cannot be stable: the explicit velocity update needs "
+    if dt > stable:
+        raise SpecError(spec.path, key,
+                        f"dt={dt:g} cannot be stable: the explicit velocity update needs "
                         f"dt <= {round_down(stable):g} here ({SIEM.stability:g} / (2 delta Omega0sq v cos phi) at the "
                         f"largest expected velocity)")
 

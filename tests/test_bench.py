@@ -56,5 +56,5 @@ def test_the_stores_benchmark_fills_it_with_results_shaped_like_real_cells():
     spec = load(Path(__file__).parents[1] / "experiments" / "fig3.toml")
     integ = replace(spec.integrator, t_end=2.0, transient=1.0)
     cell = ((P.phi_s, P.phi_d, P.delta, P.Omega0sq), 0.5, 0.05, 0, 1, None)
-    real = noisy.noisy_cells([cell], integ, spec.observables)[0]
+    real = noisy.noisy_cells([noisy.NoisyCell(*cell)], integ, spec.observables)[0]
     assert set(bench._synthetic_noisy_result(np.random.default_rng(0))) == set(real)

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import xarray as xr
 
 import drumflow
 from pipeline import cells as cellstore

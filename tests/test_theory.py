@@ -61,7 +61,7 @@ def flow_cells():
     integ = replace(spec.integrator, t_end=1200.0, transient=200.0)
     fields = (PAPER.phi_s, PAPER.phi_d, PAPER.delta, PAPER.Omega0sq)
     cells = [(fields, w, 0.05, s, 7, None) for w, n in ((0.8, 16), (0.1, 4)) for s in range(n)]
-    return noisy.noisy_cells(cells, integ, spec.observables)
+    return noisy.noisy_cells([noisy.NoisyCell(*c) for c in cells], integ, spec.observables)
 
 
 def test_phi_mean_cv_measures_the_predicted_shift(flow_cells):
@@ -95,7 +95,7 @@ def width_cells():
     integ = replace(spec.integrator, t_end=1200.0, transient=200.0)
     fields = (PAPER.phi_s, PAPER.phi_d, PAPER.delta, PAPER.Omega0sq)
     cells = [(fields, w, 0.05, s, 9, None) for w in (0.6, 1.0) for s in range(16)]
-    return noisy.noisy_cells(cells, integ, spec.observables)
+    return noisy.noisy_cells([noisy.NoisyCell(*c) for c in cells], integ, spec.observables)
 
 
 def test_the_extremes_width_shrinks_as_one_over_sqrt_gamma_k(width_cells):
@@ -125,7 +125,7 @@ def test_the_avalanche_minimum_sinks_by_c_delta_squared():
     integ = replace(spec.integrator, t_end=1200.0, transient=200.0)
     fields = (PAPER.phi_s, PAPER.phi_d, PAPER.delta, PAPER.Omega0sq)
     cells = [(fields, 0.05, 0.0, 0, 3, None)] + [(fields, 0.05, 0.05, s, 3, None) for s in range(8)]
-    base, *noisy_ = noisy.noisy_cells(cells, integ, spec.observables)
+    base, *noisy_ = noisy.noisy_cells([noisy.NoisyCell(*c) for c in cells], integ, spec.observables)
     c_max, c_min = theory.avalanche_extremes_offset(PAPER, 0.05)
     assert c_min < -3 * abs(c_max)   # the asymmetry: the minimum comes after the noise has built up
     for name, c in (("phi_min_mean", c_min), ("phi_max_mean", c_max)):

@@ -1,14 +1,20 @@
-"""What the lane-based studies (noisy, ramp, phase) share without their kernels: the integrator's note and
-the per-path statistics as labelled variables. Light to import (no numba): a study module imports it at
+"""What the lane-based studies (noisy, ramp, phase) share without their kernels: one plan (the grid, the typed
+cells, their labels and store keys from declared reads), the integrator's note and the per-path statistics
+as labelled variables. Light to import (no numba): a study module imports it at
 the top, and the lanes (_paths) only inside its compute.
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+from typing import NamedTuple
+
 import numpy as np
 import xarray as xr
 
+from ..labels import cell_grid, cell_values, cf
 from ..schemes import SIEM
 from ..status import Status
+from . import Plan
 
 
 def integrator_note(dt) -> str:
@@ -47,3 +53,67 @@ def statistics_variables(results, names, extra_dims=(), suffix="", attrs=STAT_AT
             da.encoding.update(dtype="int32", _FillValue=np.int32(-1))
         out[name] = da
     return out
+
+
+# ------------------------------------------------------------------------ one plan for every lane study
+
+class Reads(NamedTuple):
+    """What a lane study's compute reads of its spec, declared once: {section: (key, ...)}. The cell's store
+    key hashes exactly these values (and the cell's own), and compute gets a view of exactly these keys,
+    so a key it does not declare can neither reach its numbers nor change its cells' keys."""
+
+    sections: dict
+
+    def values(self, spec) -> dict:
+        return {section: {k: _plain(getattr(getattr(spec, section), k)) for k in keys}
+                for section, keys in self.sections.items()}
+
+    def view(self, spec) -> dict:
+        """{section: a namespace of its declared keys} (picklable: it travels to dask workers)."""
+        return {section: SimpleNamespace(**{k: getattr(getattr(spec, section), k) for k in keys})
+                for section, keys in self.sections.items()}
+
+
+AXIS_ATTRS = {
+    "omega": ("1", "dimensionless rotation rate of the drum"),
+    "Delta": ("1", "strength of the Langevin force"),
+    "seed": ("1", "realisation index (stream keyed by cell values)"),
+}
+
+
+def lane_plan(spec, *, study: str, numerics: str, axes: dict, cell, reads: Reads, extra: dict, compute,
+              const: tuple, label: str = "paths") -> Plan:
+    """The Plan of a lane study: its cell grid (every swept model parameter, then `axes`: name -> values, or
+    a labelled DataArray), one `cell` per grid point, its warning label, and its store key's values.
+
+    cell(fields, point): the study's typed cell (a NamedTuple with an `identity()` of the values that key it
+    and its streams) from the model fields (phi_s, phi_d, delta, Omega0sq) and the grid point {dim: value}.
+    The store key hashes the study, its numerics version, the fields, the cell's identity, its base_seed, the
+    declared `reads` and `extra` (values the study derives from its spec, e.g. a default resolved).
+    """
+    coords = {name: (values if isinstance(values, xr.DataArray) else
+                     cf(values, (name,), *AXIS_ATTRS[name])) for name, values in axes.items()}
+    grid = cell_grid(spec, coords)
+    declared = {**reads.values(spec), **extra}
+    cells, what, labels = [], [], []
+    for point in cell_values(grid):
+        p = spec.params_at(point)
+        fields = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+        c = cell(fields, point)
+        identity = c.identity()
+        cells.append(c)
+        what.append({"study": study, "numerics": numerics, "params": fields, **identity, "base_seed": c.base_seed,
+                     **declared})
+        labels.append(", ".join([*(f"{d}={point[d]:g}" for d in spec.param_dims),
+                                 *(f"{k}={v:g}" for k, v in identity.items())]))
+    return Plan(cells, what, labels, compute, const, label, grid, batched=True)
+
+
+def _plain(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, tuple):
+        return list(x)
+    if isinstance(x, np.generic):
+        return x.item()
+    return x

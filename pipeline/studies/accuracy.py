@@ -28,6 +28,8 @@ levels where the error exceeds twice its standard error.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import math
 import time
 
@@ -44,6 +46,9 @@ from ..labels import cf
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
+
+if TYPE_CHECKING:   # the kernels are imported where a cell is computed: declarations stay light
+    from .. import kernels as K
 from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-3"   # 3: the lockstep ensemble kernel, a stream per stop trial

@@ -16,6 +16,7 @@ from ..status import Status
 from ..labels import cf, label_model, status_variable
 from .. import budget
 from .. import spec as S
+from ..errors import SpecError
 from . import Plan, Study
 from .deterministic import omega_T_of_sweep, rk4_config
 

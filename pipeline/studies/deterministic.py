@@ -6,6 +6,8 @@ T_rpr = (phi_s - phi_r)/omega describe it entirely. No seed or Delta dimension: 
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import xarray as xr
 
@@ -17,6 +19,9 @@ from ..labels import cell_grid, cell_values, cf, label_model, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
+
+if TYPE_CHECKING:   # the kernels are imported where a cell is computed: declarations stay light
+    from .. import kernels as K
 
 NUMERICS_VERSION = "deterministic-rk4-1"
 STORES_CELLS = False   # a cell costs less than storing it

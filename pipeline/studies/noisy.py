@@ -7,18 +7,19 @@ same call: asking for a trajectory does not change a cell's numbers.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import xarray as xr
 
 from .. import theory
 from ..model import Params
-from ..status import Status
-from ..labels import PARAM_ATTRS, cell_grid, cell_values, cf, label_model, over_cells, status_variable
+from ..labels import PARAM_ATTRS, cf, label_model, over_cells, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study
-from ._lanes import STAT_ATTRS, integrator_note, statistics_variables
+from ._lanes import STAT_ATTRS, Reads, integrator_note, lane_plan, statistics_variables
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
@@ -35,22 +36,22 @@ def noisy_cells(cells, integrator, observables):
     """Results of a batch of (params, omega, Delta, seed) paths, advanced together as lanes of one ensemble:
     status, statistics, and the trajectory where asked. A cell's result does not depend on the batch.
 
-    cell = (model fields, omega, Delta, seed, base_seed, record), record None or (trajectory_dt, trajectory_t).
+    cells: NoisyCells; integrator, observables: the views of READS.
     """
     from ._paths import Paths
 
-    params = [Params(*c[0]) for c in cells]
-    omega = np.array([c[1] for c in cells])
-    paths = Paths(params, [c[2] for c in cells], integrator.dt, observables.extrema_band, observables.cf_duration,
-                  [(c[4], (c[1], c[2], c[3])) for c in cells])
+    params = [Params(*c.params) for c in cells]
+    omega = np.array([c.omega for c in cells])
+    paths = Paths(params, [c.Delta for c in cells], integrator.dt, observables.extrema_band, observables.cf_duration,
+                  [c.streams for c in cells])
     level = np.array([float(p.phi_CF(w)) for p, w in zip(params, omega)])
     transient, t_end = integrator.transient, integrator.t_end
     paths.run(omega, transient, level)
     paths.reset_statistics()
-    recorded = [i for i, c in enumerate(cells) if c[5] is not None]
+    recorded = [i for i, c in enumerate(cells) if c.record is not None]
     traj = None
     if recorded:
-        trajectory_dt, trajectory_t = cells[recorded[0]][5]
+        trajectory_dt, trajectory_t = cells[recorded[0]].record
         n = int(trajectory_t / trajectory_dt) + 2
         traj = paths.record(recorded, 2 * n, trajectory_dt)   # room for the rest-phase corners between samples
     windows = [_snapshot(paths)]
@@ -62,7 +63,7 @@ def noisy_cells(cells, integrator, observables):
     results = [{"status": int(s), **stats, "phi_mean_cv": m, "phi_mean_cv_se": e}
                for s, stats, m, e in zip(status, paths.statistics(), *cv)]
     for row, i in enumerate(recorded):
-        trajectory_dt, trajectory_t = cells[i][5]
+        trajectory_dt, trajectory_t = cells[i].record
         tr = traj[row]
         # The window, and the first sample past its end: a rest phase may span the end, with its corner after it.
         inside = int(np.sum(tr[:, 0] <= transient + trajectory_t + 1e-9 * t_end))
@@ -110,32 +111,46 @@ def _ordered_sum(rows):
     return total
 
 
+class NoisyCell(NamedTuple):
+    """One noisy path: its model fields, the values that key it and its streams, and its trajectory request."""
+
+    params: tuple            # (phi_s, phi_d, delta, Omega0sq)
+    omega: float
+    Delta: float
+    seed: int
+    base_seed: int
+    record: tuple | None     # (trajectory_dt, trajectory_t) when [output] asks for its trajectory
+
+    def identity(self) -> dict:
+        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
+
+    @property
+    def streams(self):
+        return self.base_seed, (self.omega, self.Delta, self.seed)
+
+
+# What noisy_cells reads of the spec: the cells' store keys hash exactly these.
+READS = Reads({"integrator": ("dt", "t_end", "transient"), "observables": ("extrema_band", "cf_duration")})
+
+
 def plan(spec) -> Plan:
-    sweep, integ, obs, out = spec.sweep, spec.integrator, spec.observables, spec.output
-    grid = cell_grid(spec, {
-        "omega": cf(sweep.omega, ("omega",), "1", "dimensionless rotation rate of the drum"),
-        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
-        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
-    })
+    sweep, out = spec.sweep, spec.output
     wanted = set(out.trajectories)
-    cells, what, labels = [], [], []
-    for c in cell_values(grid):
-        p, w, D, s = spec.params_at(c), float(c["omega"]), float(c["Delta"]), int(c["seed"])
-        fields = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+
+    def cell(fields, c):
+        w, D, s = float(c["omega"]), float(c["Delta"]), int(c["seed"])
         record = (out.trajectory_dt, out.trajectory_t) if _wanted(wanted, w, D, s) else None
-        cells.append((fields, w, D, s, sweep.base_seed, record))
-        what.append({"study": "noisy", "numerics": NUMERICS_VERSION, "params": fields, "omega": w, "Delta": D,
-                     "seed": s, "base_seed": sweep.base_seed,
-                     "integrator": {"dt": integ.dt, "t_end": integ.t_end, "transient": integ.transient},
-                     "observables": {"extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration}})
-        labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={w:g}", f"Delta={D:g}",
-                                 f"seed={s}"]))
-    return Plan(cells, what, labels, noisy_cells, (integ, obs), "paths", grid, batched=True)
+        return NoisyCell(fields, w, D, s, sweep.base_seed, record)
+
+    view = READS.view(spec)
+    return lane_plan(spec, study="noisy", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+                     axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
+                     compute=noisy_cells, const=(view["integrator"], view["observables"]))
 
 
 def usable(result, cell) -> bool:
     """A stored cell serves a request for its trajectory only if it was recorded with the same sampling."""
-    record = cell[-1]
+    record = cell.record
     return record is None or ("traj" in result and (result["traj_dt"], result["traj_t"]) == record)
 
 
@@ -158,7 +173,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
                                  ("k", 1, "restoring rate of the flow linearised about (omega, phi_CF)")):
         ds[name] = over_cells(spec, {"omega": ds.omega}, lambda p, c, col=col: p.linearised(c["omega"])[col])
         ds[name].attrs.update(units="1", long_name=long_name)
-    recorded = [(cell, r) for cell, r in zip(plan.cells, results) if cell[-1] is not None and "traj" in r]
+    recorded = [(cell, r) for cell, r in zip(plan.cells, results) if cell.record is not None and "traj" in r]
     if recorded:
         n = max(len(r["traj"]) for _, r in recorded)
         arr = np.full((len(recorded), n, 3), np.nan)
@@ -168,12 +183,12 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         ds["traj_t"] = cf(arr[..., 0], tdims, "1", "time of the trajectory sample")
         ds["traj_v"] = cf(arr[..., 1], tdims, "1", "surface velocity v")
         ds["traj_phi"] = cf(arr[..., 2], tdims, "rad", "inclination phi")
-        ds.coords["traj_omega"] = cf([c[1] for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
-        ds.coords["traj_Delta"] = cf([c[2] for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
-        ds.coords["traj_seed"] = cf([c[3] for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
+        ds.coords["traj_omega"] = cf([c.omega for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
+        ds.coords["traj_Delta"] = cf([c.Delta for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
+        ds.coords["traj_seed"] = cf([c.seed for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
         for d in spec.param_dims:   # with a swept model parameter, a recorded cell is named by it too
             i = ("phi_s", "phi_d", "delta", "Omega0sq").index(d)
-            ds.coords[f"traj_{d}"] = cf([c[0][i] for c, _ in recorded], ("trajectory",), *PARAM_ATTRS[d])
+            ds.coords[f"traj_{d}"] = cf([c.params[i] for c, _ in recorded], ("trajectory",), *PARAM_ATTRS[d])
     obs = spec.observables
     ds.attrs.update({
         "integrator": integrator_note(spec.integrator.dt),
@@ -224,4 +239,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "observables": (S.Observables, False), "output": (S.Output, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"))
+    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"), cell=NoisyCell)

@@ -9,6 +9,8 @@ rates, the renewal model's predictions and the transitions follow from the datas
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import xarray as xr
 
@@ -16,12 +18,12 @@ from .. import phases as ph
 from .. import theory
 from ..model import Params
 from ..status import Status
-from ..labels import cell_grid, cell_values, cf, label_model, over_cells, status_variable
+from ..labels import cf, label_model, over_cells, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study, noisy
-from ._lanes import integrator_note
+from ._lanes import Reads, integrator_note, lane_plan
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -65,10 +67,10 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
     and, per criterion and run length, the number of windows with a run of at least that many avalanches."""
     from ._paths import Paths
 
-    params = [Params(*c[0]) for c in cells]
-    omega = np.array([c[1] for c in cells])
-    paths = Paths(params, [c[2] for c in cells], integrator.dt, BAND, float(taus[0]),
-                  [(c[4], (c[1], c[2], c[3])) for c in cells]).log_phases(LOG_CAPACITY)
+    params = [Params(*c.params) for c in cells]
+    omega = np.array([c.omega for c in cells])
+    paths = Paths(params, [c.Delta for c in cells], integrator.dt, BAND, float(taus[0]),
+                  [c.streams for c in cells]).log_phases(LOG_CAPACITY)
     level = np.array([float(p.phi_CF(w)) for p, w in zip(params, omega)])
     a, b = integrator.transient, integrator.t_end
     logs = [[] for _ in cells]
@@ -97,28 +99,38 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
     return results
 
 
+class PhaseCell(NamedTuple):
+    """One path of the phase study: its model fields and the values that key it and its streams."""
+
+    params: tuple            # (phi_s, phi_d, delta, Omega0sq)
+    omega: float
+    Delta: float
+    seed: int
+    base_seed: int
+
+    def identity(self) -> dict:
+        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
+
+    @property
+    def streams(self):
+        return self.base_seed, (self.omega, self.Delta, self.seed)
+
+
+READS = Reads({"integrator": ("dt", "t_end", "transient")})
+
+
 def plan(spec) -> Plan:
-    sweep, integ, phases = spec.sweep, spec.integrator, spec.phases
-    grid = cell_grid(spec, {
-        "omega": cf(sweep.omega, ("omega",), "1", "dimensionless rotation rate of the drum"),
-        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
-        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
-    })
+    sweep, phases = spec.sweep, spec.phases
     taus, lengths = np.asarray(phases.cf_duration, float), run_lengths(spec)
-    cells, what, labels = [], [], []
-    for c in cell_values(grid):
-        p, w, D, s = spec.params_at(c), float(c["omega"]), float(c["Delta"]), int(c["seed"])
-        fields = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
-        cells.append((fields, w, D, s, sweep.base_seed))
-        what.append({"study": "phase", "numerics": NUMERICS_VERSION, "params": fields, "omega": w, "Delta": D,
-                     "seed": s, "base_seed": sweep.base_seed,
-                     "integrator": {"dt": integ.dt, "t_end": integ.t_end, "transient": integ.transient},
-                     "phases": {"cf_duration": taus.tolist(), "criterion": list(phases.criterion),
-                                "run_length": lengths.tolist()}})
-        labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"omega={w:g}", f"Delta={D:g}",
-                                 f"seed={s}"]))
-    return Plan(cells, what, labels, phase_cells, (integ, taus, phases.criterion, lengths), "paths", grid,
-                batched=True)
+    extra = {"phases": {"cf_duration": taus.tolist(), "criterion": list(phases.criterion),
+                        "run_length": lengths.tolist()}}   # run_length with its default resolved
+
+    def cell(fields, c):
+        return PhaseCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+
+    return lane_plan(spec, study="phase", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra=extra,
+                     axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
+                     compute=phase_cells, const=(READS.view(spec)["integrator"], taus, phases.criterion, lengths))
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
@@ -226,4 +238,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "phases": (S.Phases, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("phase",))
+    estimate=estimate, check=check, datasets=("phase",), cell=PhaseCell)

@@ -6,16 +6,18 @@ down. Statistics are per step (no transient: the path is continued, which is the
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..labels import cell_grid, cell_values, cf, label_model, status_variable
+from ..labels import cf, label_model, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
-from ._lanes import integrator_note, statistics_variables
+from ._lanes import Reads, integrator_note, lane_plan, statistics_variables
 
 NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
@@ -29,10 +31,10 @@ def ramp_cells(cells, dt, observables, omegas):
     as an array (direction, omega). A path that fails keeps NaN from its failing step on."""
     from ._paths import Paths
 
-    params = [Params(*c[0]) for c in cells]
-    paths = Paths(params, [c[1] for c in cells], dt, observables.extrema_band, observables.cf_duration,
-                  [(c[4], (c[1], c[2], c[3])) for c in cells])
-    time_per_step = np.array([c[3] for c in cells])
+    params = [Params(*c.params) for c in cells]
+    paths = Paths(params, [c.Delta for c in cells], dt, observables.extrema_band, observables.cf_duration,
+                  [c.streams for c in cells])
+    time_per_step = np.array([c.time_per_step for c in cells])
     out = np.full((len(cells), len(STATS), 2, len(omegas)), np.nan)
     t = np.zeros(len(cells))
     for d, order in enumerate((range(len(omegas)), range(len(omegas) - 1, -1, -1))):
@@ -52,29 +54,40 @@ def _time_per_step(spec):
     return tps, np.ndim(spec.ramp.time_per_step) > 0
 
 
+class RampCell(NamedTuple):
+    """One ramp path: its model fields and the values that key it and its streams."""
+
+    params: tuple            # (phi_s, phi_d, delta, Omega0sq)
+    Delta: float
+    seed: int
+    time_per_step: float
+    base_seed: int
+
+    def identity(self) -> dict:
+        return {"Delta": self.Delta, "seed": self.seed, "time_per_step": self.time_per_step}
+
+    @property
+    def streams(self):
+        return self.base_seed, (self.Delta, self.seed, self.time_per_step)
+
+
+READS = Reads({"integrator": ("dt",), "observables": ("extrema_band", "cf_duration")})
+
+
 def plan(spec) -> Plan:
-    sweep, obs, omegas = spec.sweep, spec.observables, spec.ramp.omega
+    sweep, omegas = spec.sweep, spec.ramp.omega
     tps, swept_tps = _time_per_step(spec)
     axes = {"time_per_step": cf(tps, ("time_per_step",), "1", "time spent at each ramp step")} if swept_tps else {}
-    axes.update({
-        "Delta": cf(sweep.Delta, ("Delta",), "1", "strength of the Langevin force"),
-        "seed": cf(np.arange(sweep.seeds), ("seed",), "1", "realisation index (stream keyed by cell values)"),
-    })
-    grid = cell_grid(spec, axes)
-    cells, what, labels = [], [], []
-    for c in cell_values(grid):
-        p = spec.params_at(c)
-        fields, D, s, tau = (p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(c["Delta"]), int(c["seed"]), \
-            float(c.get("time_per_step", tps[0]))
-        cells.append((fields, D, s, tau, sweep.base_seed))
-        what.append({"study": "ramp", "numerics": NUMERICS_VERSION, "params": fields, "Delta": D, "seed": s,
-                     "time_per_step": tau, "base_seed": sweep.base_seed, "omega": omegas.tolist(),
-                     "integrator": {"dt": spec.integrator.dt},
-                     "observables": {"extrema_band": obs.extrema_band, "cf_duration": obs.cf_duration}})
-        labels.append(", ".join([*(f"{d}={c[d]:g}" for d in spec.param_dims), f"time_per_step={tau:g}",
-                                 f"Delta={D:g}", f"seed={s}"]))
-    return Plan(cells, what, labels, ramp_cells, (spec.integrator.dt, obs, omegas), "ramp paths", grid,
-                batched=True)
+    axes.update({"Delta": sweep.Delta, "seed": np.arange(sweep.seeds)})
+
+    def cell(fields, c):
+        return RampCell(fields, float(c["Delta"]), int(c["seed"]), float(c.get("time_per_step", tps[0])),
+                        sweep.base_seed)
+
+    view = READS.view(spec)
+    return lane_plan(spec, study="ramp", numerics=NUMERICS_VERSION, cell=cell, reads=READS,
+                     extra={"omega": omegas.tolist()}, axes=axes, compute=ramp_cells,
+                     const=(view["integrator"].dt, view["observables"], omegas), label="ramp paths")
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
@@ -116,4 +129,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.RampSweep, False), "ramp": (S.Ramp, True),
               "integrator": (S.RampIntegrator, False), "observables": (S.Observables, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"))
+    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell)
