@@ -159,9 +159,10 @@ def figure(name, datasets):
     if not isinstance(datasets, (xr.Dataset, Mapping)):
         raise TypeError(f"datasets: an xarray.Dataset or a mapping {{dataset name: Dataset}}, got "
                         f"{type(datasets).__name__} {datasets!r:.60}")
-    if name not in figures.FIGURES:
-        raise UsageError(f"unknown figure {name!r} (known: {', '.join(figures.FIGURES)})")
-    inputs, _, fn = figures.FIGURES[name]
+    known = figures.registered()
+    if name not in known:
+        raise UsageError(f"unknown figure {name!r} (known: {', '.join(known)})")
+    inputs, _, fn = known[name]
     if isinstance(datasets, xr.Dataset):
         datasets = {inputs[0]: datasets}
     data = {d: datasets.get(d) for d in inputs}

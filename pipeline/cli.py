@@ -91,7 +91,7 @@ def cmd_status(args) -> int:
     behind = 0
     for spec in orch.specs_in(args.experiments):
         out = orch.dataset_path(args.results, spec)
-        st = orch.state(spec, out)
+        st = orch.dataset_state(spec, out)
         behind += st != "up to date"
         print(f"{spec.path}: {st} ({out})")
         if args.verbose and st == "stale":

@@ -1,16 +1,17 @@
-"""Figure stages: read datasets from results/, write PNGs to results/figures/. No simulation, no numba.
+"""Figure stages: the registry of figures and what is stale. Datasets from results/ in, PNGs (and PDF, SVG)
+to results/figures/ out; no simulation, no numba. The drawings themselves are in drawings.py.
 
-Each figure is registered with the canonical datasets it reads and draws every dataset of its study;
-`make` regenerates a figure when its inputs' content or the figure code changed. Model parameters are coordinates of every dataset: where the
-first dataset of a figure sweeps one, the figure is drawn once per parameter set
-(NAME-phi_s=0.85.png), and the other datasets are matched to that set, or left out when they
-hold another one.
+Each figure is registered (@figure) with the canonical datasets it reads, and draws every dataset of its
+study; `make` regenerates a figure when its inputs' content or the figure code changed. Model parameters
+are coordinates of every dataset: where the first dataset of a figure sweeps one, the figure is drawn once
+per parameter set (NAME-phi_s=0.85.png), and the other datasets are matched to that set, or left out when
+they hold another one.
 """
 from __future__ import annotations
 
 import hashlib
 import json
-import math
+import sys
 import zlib
 from pathlib import Path
 
@@ -22,13 +23,9 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
 from . import store  # noqa: E402
-from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration,  # noqa: E402
-                       crossing, enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
-                       nearest, noisy_Deltas, seed_mean, switch_point, transition_by_criterion)
 from .errors import UsageError  # noqa: E402
 from .studies import registry  # noqa: E402
 
-PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 FIGURES = {}           # name -> (dataset names, model parameters plotted along, function(datasets) -> Figure)
 MODEL_KEYS = ("phi_s", "phi_d", "delta", "Omega0sq")
 
@@ -64,22 +61,6 @@ def figure(name, *inputs, along=(), requires=(), wants=None):
     return register
 
 
-def _omega_axis(ax, ds):
-    ax.set_xlabel(f"rotation rate $\\omega$ [{ds.omega.attrs.get('units', '1')}, units of $\\sqrt{{ga}}$]")
-
-
-def _mark_omega_T(ax, omega_T, label=True):
-    if math.isfinite(omega_T):
-        ax.axvline(omega_T, color="0.4", ls=":", lw=1)
-        if label:
-            ax.annotate(f"$\\omega_T$ = {omega_T:.6f}", (omega_T, 0.97), xycoords=("data", "axes fraction"),
-                        ha="left", va="top", fontsize=8, xytext=(3, 0), textcoords="offset points")
-
-
-def _params_text(ds):
-    return ", ".join(f"{k}={float(ds[k]):.4g}" for k in MODEL_KEYS if k in ds.coords and ds[k].ndim == 0)
-
-
 def parameter_sets(ds, along=()) -> list[dict]:
     """One {parameter: value} per combination of the swept model parameters (not those in `along`)."""
     dims = [k for k in MODEL_KEYS if k in ds.dims and k not in along]
@@ -109,78 +90,12 @@ def _file_name(name, params):
     return name + "".join(f"-{k}={v:.6g}" for k, v in params.items()) + ".png"
 
 
-@figure("fig1", "deterministic")
-def fig1(data):
-    """Paper Fig. 1: (a) T_av, T_rpr, T against omega; (b) phi_r against omega."""
-    ds = data["deterministic"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    for name, style in (("T", "k-"), ("T_av", "C0--"), ("T_rpr", "C1-.")):
-        a.plot(ds.omega, ds[name], style, label={"T": "$T = T_{av} + T_{rpr}$", "T_av": "$T_{av}$",
-                                                 "T_rpr": "$T_{rpr}$"}[name])
-    a.set_yscale("log")
-    a.set_ylabel("duration [units of $1/\\sqrt{ga}$]")
-    a.legend()
-    a.set_title("(a) durations of the stick-slip cycle")
-    b.plot(ds.omega, ds.phi_r, "C3-", label="$\\varphi_r$")
-    b.axhline(float(ds.phi_s), color="0.5", lw=0.8, ls="--", label="$\\varphi_s$")
-    b.axhline(float(ds.phi_d), color="0.5", lw=0.8, ls=":", label="$\\varphi_d$")
-    b.set_ylabel("minimum angle of repose $\\varphi_r$ [rad]")
-    b.legend()
-    b.set_title("(b) minimum angle of repose")
-    for ax in (a, b):
-        _omega_axis(ax, ds)
-        _mark_omega_T(ax, float(ds.omega_T), label=ax is b)
-    fig.suptitle(f"Deterministic stick-slip, {_params_text(ds)}", fontsize=9)
-    return fig
-
-
-@figure("fig2", "deterministic")
-def fig2(data):
-    """Paper Fig. 2: phi_max, phi_min and phi_CF against omega, omega_T marked."""
-    ds = data["deterministic"]
-    omega_T = float(ds.omega_T)
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
-    ax.plot(ds.omega, ds.phi_max, "C3-", label="$\\varphi_{max}$")
-    ax.plot(ds.omega, ds.phi_min, "C0-", label="$\\varphi_{min}$")
-    above = ds.omega >= omega_T
-    ax.plot(ds.omega.where(above), ds.phi_CF.where(above), "k-", label="$\\varphi_{CF}$, Eq. (6)")
-    ax.plot(ds.omega.where(~above), ds.phi_CF.where(~above), "k:", lw=1,
-            label="$\\varphi_{CF}$ below $\\omega_T$ (coexists with stick-slip)")
-    ax.axhline(float(ds.phi_s), color="0.6", lw=0.8, ls="--", label="$\\varphi_s$")
-    _mark_omega_T(ax, omega_T)
-    ax.axvline(PAPER_OMEGA_T, color="C2", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
-    ax.set_ylabel("inclination $\\varphi$ [rad]")
-    _omega_axis(ax, ds)
-    ax.legend(fontsize=8)
-    ax.set_title(f"Extremes of the inclination, {_params_text(ds)}", fontsize=9)
-    return fig
-
-
-@figure("omega_T_delta", "omega_T_delta", along=("delta",), requires=("delta",))
-def fig_omega_T_delta(data):
-    """omega_T against the friction nonlinearity delta: which delta the paper's omega_T needs."""
-    ds = data["omega_T_delta"]
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
-    ax.plot(ds.delta, ds.omega_T, "k.-", label="$\\omega_T(\\delta)$, root of $v_{min}(\\omega)$")
-    ax.axhline(PAPER_OMEGA_T, color="C2", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
-    delta_paper = crossing(ds.delta.values, ds.omega_T.values, PAPER_OMEGA_T, log_x=True)
-    if delta_paper is not None:
-        ax.axvline(delta_paper, color="C2", ls=":", lw=0.8)
-        ax.annotate(f"$\\delta \\approx$ {delta_paper:.4f}", (delta_paper, PAPER_OMEGA_T), xytext=(5, 8),
-                    textcoords="offset points", fontsize=8)
-    ax.set_xscale("log")
-    ax.set_xlabel("friction nonlinearity $\\delta$ [1]")
-    ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
-    ax.legend(fontsize=8)
-    ax.set_title(_params_text(ds), fontsize=9)
-    return fig
-
-
 def code_hash() -> str:
     """Of the code that draws the figures: editing it makes every figure stale."""
-    from . import analysis
+    from . import analysis, drawings
 
-    return hashlib.sha256(Path(__file__).read_bytes() + Path(analysis.__file__).read_bytes()).hexdigest()[:16]
+    return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (sys.modules[__name__], drawings,
+                                                                             analysis))).hexdigest()[:16]
 
 
 def png_stamp(path) -> str | None:
@@ -246,6 +161,13 @@ def _datasets(results):
     return out
 
 
+def registered() -> dict:
+    """FIGURES, with every drawing registered (drawings.py registers them as it is imported)."""
+    from . import drawings  # noqa: F401  (imported for its registrations)
+
+    return FIGURES
+
+
 def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     """(figure, dataset, output folder) for every figure a dataset in results/ gets: the canonical dataset of
     a figure gets it in results/figures/; any other dataset of the figure's study in results/figures/NAME/.
@@ -253,7 +175,7 @@ def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     results = Path(results)
     found = {**{n: (store.dataset_path(results, n), st) for n, st in (planned or {}).items()}, **_datasets(results)}
     out, canonical = [], study_of()
-    for name, (inputs, _, _) in FIGURES.items():
+    for name, (inputs, _, _) in registered().items():
         if names and name not in names:
             continue
         if inputs[0] in found:
@@ -282,7 +204,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
     counting the datasets named in `changing` ({name: Spec}) as about to change.
     """
     results = Path(results)
-    unknown = [n for n in (names or ()) if n not in FIGURES]
+    unknown = [n for n in (names or ()) if n not in registered()]
     if unknown:
         raise UsageError(f"unknown figure {unknown[0]!r} (known: {', '.join(FIGURES)})")
     bad = [f for f in formats if f not in FORMATS]
@@ -355,372 +277,3 @@ class NotOurs(UsageError):
         super().__init__(f"{refused[0]}: exists and is not a figure drumflow wrote (or is a link); drumflow "
                          f"does not overwrite it: move it away to have it drawn"
                          + (f" (and {len(refused) - 1} more such paths)" if len(refused) > 1 else ""))
-
-
-# ------------------------------------------------------------------------ stochastic studies
-
-def _band(ax, x, mean, se, style, label, **kw):
-    line, = ax.plot(x, mean, style, label=label, **kw)
-    ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.25, lw=0)
-
-
-@figure("fig3", "fig3", "deterministic")
-def fig3(data):
-    """Paper Fig. 3: <phi_max>, <phi_min>, <phi> against omega with noise; deterministic curves beside."""
-    ds, det = data["fig3"], data["deterministic"]
-    D = first_noisy_Delta(ds)
-    cell = ds.sel(Delta=D)
-    fig, ax = plt.subplots(figsize=(7, 4.8), constrained_layout=True)
-    for name, style, label in (("phi_max_mean", "C3.-", "$\\langle\\varphi_{max}\\rangle$"),
-                               ("phi_min_mean", "C0.-", "$\\langle\\varphi_{min}\\rangle$"),
-                               ("phi_mean", "k.-", "$\\langle\\varphi\\rangle$")):
-        mean, se = seed_mean(cell[name])
-        _band(ax, ds.omega, mean, se, style, f"{label}, $\\Delta$ = {D:g}", ms=3, lw=1)
-    if det is not None:   # the deterministic study at the same parameters
-        ax.plot(det.omega, det.phi_max, "C3--", lw=0.9, label="$\\varphi_{max}$, $\\Delta$ = 0")
-        ax.plot(det.omega, det.phi_min, "C0--", lw=0.9, label="$\\varphi_{min}$, $\\Delta$ = 0")
-        _mark_omega_T(ax, float(det.omega_T))
-    ax.plot(ds.omega, ds.phi_CF, "k--", lw=0.9, label="$\\varphi_{CF}$, Eq. (6)")
-    ax.set_ylabel("inclination $\\varphi$ [rad]")
-    _omega_axis(ax, ds)
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title(f"Noisy minimal model: mean $\\pm$ s.e. over {ds.sizes['seed']} seeds, "
-                 f"{ds.attrs['measured_time']:g} time units each; extrema band $\\pm${ds.attrs['extrema_band']:g}",
-                 fontsize=8)
-    return fig
-
-
-@figure("phi_shift", "phi_shift", requires=("Delta",))
-def fig_phi_shift(data):
-    """Issue 12 item 2: <phi> - phi_CF in continuous flow against omega (phi_mean_cv, mean +- s.e. over
-    seeds), the prediction Delta^2 / (4 omega k) beside it, and the ratio of the two."""
-    ds = data["phi_shift"]
-    if "phi_mean_cv" not in ds or not ds.phi_mean_cv.notnull().any():   # no path flowed throughout: nothing measured
-        return None
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, constrained_layout=True,
-                                      gridspec_kw={"height_ratios": [2, 1]})
-    for k, D in enumerate(noisy_Deltas(ds)):
-        cell = ds.sel(Delta=D)
-        mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
-        theory_line = cell.phi_shift_theory
-        color = f"C{k}"
-        top.errorbar(ds.omega, mean, se, fmt="o", ms=3, color=color, capsize=2,
-                     label=f"measured (control variate), $\\Delta$ = {D:g}")
-        top.plot(ds.omega, theory_line, "-", color=color, lw=1, label=f"$\\Delta^2/(4\\omega k)$, $\\Delta$ = {D:g}")
-        bottom.errorbar(ds.omega, mean / theory_line, se / theory_line, fmt="o", ms=3, color=color, capsize=2)
-    bottom.axhline(1.0, color="k", lw=0.8)
-    for y in (0.98, 1.02):
-        bottom.axhline(y, color="k", lw=0.6, ls=":")
-    top.set_ylabel("$\\langle\\varphi\\rangle - \\varphi_{CF}$ [rad]")
-    bottom.set_ylabel("measured / predicted")
-    top.legend(fontsize=7)
-    _omega_axis(bottom, ds)
-    top.set_title(f"Noise-induced shift of $\\langle\\varphi\\rangle$ in continuous flow: {ds.sizes['seed']} seeds of "
-                  f"{ds.attrs['measured_time']:g} time units; paths that stop are left out", fontsize=8)
-    return fig
-
-
-def _escape_Deltas(ds, tau):
-    """The Deltas with at least three omegas whose pooled escapes number MIN_ESCAPES or more."""
-    enough = enough_escapes(ds.n_escapes.sel(cf_duration=tau))
-    return [float(D) for D in ds.Delta.values if int(enough.sel(Delta=D).sum()) >= 3]
-
-
-@figure("stop_rate", "phase")
-def fig_stop_rate(data):
-    """Issue 12 item 4: the escape rate out of continuous flow against omega, measured (seeds pooled, Poisson
-    error bars) with the Kramers, energy-diffusion and Mel'nikov-Meshkov predictions; below, their ratios."""
-    ds = data["phase"]
-    tau = canonical_cf_duration(ds)
-    Deltas = _escape_Deltas(ds, tau)
-    if not Deltas:
-        return None
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7), sharex=True, constrained_layout=True,
-                                      gridspec_kw={"height_ratios": [2, 1]})
-    styles = (("rate_kramers", ":", "Kramers low friction"), ("rate_energy_diffusion", "--", "energy diffusion"),
-              ("rate_melnikov_meshkov", "-", "Mel'nikov-Meshkov"))
-    for k, D in enumerate(Deltas):
-        cell, color = ds.sel(Delta=D, cf_duration=tau), f"C{k}"
-        enough = enough_escapes(cell.n_escapes)
-        rate, se = cell.cf_hazard_rate_pooled.where(enough), cell.cf_hazard_rate_se_pooled.where(enough)
-        top.errorbar(ds.omega, rate, se, fmt="o", ms=3, color=color, capsize=2, label=f"measured, $\\Delta$ = {D:g}")
-        drawn = enough & (cell.escape_barrier > 1)   # the theories beside the measurement only
-        for name, ls, label in styles:
-            top.plot(ds.omega, cell[name].where(drawn), ls, color=color, lw=1, label=f"{label}" if k == 0 else None)
-            bottom.plot(ds.omega, (rate / cell[name]).where(drawn), ls, marker=".", ms=3, color=color, lw=0.8)
-    top.set_yscale("log")
-    bottom.set_yscale("log")
-    bottom.axhline(1.0, color="k", lw=0.8)
-    top.set_ylabel("cf_hazard_rate: escapes per unit time in continuous flow")
-    bottom.set_ylabel("measured / predicted")
-    top.legend(fontsize=7, ncol=2)
-    _omega_axis(bottom, ds)
-    top.set_title(f"Escapes from continuous flow (phases longer than {tau:g}): {ds.sizes['seed']} seeds of "
-                  f"{ds.attrs['measured_time']:g} pooled;\ndrawn where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes",
-                  fontsize=8)
-    return fig
-
-
-@figure("phase_diagram", "phase", "deterministic")
-def fig_phase_diagram(data):
-    """Issue 12 item 5: (a) the (omega, Delta) plane by f_CF (seeds pooled) with the regime thresholds, the
-    deterministic omega_T and the N-avalanche transitions (N at the canonical cf_duration; N = the largest at
-    the other cf_durations); (b) f_CF measured and from the renewal model; (c) the transition against the
-    run length, measured and from the renewal model."""
-    ds, det = data["phase"], data["deterministic"]
-    tau = canonical_cf_duration(ds)
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
-    f_CF = ds.f_CF_pooled.sel(cf_duration=tau).transpose("Delta", "omega")
-    mesh = a.pcolormesh(ds.omega, ds.Delta, f_CF, shading="nearest", cmap="Greys", vmin=0, vmax=1)
-    fig.colorbar(mesh, ax=a, label="$f_{CF}$: fraction of time in continuous flow")
-    lo, hi = ds.attrs["f_CF_low"], ds.attrs["f_CF_high"]
-    if ds.sizes["Delta"] > 1 and ds.sizes["omega"] > 1:
-        a.contour(ds.omega, ds.Delta, f_CF, levels=[lo, hi], colors=["C0", "C3"], linewidths=1.2)
-    a.plot([], [], "C0-", label=f"$f_{{CF}}$ = {lo:g} (avalanching below)")
-    a.plot([], [], "C3-", label=f"$f_{{CF}}$ = {hi:g} (continuous above)")
-    if det is not None:
-        a.axvline(float(det.omega_T), color="C2", ls=":", lw=1.2, label=f"$\\omega_T$ = {float(det.omega_T):.4f}")
-    longest = int(ds.criterion.max())
-    frac = avalanching_fraction(ds)
-    full = float(ds.run_length.max())
-    for k, N in enumerate(ds.criterion.values):
-        omega_N = largest_avalanching_omega(frac.sel(cf_duration=tau, criterion=N, run_length=full))
-        a.plot(omega_N, ds.Delta, "o-", ms=3, lw=0.9, color=f"C{4 + k}", label=f"N = {N}, cf_duration {tau:g}")
-    for ls, other in zip(("--", "-."), [t for t in ds.cf_duration.values if t != tau]):
-        omega_N = largest_avalanching_omega(frac.sel(cf_duration=other, criterion=longest, run_length=full))
-        a.plot(omega_N, ds.Delta, ls, color=f"C{4 + ds.sizes['criterion'] - 1}", lw=0.9,
-               label=f"N = {longest}, cf_duration {other:g}")
-    settled = ds.omega.where((f_CF > 0.99).all("Delta")).min()   # beyond it, continuous flow at every Delta
-    if np.isfinite(float(settled)):
-        a.set_xlim(float(ds.omega.min()) - 0.01, min(float(settled) + 0.1, float(ds.omega.max())))
-    a.set_yscale("log")
-    a.set_ylabel("noise strength $\\Delta$")
-    _omega_axis(a, ds)
-    a.legend(fontsize=6, loc="lower right")
-    a.set_title(f"runs of {full:g}: half the runs hold $\\geq$ N successive avalanches left of each line", fontsize=8)
-    for k, D in enumerate(ds.Delta.values):
-        cell = ds.sel(Delta=D, cf_duration=tau)
-        b.plot(ds.omega, cell.f_CF_pooled, "o", ms=3, color=f"C{k}", label=f"measured, $\\Delta$ = {D:g}")
-        b.plot(ds.omega, cell.renewal_f_CF, "-", color=f"C{k}", lw=1, label="renewal model" if k == 0 else None)
-    b.set_ylabel("$f_{CF}$")
-    _omega_axis(b, ds)
-    b.legend(fontsize=7)
-    b.set_title(f"renewal model from the measured p_short and cf_hazard_rate (cf_duration {tau:g})", fontsize=8)
-    D = nearest(ds.Delta, 0.05)
-    for k, N in enumerate(ds.criterion.values):
-        sel = dict(Delta=D, cf_duration=tau, criterion=N)
-        measured = largest_avalanching_omega(frac.sel(**sel))
-        renewal = largest_avalanching_omega(ds.renewal_avalanching.sel(**sel))
-        c.plot(ds.run_length, measured, "o", color=f"C{4 + k}", label=f"N = {N}: measured")
-        c.plot(ds.run_length, renewal, "x-", ms=7, color=f"C{4 + k}", lw=1, label="renewal model" if k == 0 else None)
-    if det is not None:
-        c.axhline(float(det.omega_T), color="C2", ls=":", lw=1.2)
-    c.set_xscale("log")
-    c.set_xlabel("run length (time)")
-    c.set_ylabel("transition: largest $\\omega$ with half the runs avalanching")
-    c.legend(fontsize=7)
-    c.set_title(f"$\\Delta$ = {D:g}, cf_duration {tau:g}", fontsize=8)
-    return fig
-
-
-@figure("criterion", "fig3")
-def fig_criterion(data):
-    """How the noisy transition point moves with the avalanching criterion."""
-    ds = data["fig3"]
-    D = first_noisy_Delta(ds)
-    cell = ds.sel(Delta=D)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    crits = sorted({25, 50, 100, int(ds.attrs["avalanche_criterion"])})
-    points = []
-    for N in crits:
-        frac = avalanching(cell, N).mean("seed")
-        a.plot(ds.omega, frac, ".-", ms=3, label=f"N = {N}")
-        points.append(float(transition_by_criterion(cell, N)))
-    a.axhline(0.5, color="0.6", lw=0.8)
-    a.set_ylabel("fraction of seeds with $\\geq N$ successive avalanches")
-    _omega_axis(a, ds)
-    a.legend(fontsize=8)
-    a.set_title(f"$\\Delta$ = {D:g}; 'successive': no flowing phase longer than {ds.attrs['cf_duration']:g}",
-                fontsize=8)
-    b.plot(crits, points, "ko-")
-    b.set_xscale("log")
-    b.set_xlabel("criterion N (successive avalanches)")
-    b.set_ylabel("transition: largest $\\omega$ with half the seeds avalanching")
-    b.set_title(f"measured time {ds.attrs['measured_time']:g} per path", fontsize=8)
-    return fig
-
-
-@figure("trajectories", "fig3", wants=lambda spec: bool(spec.output is not None and spec.output.trajectories))
-def fig_trajectories(data):
-    """The trajectories a spec asked for: phi(t) and v(t)."""
-    ds = data["fig3"]
-    if "traj_t" not in ds:
-        return None
-    n = ds.sizes["trajectory"]
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n), constrained_layout=True, squeeze=False)
-    for k, ax in enumerate(axes[:, 0]):
-        tr = ds.isel(trajectory=k)
-        ax.plot(tr.traj_t, tr.traj_phi, "k-", lw=0.8, label="$\\varphi$ [rad]")
-        ax.axhline(float(ds.phi_s), color="0.6", ls="--", lw=0.7)
-        ax2 = ax.twinx()
-        ax2.plot(tr.traj_t, tr.traj_v, "C1-", lw=0.6, label="v")
-        ax2.set_ylabel("v [units of $\\sqrt{g/a}$]", color="C1")
-        ax.set_ylabel("$\\varphi$ [rad]")
-        ax.set_title(f"$\\omega$ = {float(tr.traj_omega):g}, $\\Delta$ = {float(tr.traj_Delta):g}, "
-                     f"seed {int(tr.traj_seed)}", fontsize=8)
-    axes[-1, 0].set_xlabel("time [units of $1/\\sqrt{ga}$]")
-    return fig
-
-
-@figure("fig4", "ramp", "deterministic")
-def fig4(data):
-    """Hysteresis ramps: omega up then down, with and without noise; measured width."""
-    ramp, det = data["ramp"], data["deterministic"]
-    if "time_per_step" in ramp.dims:   # a ramp-rate sweep: show its slowest ramp
-        ramp = ramp.isel(time_per_step=-1)
-    omega_T = float(det.omega_T) if det is not None else math.nan
-    Deltas = list(ramp.Delta.values)
-    width, width_se, sw = hysteresis_width(ramp)
-    tau = float(ramp.time_per_step)
-    fig, axes = plt.subplots(2, len(Deltas), figsize=(5 * len(Deltas), 6.5), constrained_layout=True,
-                             squeeze=False, sharex=True)
-    for j, D in enumerate(Deltas):
-        cell = ramp.sel(Delta=D)
-        top, bottom = axes[0, j], axes[1, j]
-        for direction, style in (("up", "C3-"), ("down", "C0-")):
-            c = cell.sel(direction=direction)
-            m, se = seed_mean(c.phi_mean)
-            _band(top, ramp.omega, m, se, style, f"$\\langle\\varphi\\rangle$ {direction}", lw=1)
-            m, se = seed_mean(c.n_avalanches / float(tau))
-            _band(bottom, ramp.omega, m, se, style, f"avalanches per unit time, {direction}", lw=1)
-        if det is not None:
-            shown = det.omega <= float(ramp.omega.max())
-            top.plot(det.omega.where(shown), det.phi_CF.where(shown), "k:", lw=0.8, label="$\\varphi_{CF}$")
-        w, e = float(width.sel(Delta=D)), float(width_se.sel(Delta=D))
-        up = sw.sel(Delta=D, direction="up")
-        if np.isfinite(w):
-            text = f"width {w:.4f} $\\pm$ {e if np.isfinite(e) else 0:.4f}"
-        else:
-            text = (f"down ramp never avalanches: width > {float(up.mean()) - float(ramp.omega.min()):.3f}")
-        top.set_title(f"$\\Delta$ = {D:g}: {text}", fontsize=9)
-        for ax in (top, bottom):
-            _mark_omega_T(ax, omega_T, label=ax is top)
-            ax.legend(fontsize=7)
-        top.set_xlim(float(ramp.omega.min()) - 0.01, float(ramp.omega.max()) + 0.01)
-        top.set_ylabel("$\\langle\\varphi\\rangle$ per step [rad]")
-        bottom.set_ylabel("stops per unit time")
-        _omega_axis(bottom, ramp)
-    fig.suptitle(f"Ramps: {tau:g} time units per step of {ramp.attrs['omega_step']:.4g}, "
-                 f"{ramp.sizes['seed']} seeds; mean $\\pm$ s.e.", fontsize=9)
-    return fig
-
-
-@figure("ramp_rate", "ramp_rate", "deterministic", requires=("time_per_step",))
-def fig_ramp_rate(data):
-    """The deterministic up-ramp switching point against the ramp's slowness."""
-    rr, det = data["ramp_rate"], data["deterministic"]
-    omega_T = float(det.omega_T) if det is not None else math.nan
-    up = switch_point(rr.sel(Delta=0.0).isel(seed=0).sel(direction="up"))
-    dw = float(rr.attrs["omega_step"])
-    step = dw  # the switch is resolved to one ramp step
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
-    ax.errorbar(rr.time_per_step, up + step / 2, yerr=step / 2, fmt="ko-", ms=4, capsize=2,
-                label="last up-ramp step with a stop (+ half a step)")
-    if math.isfinite(omega_T):
-        ax.axhline(omega_T, color="C3", ls="--", label=f"$\\omega_T$ = {omega_T:.6f}")
-    ax.set_xscale("log")
-    ax.set_xlabel(f"time per step of $\\Delta\\omega$ = {dw:g}  (ramp rate = $\\Delta\\omega$ / time)")
-    ax.set_ylabel("up-ramp switching point $\\omega$")
-    ax.legend(fontsize=8)
-    ax.set_title("$\\Delta$ = 0: up-ramp switching point against the time per ramp step\n"
-                 "(limited by the step height and by the O(dt) error of the first-order kernel)", fontsize=8)
-    return fig
-
-
-@figure("omega_T_scheme", "omega_T_scheme")
-def fig_omega_T_scheme(data):
-    """omega_T against the step for each deterministic scheme: which one gives the paper's 0.35, and where."""
-    ds = data["omega_T_scheme"]
-    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
-    for k, scheme in enumerate(ds.scheme.values):
-        w = ds.omega_T.sel(scheme=scheme)
-        ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=str(scheme))
-        at = crossing(ds.dt.values, w.values, PAPER_OMEGA_T, log_x=True)
-        if at is not None:
-            ax.axvline(at, color=f"C{k}", ls=":", lw=0.8)
-            ax.annotate(f"dt $\\approx$ {at:.3f}", (at, PAPER_OMEGA_T), xytext=(4, -14), textcoords="offset points",
-                        fontsize=8, color=f"C{k}")
-    ax.axhline(PAPER_OMEGA_T, color="0.4", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
-    ax.set_xscale("log")
-    ax.set_xlabel("time step dt [units of $1/\\sqrt{ga}$]")
-    ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
-    ax.legend(fontsize=8)
-    ax.set_title(f"$\\omega_T$ of each integrator against its step; {_params_text(ds)}", fontsize=9)
-    return fig
-
-
-@figure("ramp_continuous", "ramp_continuous")
-def fig_ramp_continuous(data):
-    """The continuous deterministic up-ramp: omega_T minus the switching point against the ramp rate."""
-    ds = data["ramp_continuous"]
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
-    ax.loglog(ds.epsilon, ds.gap, "ko", ms=5, label="$\\omega_T$ - switching point (RK4, continuous ramp)")
-    power = ds.gap.attrs.get("fitted_power")
-    if power is not None:
-        e = ds.epsilon.values
-        slope, intercept = np.polyfit(np.log(e), np.log(ds.gap.values), 1)
-        ax.loglog(e, np.exp(intercept) * e ** slope, "C3-", lw=0.9, label=f"fit: $\\propto \\epsilon^{{{power:.2f}}}$")
-    ax.set_xlabel("ramp rate $\\epsilon$ = d$\\omega$/dt")
-    ax.set_ylabel("$\\omega_T$ - switching point")
-    ax.legend(fontsize=8)
-    ax.set_title(f"$\\omega(t) = {ds.attrs['omega0']:g} + \\epsilon t$, $\\Delta$ = 0; $\\omega_T$ = "
-                 f"{float(ds.omega_T):.6f}", fontsize=9)
-    return fig
-
-
-# ------------------------------------------------------------------------ accuracy study
-
-def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
-    """Error against kernel time for one method, one line per observable, with the fitted order."""
-    i = list(ds.method.values).index(method)
-    for k, name in enumerate(names):
-        err = ds[f"error_{name}"].values[i]
-        ok = np.isfinite(err) & (err > 0)
-        if not ok.any():
-            continue
-        order = ds[f"error_{name}"].attrs.get(f"observed_order_{method}")
-        label = f"{name}{label_suffix}" + (f" (order {order:.2f})" if order is not None else " (unresolved)")
-        se = ds[f"stderr_{name}"].values[i] if f"stderr_{name}" in ds else None
-        ax.errorbar(ds[wall].values[i][ok], err[ok], yerr=None if se is None else se[ok], fmt=style,
-                    color=f"C{k}", ms=4, capsize=2, label=label)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    lo, hi = ax.get_xlim()   # whole decades, so that at least two are labelled
-    ax.set_xlim(10 ** math.floor(math.log10(lo)), 10 ** math.ceil(math.log10(hi)))
-    ax.set_xlabel("kernel time [s]")
-    ax.set_ylabel("error")
-    ax.grid(True, which="major", lw=0.3)
-
-
-@figure("accuracy", "accuracy")
-def fig_accuracy(data):
-    """Work-precision diagrams: error against run time for every integrator, with observed orders."""
-    ds = data["accuracy"]
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
-    _work_precision(a, ds, "rk4", ("T_av", "phi_r", "phi_max", "phi_min"), "wall_time", "o-")
-    a.set_xlabel("kernel time per avalanche [s]")
-    a.set_title(f"(a) deterministic RK4 + event location\n{ds.attrs['rk4']}", fontsize=8)
-    stops = ("stop_time", "stop_probability", "stop_rate", "phi_mean")
-    _work_precision(b, ds, "siem", stops, "wall_time", "o-")
-    _work_precision(b, ds, "siem_nobridge", stops, "wall_time", "s--", " no bridge")
-    b.set_xlabel("kernel time of the stop ensemble [s]")
-    b.set_title("(b) noisy kernel: first stop from (v0, phi_d), weak errors +- s.e.\n"
-                "Brownian-bridge stops (solid), without the bridge (dashed)", fontsize=8)
-    _work_precision(c, ds, "siem", ("phi_strong", "v_strong", "phi_var"), "wall_time_flow", "o-")
-    c.set_xlabel("kernel time of the continuous-flow ensemble [s]")
-    c.set_title("(c) noisy kernel in continuous flow: strong errors on a shared Brownian path;\n"
-                "phi_var: relative error against the Ornstein-Uhlenbeck variance", fontsize=8)
-    for ax in (a, b, c):
-        ax.legend(fontsize=7)
-    return fig

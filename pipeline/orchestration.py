@@ -68,15 +68,15 @@ def dataset_path(results, spec: Spec) -> Path:
     return store.dataset_path(results, spec.name)
 
 
-def state(spec: Spec, path) -> str:
+def dataset_state(spec: Spec, path) -> str:
     """'up to date', 'stale', 'missing', or 'unreadable (reason)' / 'corrupt (reason)'."""
-    return store.state(path, spec.hash(numerics_version(spec.study)))
+    return store.file_state(path, spec.hash(numerics_version(spec.study)))
 
 
 def stale(specs, results) -> list[tuple[Spec, Path]]:
     """The specs whose dataset in `results` is not up to date, with that dataset's path."""
     return [(spec, dataset_path(results, spec)) for spec in specs
-            if state(spec, dataset_path(results, spec)) != "up to date"]
+            if dataset_state(spec, dataset_path(results, spec)) != "up to date"]
 
 
 def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
@@ -194,7 +194,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     _check_space(out, driver(spec.study).estimate(spec).cells)
     store.remove_stale_temporaries(out.parent)
     version = numerics_version(spec.study)
-    if not force and state(spec, out) == "up to date":
+    if not force and dataset_state(spec, out) == "up to date":
         say(f"{out}: up to date (spec hash {spec.hash(version)}), nothing recomputed")
         return None
     use_cache = use_cache and stores_cells(spec)
@@ -232,7 +232,7 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
                   numerics_version=version, scheduler=scheduler, overrides=list(spec.overrides))
     try:
         with lock(results, spec.name) if use_cache else _nothing():
-            if not force and state(spec, out) == "up to date":   # another drumflow just made it
+            if not force and dataset_state(spec, out) == "up to date":   # another drumflow just made it
                 say(f"{out}: up to date (spec hash {spec.hash(version)}), made by another run")
                 return None
             say(f"{out}: computing {spec.study} study '{spec.name}' from {spec.path}")
@@ -329,7 +329,7 @@ def dry_run(experiments, results, say=print) -> list:
     from . import figures
     todo = stale(specs_in(experiments), results)
     for spec, out in todo:
-        st = state(spec, out)
+        st = dataset_state(spec, out)
         reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
                                                                   numerics_version(spec.study), FORMAT_VERSION)
         plan = driver(spec.study).plan(spec)

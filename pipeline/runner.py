@@ -22,7 +22,7 @@ CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
 # (a round has a fixed cost) and levels off near 128-256 (docs/benchmarks.md). On the canonical Fig. 3
 # grid (1600 cells, 2 workers) tasks of 64, 128 and 200 cells took 22, 19 and 18 s: 128 keeps a dozen
 # tasks for load balance and resumable progress.
-BATCH = 128
+LANES_PER_TASK = 128
 
 
 def _run_chunk(func, chunk, const, batched=False):
@@ -103,8 +103,8 @@ class Executor:
         if not cells:
             return []
         n_tasks = min(len(cells), self.workers * self.tasks_per_worker)
-        if batched:   # about BATCH cells a task, and every worker busy
-            n_tasks = min(n_tasks, max(self.workers, -(-len(cells) // BATCH)))
+        if batched:   # about LANES_PER_TASK cells a task, and every worker busy
+            n_tasks = min(n_tasks, max(self.workers, -(-len(cells) // LANES_PER_TASK)))
             # Contiguous chunks: neighbouring cells (the seeds of one omega) need about as many lockstep
             # rounds, so few lanes of a chunk idle while the others finish.
             bounds = [len(cells) * k // n_tasks for k in range(n_tasks + 1)]

@@ -33,5 +33,5 @@ SIEM = Scheme("siem", 1.0, 1.0, 2.0,
 SIEM_NOBRIDGE = Scheme("siem_nobridge", 1.0, 0.5, 2.0,
                        "semi-implicit Euler-Maruyama, stops detected at the samples only")
 
-SCHEMES = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, SIEM_NOBRIDGE)}
+BY_NAME = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, SIEM_NOBRIDGE)}
 DETERMINISTIC = (RK4, EULER, SEMI_IMPLICIT_EULER)   # the choices of [integrator] scheme, by their code 0, 1, 2

@@ -167,7 +167,7 @@ def _choices(path, key, value):
 
 
 SCHEME = Kind("rk4, euler (explicit) or semi_implicit_euler", _choice)
-SCHEMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)", _choices)
+SCHEME_NAMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)", _choices)
 TRAJECTORIES = Kind("list of tables {omega, Delta, seed}, each in the sweep", _trajectories)
 
 
@@ -244,7 +244,7 @@ class DeterministicIntegrator:
 class SchemesIntegrator:
     """The integrators and steps to compare (the schemes study: omega_T against dt for each scheme)."""
 
-    schemes: tuple = key(kind=SCHEMES, doc="the schemes to compare")
+    schemes: tuple = key(kind=SCHEME_NAMES, doc="the schemes to compare")
     dt: np.ndarray = key(kind=POSITIVE_AXIS, doc="the steps")
     t_max: float = key(1e4, kind=POSITIVE, doc="give up when neither stop nor fixed point is reached by then")
 
@@ -588,7 +588,7 @@ def rk4_stable_dt(p: Params, omega_max: float, scheme=RK4) -> float:
 
 
 def check_deterministic_step(spec: Spec, scheme_name: str, dt: float, key: str) -> None:
-    from .schemes import SCHEMES as BY_NAME
+    from .schemes import BY_NAME
 
     scheme = BY_NAME[scheme_name]
     stable = min(rk4_stable_dt(p, float(np.max(spec.sweep.omega)), scheme) for _, p in spec.param_grid())

@@ -244,7 +244,7 @@ def read(path) -> xr.Dataset:
                          f"{str(e).splitlines()[0] if str(e) else 'corrupt'}); run make to recompute it") from None
 
 
-def state(path, spec_hash: str) -> str:
+def file_state(path, spec_hash: str) -> str:
     """'up to date', 'stale', 'missing', 'unreadable (reason)', 'corrupt (reason)' (a damaged drumflow
     dataset, which make recomputes) or 'foreign (reason)' (somebody's file, which make refuses to replace)."""
     path = Path(path)

@@ -15,7 +15,7 @@ import xarray as xr
 from pipeline import cells as cellstore
 from pipeline import store
 from pipeline.cli import main
-from pipeline.runner import BATCH
+from pipeline.runner import LANES_PER_TASK
 from pipeline.status import Status
 
 from .helpers import write_spec
@@ -91,9 +91,9 @@ def test_resume_after_an_interrupt_is_bit_identical_to_one_go(project, capsys, m
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_killed_run_keeps_its_finished_cells(project, sig):
-    # Two tasks of runner.BATCH lanes, each about a second on one worker, so that the signal lands
+    # Two tasks of runner.LANES_PER_TASK lanes, each about a second on one worker, so that the signal lands
     # mid-run, after the first chunk is stored: a run that ends between two polls would exit 0.
-    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=BATCH // 2, t_end=750),
+    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=LANES_PER_TASK // 2, t_end=750),
                       "noisy.toml")
     cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--workers", "1"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
@@ -114,7 +114,7 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=project)
     assert again.returncode == 0, again.stderr
     total, cached, todo = cells_line(again.stdout)
-    assert total == 2 * BATCH and cached == kept and todo == 2 * BATCH - kept
+    assert total == 2 * LANES_PER_TASK and cached == kept and todo == 2 * LANES_PER_TASK - kept
 
 
 def _stored(db):

@@ -14,7 +14,7 @@ LAYERS = [
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase"},
     {"analysis"},
-    {"figures", "report", "tracking"},
+    {"figures", "drawings", "report", "tracking"},
     {"orchestration"},
     {"bench", "api"},
     {"cli"},
@@ -60,7 +60,8 @@ def test_no_module_imports_one_above_it(path):
 
 
 def test_figure_path_does_not_import_numba():
-    for name in ("analysis", "figures", "report", "store", "spec", "model", "orchestration", "cli"):
+    for name in ("analysis", "figures", "drawings", "report", "store", "labels", "spec", "model", "orchestration",
+                 "cli"):
         source = (PACKAGE / f"{name}.py").read_text()
         assert "numba" not in {n.names[0].name.split(".")[0] for n in ast.walk(ast.parse(source))
                                if isinstance(n, ast.Import)} | {

@@ -143,5 +143,5 @@ def test_no_shift_figure_for_a_dataset_where_every_path_stops():
 
     nan = np.full((2, 1, 3), np.nan)
     ds = xr.Dataset({"phi_mean_cv": (("omega", "Delta", "seed"), nan)}, coords={"omega": [0.05, 0.1], "Delta": [0.05]})
-    draw = figures.FIGURES["phi_shift"][2]
+    draw = figures.registered()["phi_shift"][2]
     assert draw({"phi_shift": ds}) is None

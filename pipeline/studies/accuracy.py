@@ -53,8 +53,8 @@ from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-3"   # 3: the lockstep ensemble kernel, a stream per stop trial
 STORES_CELLS = False   # its point is to time every run afresh
-SCHEMES = (RK4, SIEM, SIEM_NOBRIDGE)   # the `method` dimension
-METHODS = tuple(s.name for s in SCHEMES)
+LADDERS = (RK4, SIEM, SIEM_NOBRIDGE)   # the schemes of the `method` dimension, one work-precision ladder each
+METHODS = tuple(s.name for s in LADDERS)
 RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
 OBS_ATTRS = {
     "T_av": ("1", "error of the avalanche duration T_av"),
@@ -300,7 +300,7 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
         outs = siem_outs[sl]
         for j, row in enumerate(siem_errors([o[1] for o in outs], ref_out, p, siem)):
             dt[i, j] = levels[j] * siem.fine_dt
-            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], SCHEMES[i] is SIEM)
+            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], LADDERS[i] is SIEM)
             for name, (e, s) in row.items():
                 err[name][i, j] = e
                 if name in se:

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
-from ..schemes import SCHEMES
+from ..schemes import BY_NAME
 from ..status import Status
 from ..labels import cell_grid, cell_values, cf, label_model, status_variable
 from .. import budget
@@ -129,7 +129,7 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     ds["omega_T"] = cf(np.reshape(omega_T, v_min.shape[:-1]), tuple(spec.param_dims), "1",
                        "transition rotation rate to continuous flow",
                        comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
-    scheme = SCHEMES[spec.integrator.scheme]
+    scheme = BY_NAME[spec.integrator.scheme]
     ds.attrs["integrator"] = f"{scheme.summary} (order {scheme.order:g}), dt={spec.integrator.dt:g}"
     return ds
 

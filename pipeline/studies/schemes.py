@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from ..schemes import SCHEMES
+from ..schemes import BY_NAME
 from ..labels import cf, label_model, status_variable
 from .. import budget
 from .. import spec as S
@@ -51,7 +51,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds["status"] = cf(flags.values.reshape(shape), ("scheme", "dt"), "1", "outcome of the cell",
                       flag_values=flags.attrs["flag_values"], flag_meanings=flags.attrs["flag_meanings"])
     label_model(ds, spec)
-    ds.attrs["integrator"] = "; ".join(f"{s}: {SCHEMES[s].summary} (order {SCHEMES[s].order:g})" for s in integ.schemes)
+    ds.attrs["integrator"] = "; ".join(f"{s}: {BY_NAME[s].summary} (order {BY_NAME[s].order:g})" for s in integ.schemes)
     return ds
 
 
