@@ -75,7 +75,7 @@ def ensemble_run(omega, Delta, lanes, t_run, flowing=True):
 
 
 def scalar_run(omega, Delta, t_run, flowing=True):
-    """The previous production kernel: kernels.evolve on one path, with the Philox streams it used."""
+    """The previous production kernel: reference.evolve on one path, with the Philox streams it used."""
     level = float(P.phi_CF(omega))
     gauss, unif = (np.random.Generator(np.random.Philox(s)) for s in np.random.SeedSequence(1).spawn(2))
     path = ReferencePath(P, Delta, DT, BAND, TAU_CF, gauss, unif)

@@ -1,11 +1,11 @@
 """The lockstep ensemble kernel: many noisy paths of Eqs. (4)-(5) advanced together, one step a round.
 
-The scalar kernel (kernels.evolve) is latency-bound: each step waits for the last one's sin, cos and
+The scalar kernel (reference.evolve) is latency-bound: each step waits for the last one's sin, cos and
 normal, and those are library calls. Here a round visits every lane once, so the lanes' independent
 chains overlap in the core's pipelines, and nothing in a round is a call: the normals and uniforms
 are inline SFC64 with numpy's ziggurat (rng.py), sin and cos a polynomial (trig.py).
 
-Each lane is one path, with exactly what kernels.evolve keeps for one path:
+Each lane is one path, with exactly what reference.evolve keeps for one path:
   states[i]   a kernels.STATE record (t, v, phi, flowing, Schmitt trigger, streak, trajectory clock)
   accs[i]     a kernels.ACCUMULATORS record (time integrals, rest time, stops, extremes, longest runs)
   lanes[i]    a LANE record: the path's own coefficients, omega, the end of this segment, where its
@@ -18,7 +18,7 @@ its neighbours, on the chunking or on the number of workers.
 Lanes are masked, not branched out: the vectorised pass computes every lane's flowing step and
 keeps it only where the step is ordinary (a select). Whatever is not ordinary (a rest phase, a stop
 and its bridge uniform, a release, a Schmitt extreme, a trajectory sample, a failure, the end of a
-segment) flags the lane for _full_step, which does that lane's step as kernels.evolve does: rare in
+segment) flags the lane for _full_step, which does that lane's step as reference.evolve does: rare in
 continuous flow, once per rest phase and stop in stick-slip. Failed and finished lanes stay in the
 passes, masked, and are never advanced again.
 """
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import sys
-from typing import NamedTuple
+from enum import IntEnum
 
 import numpy as np
 import llvmlite.binding as llvm
@@ -34,7 +34,8 @@ from numba import njit
 
 from . import kernels, model, rng, schemes, status, trig
 from .jitcache import track_sources
-from .kernels import ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_rate, drift, record_sample, relaxation_rate
+from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_crossed, drift, end_flowing_phase, flow_integrals,
+                      flowing_at_end, record_sample, relaxation_rate, rest_integrals, rest_phase, tally_extreme)
 from .schemes import SIEM
 from .status import Status
 
@@ -66,15 +67,7 @@ MIN_PADDED = 8
 GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
 
 
-class EnsembleConfig(NamedTuple):
-    """What all lanes of a call share: the step and the definitions of the observables."""
-
-    dt: float
-    m_sub: int         # normals summed per step (a coarse step of a shared Brownian path)
-    bridge: bool       # Brownian-bridge stop test (False only to measure what it buys)
-    band: float        # Schmitt band half-width about each lane's level
-    tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
-    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
+EnsembleConfig = kernels.PathConfig   # what all lanes of a call share: the step and the observables' definitions
 
 
 def new_lanes(n: int):
@@ -94,7 +87,15 @@ def seed_lane(words, i, gauss: np.random.SeedSequence, unif: np.random.SeedSeque
     words[UNIF:UNIF + rng.WORDS, i] = rng.sfc64_state(unif)
 
 
-STEPPED, ENDED, FAILED = 0, 1, 2   # what _full_step did with a lane
+class StepOutcome(IntEnum):
+    """What _full_step did with a lane."""
+
+    STEPPED = 0   # took its step and runs on
+    ENDED = 1     # reached the end of its segment
+    FAILED = 2    # failed (its status says how): never advanced again
+
+
+STEPPED, ENDED, FAILED = StepOutcome.STEPPED, StepOutcome.ENDED, StepOutcome.FAILED
 
 # Rows of the per-lane table the common-case pass reads (one 2-D array: few runtime alias checks).
 (P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
@@ -135,7 +136,7 @@ def _schmitt_window(P, i, mode, level, band):
 def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds; returns the lanes that failed.
 
-    The physics of each lane is kernels.evolve's (see there): semi-implicit Euler-Maruyama while
+    The physics of each lane is reference.evolve's (see there): semi-implicit Euler-Maruyama while
     flowing, v' = v + drift dt + noise xi, phi' = phi + (omega - v') dt (xi the sum of m_sub normals);
     a stop when phi' <= phi_s and v' <= 0 or by the Brownian-bridge chance; exact rigid rotation at
     rest, one rest phase a round; the same statistics. traj: (rows, n, 3) samples (t, v, phi) every
@@ -177,7 +178,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         P[P_NEXT, i] = st.next_sample if ln.traj_row >= 0 else np.inf
         _schmitt_window(P, i, st.mode, ln.level, band)
         v_[i], phi_[i], t_[i], ext_[i] = st.v, st.phi, st.t, st.ext
-        # This call's integrals start from 0 and join the totals at its end, as in kernels.evolve: small
+        # This call's integrals start from 0 and join the totals at its end, as in reference.evolve: small
         # partial sums, and the same rounding as the reference when a path runs in segments.
         time_[i], aphi_[i], aphi2_[i], av_[i], peak_[i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
     failed = 0
@@ -235,9 +236,10 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
             phi_[i] = phi1 if ordinary else phi
             t_[i] = t + dt if ordinary else t
             time_[i] = time_[i] + dt if ordinary else time_[i]
-            aphi_[i] = aphi_[i] + 0.5 * (phi + phi1) * dt if ordinary else aphi_[i]
-            aphi2_[i] = aphi2_[i] + 0.5 * (phi * phi + phi1 * phi1) * dt if ordinary else aphi2_[i]
-            av_[i] = av_[i] + 0.5 * (v + v1) * dt if ordinary else av_[i]
+            dphi, dphi2, dv = flow_integrals(phi, phi1, v, v1, dt)
+            aphi_[i] = aphi_[i] + dphi if ordinary else aphi_[i]
+            aphi2_[i] = aphi2_[i] + dphi2 if ordinary else aphi2_[i]
+            av_[i] = av_[i] + dv if ordinary else av_[i]
             peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
             anoise_[i] = anoise_[i] + P[P_NOISE, i] * xi_[i] if ordinary else anoise_[i]
             ext_[i] = phi1 if (ordinary & follows) else ext
@@ -262,9 +264,8 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         acc.v += av_[i]
         acc.phi_peak = peak_[i]
         acc.noise += anoise_[i]
-        if started[i] and st.flowing and st.t - st.flow_start > cfg.tau_cf:   # a continuous-flow episode still running
-            acc.flow_max = max(acc.flow_max, st.t - st.flow_start)
-            st.streak = 0
+        if started[i]:
+            flowing_at_end(st, acc, st.t, cfg.tau_cf)
     words[:, :] = W[:, :n]
     return failed
 
@@ -272,7 +273,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
 @njit(**JIT)
 def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_, xi,
                time_, aphi_, aphi2_, av_, peak_, ext_, anoise_):
-    """Lane i's step done in full, as kernels.evolve does it: the end of its segment, a rest phase, a
+    """Lane i's step done in full, as reference.evolve does it: the end of its segment, a rest phase, a
     failure, a stop (with the bridge uniform), an extreme, a trajectory sample. Returns STEPPED, or
     ENDED or FAILED for a lane that stops running."""
     dt, band, tau_cf = cfg.dt, cfg.band, cfg.tau_cf
@@ -295,46 +296,35 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
         if phi1 <= phi_s and not stop and cfg.bridge and ln.noise > 0.0 and v > 0.0:
             a = ln.rate * v * v1
             if a < BRIDGE_CUTOFF:
-                u, chance = rng.uniform(W, UNIF, i), math.exp(-a)
+                stop, chance = bridge_crossed(rng.uniform(W, UNIF, i), a)
                 acc.bridge += chance
-                stop = u < chance
         if stop:
             v1 = 0.0
         h = dt
+        dphi, dphi2, dv = flow_integrals(phi, phi1, v, v1, dt)
         time_[i] += dt
-        aphi_[i] += 0.5 * (phi + phi1) * dt
-        aphi2_[i] += 0.5 * (phi * phi + phi1 * phi1) * dt
-        av_[i] += 0.5 * (v + v1) * dt
+        aphi_[i] += dphi
+        aphi2_[i] += dphi2
+        av_[i] += dv
         peak_[i] = max(peak_[i], phi1)
         anoise_[i] += ln.noise * xi
     else:
         # Rest: rigid rotation up to phi_s or the end of the segment (Eq. 5 with v = 0), exactly.
-        h = min(max(phi_s - phi, 0.0) / omega, ln.t_stop - t)
-        v1, phi1, stop = v, phi + omega * h, False
+        h, phi1 = rest_phase(phi, phi_s, omega, t, ln.t_stop)
+        v1, stop = v, False
+        dphi, dphi2 = rest_integrals(phi, phi1, h)
         time_[i] += h
         acc.rest += h
-        aphi_[i] += 0.5 * (phi + phi1) * h
-        aphi2_[i] += (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+        aphi_[i] += dphi
+        aphi2_[i] += dphi2
     t_new = t + h
     mode, ext, kind, value = kernels.schmitt(st.mode, ext_[i], phi1, ln.level + band, ln.level - band)
-    if kind > 0:
-        acc.n_max += 1
-        acc.sum_max += value
-    elif kind < 0:
-        acc.n_min += 1
-        acc.sum_min += value
+    acc.n_max, acc.sum_max, acc.n_min, acc.sum_min = tally_extreme(kind, value, acc.n_max, acc.sum_max, acc.n_min,
+                                                                   acc.sum_min)
     st.mode, ext_[i] = mode, ext
     _schmitt_window(P, i, mode, ln.level, band)
     if stop:   # the end of a flowing phase: an avalanche if it lasted at most tau_cf
-        duration = t_new - st.flow_start
-        acc.stops += 1
-        acc.flow_max = max(acc.flow_max, duration)
-        if duration <= tau_cf:
-            st.streak += 1
-            acc.streak_max = max(acc.streak_max, st.streak)
-        else:
-            st.streak = 0
-        st.flowing = False
+        end_flowing_phase(st, acc, t_new - st.flow_start, tau_cf)
         if ln.phase_row >= 0:
             k = ln.n_phases
             if k < phases.shape[1]:

@@ -1,7 +1,8 @@
-"""Numba kernels for Eqs. (4)-(5): the deterministic avalanche (RK4) and one noisy path (semi-implicit EM).
+"""Numba kernels for Eqs. (4)-(5): the deterministic avalanche (RK4), and the per-step physics of a noisy path.
 
-The studies run noisy paths as lanes of ensemble.evolve_lanes; evolve() here is the scalar reference
-it is tested against (same physics, one path, numpy Generators), and the benchmark's previous kernel.
+The studies run noisy paths as lanes of ensemble.evolve_lanes; reference.evolve is the scalar reference it
+is tested against. Both take every step of a noisy path through the inline helpers here (the flowing step,
+the rest phase, the integrals, the bridge test, the stop and streak bookkeeping, the Schmitt tally).
 
 The seams are typed and keep numba's cache: configurations and results are module-level
 NamedTuples, the state and accumulators of a noisy path are record arrays (continued in place
@@ -10,6 +11,7 @@ here. Kernels allocate nothing per step and release the GIL, so the dask runner 
 """
 import math
 import sys
+from enum import IntEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -17,7 +19,7 @@ from numba import njit
 
 from . import model, schemes, status
 from .jitcache import track_sources
-from .schemes import EULER, RK4, SIEM
+from .schemes import EULER, RK4, SchemeCode
 from .status import Status
 
 JIT = dict(cache=True, nogil=True)
@@ -40,7 +42,7 @@ class RK4Config(NamedTuple):
     t_max: float       # give up (TIME_LIMIT) when neither stop nor fixed point is reached by then
     fp_tol: float      # radius of the fixed-point ball that ends an overdamped approach
     phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
-    scheme: int = 0    # index into schemes.DETERMINISTIC: 0 rk4, 1 explicit Euler, 2 semi-implicit Euler
+    scheme: int = 0    # a schemes.SchemeCode: 0 rk4, 1 explicit Euler, 2 semi-implicit Euler
 
 
 class Avalanche(NamedTuple):
@@ -58,9 +60,13 @@ class Avalanche(NamedTuple):
 
 
 # Event functions g(v, phi): the event is a sign change of g along the path.
-EV_STOP = 0   # g = v: the flow stops (v -> 0 from above)
-EV_PHI = 1    # g = v - omega: dphi/dt = 0, an extremum of phi (Eq. 5)
-EV_VEXT = 2   # g = dv/dt: an extremum of v
+class Event(IntEnum):
+    STOP = 0   # g = v: the flow stops (v -> 0 from above)
+    PHI = 1    # g = v - omega: dphi/dt = 0, an extremum of phi (Eq. 5)
+    VEXT = 2   # g = dv/dt: an extremum of v
+
+
+EV_STOP, EV_PHI, EV_VEXT = Event.STOP, Event.PHI, Event.VEXT
 
 
 @njit(**JIT)
@@ -110,12 +116,12 @@ def step(scheme, v, phi, h, tan_phi_d, dOm, omega, t=0.0, eps=0.0):
     w = omega
     if eps != 0.0:   # a continuous ramp: omega + eps t at the stages
         w = omega + eps * t
-    if scheme == 0:
+    if scheme == SchemeCode.RK4:
         if eps == 0.0:
             return rk4_step(v, phi, h, tan_phi_d, dOm, w, w, w)
         return rk4_step(v, phi, h, tan_phi_d, dOm, w, omega + eps * (t + 0.5 * h), omega + eps * (t + h))
     v1 = v + h * drift_at(v, phi, tan_phi_d, dOm)
-    return v1, phi + h * (w - (v if scheme == 1 else v1))
+    return v1, phi + h * (w - (v if scheme == SchemeCode.EULER else v1))
 
 
 @njit(**JIT)
@@ -128,7 +134,7 @@ def event_value(kind, v, phi, tan_phi_d, dOm, omega):
 
 
 @njit(**JIT)
-def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=0, t=0.0, eps=0.0):
+def locate_event(kind, v0, phi0, g0, s1, g1, tan_phi_d, dOm, omega, scheme=SchemeCode.RK4, t=0.0, eps=0.0):
     """Root s in (0, s1] of g(step of length s from (v0, phi0)), given g0*g1 <= 0.
 
     The step is a smooth function of its length, so the root carries the scheme's own
@@ -168,7 +174,7 @@ def avalanche(p, omega, cfg):
     Returns an Avalanche.
     """
     tan_phi_d, dOm, dt, scheme = p.tan_phi_d, p.dOm, cfg.dt, cfg.scheme
-    stability = RK4.stability if scheme == 0 else EULER.stability
+    stability = RK4.stability if scheme == SchemeCode.RK4 else EULER.stability
     phi_fp = phi_CF_of(omega, p.phi_d, tan_phi_d, p.delta, p.Omega0sq)
     nan = np.nan
     T_av = nan
@@ -252,7 +258,7 @@ def ramp_switch(p, omega0, eps, cfg, omega_max):
                 return RampSwitch(Status.DOMAIN_EXIT, last, n)
             f1 = drift_at(v1, phi1, tan_phi_d, dOm)
             if v > 0.0 and v1 <= 0.0:   # the stop, on the step length
-                s, _, phi = locate_event(EV_STOP, v, phi, v, dt, v1, tan_phi_d, dOm, omega0, 0, t, eps)
+                s, _, phi = locate_event(EV_STOP, v, phi, v, dt, v1, tan_phi_d, dOm, omega0, SchemeCode.RK4, t, eps)
                 t += s
                 last, n = omega0 + eps * t, n + 1
                 break
@@ -298,32 +304,6 @@ ACCUMULATORS = np.dtype([
 NO_TRAJECTORY = np.zeros((0, 3))
 
 BRIDGE_CUTOFF = 40.0   # exp(-40) ~ 4e-18: no uniform is drawn for crossing chances below it
-
-
-class NoisyConfig(NamedTuple):
-    """What stays fixed along a path: model coefficients, noise, step and observable definitions."""
-
-    phi_s: float
-    tan_phi_d: float
-    dOm: float
-    Delta: float
-    dt: float
-    m_sub: int         # normals summed per step (a coarse step of a shared Brownian path)
-    bridge: bool       # Brownian-bridge stop test (False only to measure what it buys)
-    band: float        # Schmitt band half-width about `level`
-    tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
-    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
-
-
-def new_state(phi0, t0=0.0):
-    """A pile at rest at phi0 at time t0 (a one-element STATE array)."""
-    st = np.zeros(1, STATE)
-    st["t"], st["phi"], st["next_sample"] = t0, phi0, t0
-    return st
-
-
-def new_accumulators():
-    return np.zeros(1, ACCUMULATORS)
 
 
 @njit(**JIT)
@@ -372,132 +352,82 @@ def _flow_ended(acc, duration, tau_cf):
     return duration <= tau_cf
 
 
-@njit(**JIT)
-def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sample_dt):
-    """Advance one path of Eqs. (4)-(5) with Langevin force to t_stop; returns a Status.
 
-    state, accumulators: one-element STATE and ACCUMULATORS arrays, updated in place;
-    gauss, unif: numpy Generators for the normals and the bridge uniforms; cfg: NoisyConfig;
-    traj: (n, 3) array of (t, v, phi) samples every sample_dt (NO_TRAJECTORY: none).
 
-    Flowing (chi = 1): semi-implicit Euler-Maruyama, v first, then phi with the new v,
-        v'   = v + drift(v, phi) dt + Delta sqrt(dt) xi,     xi ~ N(0, 1) from `gauss`
-        phi' = phi + (omega - v') dt
-    Strong order 1 (the noise is additive while flowing). Updating phi with the new v keeps the
-    weakly damped oscillation about (omega, phi_CF) damped; explicit Euler anti-damps it
-    whenever dt > gamma/k. xi is the sum of m_sub standard normals over sqrt(m_sub), so coarse
-    steps can share one Brownian path with a finer ladder.
-    Sticking: a path with phi <= phi_s sticks when v' <= 0, or, with the Brownian-bridge
-    probability exp(-bridge_rate v v') that v touched 0 in between, by a uniform from `unif`
-    (without cfg.bridge stops are missed at O(sqrt(dt))). At rest (chi = 0) phi rises rigidly at
-    rate omega up to phi_s, integrated exactly. Delta = 0 draws nothing.
-    Statistics of t in [start, t_stop] go into the accumulators: time integrals of phi, phi^2, v
-    (trapezoid), rest time, stops, Schmitt extremes about `level` +- cfg.band, the longest run of
-    avalanches whose flowing phase lasts at most cfg.tau_cf.
-    """
-    st = state[0]
-    acc = accumulators[0]
-    phi_s, tan_phi_d, dOm, Delta, dt, m_sub = cfg.phi_s, cfg.tan_phi_d, cfg.dOm, cfg.Delta, cfg.dt, cfg.m_sub
-    bridge, tau_cf, phi_bound = cfg.bridge, cfg.tau_cf, cfg.phi_bound
-    t, v, phi = st.t, st.v, st.phi
-    mode, ext = st.mode, st.ext
-    # Hot accumulators in locals (records may alias, so numba would store them every step).
-    a_time, a_phi, a_phi2, a_v, a_peak, a_noise = 0.0, 0.0, 0.0, 0.0, acc.phi_peak, 0.0
-    n_max, sum_max, n_min, sum_min = 0, 0.0, 0, 0.0
-    noise = Delta * math.sqrt(dt / m_sub)
-    rate = bridge_rate(Delta, dt) if Delta > 0.0 else 0.0
-    upper, lower = level + cfg.band, level - cfg.band
-    record = traj.shape[0] > 0
-    status = Status.OK
-    t_last = t_stop - 0.5 * dt   # end within half a step of t_stop: no extra step from round-off in t
-    while t < t_last:
-        if not st.flowing:
-            # Rigid rotation at rest: phi(t) = phi + omega (t - t0), exactly.
-            tau = min(max(phi_s - phi, 0.0) / omega, t_stop - t)
-            phi1 = phi + omega * tau
-            a_time += tau
-            acc.rest += tau
-            a_phi += 0.5 * (phi + phi1) * tau
-            a_phi2 += (phi * phi + phi * phi1 + phi1 * phi1) * tau / 3.0
-            mode, ext, kind, value = schmitt(mode, ext, phi1, upper, lower)
-            if kind < 0:
-                n_min += 1
-                sum_min += value
-            if record:
-                record_sample(st, traj, t + tau, 0.0, phi1)
-                st.next_sample = t + tau + sample_dt
-            t, phi = t + tau, phi1
-            if phi >= phi_s:
-                phi = phi_s
-                st.flowing, st.flow_start = True, t
-            continue
-        s, c = math.sin(phi), math.cos(phi)
-        if dt * relaxation_rate(v, c, dOm) > SIEM.stability:
-            status = Status.UNSTABLE
-            break
-        v1 = v + drift(v, s, c, tan_phi_d, dOm) * dt
-        if Delta > 0.0:
-            xi = gauss.standard_normal()
-            for _ in range(m_sub - 1):
-                xi += gauss.standard_normal()
-            v1 += noise * xi
-            a_noise += noise * xi
-        phi1 = phi + (omega - v1) * dt
-        if not (-phi_bound < phi1 < phi_bound):   # also catches NaN
-            status = Status.DOMAIN_EXIT
-            break
-        stop = False
-        if phi1 <= phi_s:
-            if v1 <= 0.0:
-                stop = True
-            elif bridge and Delta > 0.0 and v > 0.0:
-                a = rate * v * v1
-                if a < BRIDGE_CUTOFF:
-                    u, chance = unif.random(), math.exp(-a)
-                    acc.bridge += chance
-                    stop = u < chance
-        if stop:
-            v1 = 0.0
-        a_time += dt
-        a_phi += 0.5 * (phi + phi1) * dt
-        a_phi2 += 0.5 * (phi * phi + phi1 * phi1) * dt
-        a_v += 0.5 * (v + v1) * dt
-        a_peak = max(a_peak, phi1)
-        mode, ext, kind, value = schmitt(mode, ext, phi1, upper, lower)
-        if kind != 0:
-            if kind > 0:
-                n_max += 1
-                sum_max += value
-            else:
-                n_min += 1
-                sum_min += value
-        t, v, phi = t + dt, v1, phi1
-        if stop:
-            acc.stops += 1
-            if _flow_ended(acc, t - st.flow_start, tau_cf):
-                st.streak += 1
-                acc.streak_max = max(acc.streak_max, st.streak)
-            else:
-                st.streak = 0
-            st.flowing = False
-        if record and t >= st.next_sample:
-            record_sample(st, traj, t, v, phi)
-            st.next_sample += sample_dt
+class PathConfig(NamedTuple):
+    """What every noisy path of a call shares: the step and the definitions of the observables (the lanes'
+    ensemble.EnsembleConfig, and part of the scalar reference's reference.NoisyConfig)."""
+
+    dt: float
+    m_sub: int         # normals summed per step (a coarse step of a shared Brownian path)
+    bridge: bool       # Brownian-bridge stop test (False only to measure what it buys)
+    band: float        # Schmitt band half-width about each path's level
+    tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
+    phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
+
+
+# ------------------------------------------------------------------------ the per-step physics, once
+# The scalar reference (reference.evolve) and the lanes (ensemble) take every step through these, inlined
+# at numba's level as flow_step is, so the two cannot drift apart and neither pays a call.
+
+@njit(inline="always", **JIT)
+def rest_phase(phi, phi_s, omega, t, t_stop):
+    """Rigid rotation at rest (Eq. 5 with v = 0) up to phi_s or t_stop, exactly: (its length, phi at its end)."""
+    h = min(max(phi_s - phi, 0.0) / omega, t_stop - t)
+    return h, phi + omega * h
+
+
+@njit(inline="always", **JIT)
+def rest_integrals(phi, phi1, h):
+    """The exact integrals of phi and phi^2 over a rest phase of length h (phi linear in t)."""
+    return 0.5 * (phi + phi1) * h, (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+
+
+@njit(inline="always", **JIT)
+def flow_integrals(phi, phi1, v, v1, dt):
+    """The trapezoid integrals of phi, phi^2 and v over a flowing step."""
+    return 0.5 * (phi + phi1) * dt, 0.5 * (phi * phi + phi1 * phi1) * dt, 0.5 * (v + v1) * dt
+
+
+@njit(inline="always", **JIT)
+def bridge_crossed(u, a):
+    """The Brownian-bridge stop test between two samples v, v' > 0: the path touched v = 0 with chance
+    exp(-a), a = bridge_rate v v' (tested only for a < BRIDGE_CUTOFF); u is the step's uniform.
+    Returns (stopped, the chance), the chance for the expected number of bridge stops."""
+    chance = math.exp(-a)
+    return u < chance, chance
+
+
+@njit(inline="always", **JIT)
+def tally_extreme(kind, value, n_max, sum_max, n_min, sum_min):
+    """The Schmitt trigger's record (kernels.schmitt's `kind`, `value`) added to the counts and sums."""
+    if kind > 0:
+        return n_max + 1, sum_max + value, n_min, sum_min
+    if kind < 0:
+        return n_max, sum_max, n_min + 1, sum_min + value
+    return n_max, sum_max, n_min, sum_min
+
+
+@njit(inline="always", **JIT)
+def end_flowing_phase(st, acc, duration, tau_cf):
+    """A stop ends a flowing phase of length `duration`: one more stop, and an avalanche (at most tau_cf)
+    extends the run of successive avalanches, which a continuous-flow episode breaks."""
+    acc.stops += 1
+    if _flow_ended(acc, duration, tau_cf):
+        st.streak += 1
+        acc.streak_max = max(acc.streak_max, st.streak)
+    else:
+        st.streak = 0
+    st.flowing = False
+
+
+@njit(inline="always", **JIT)
+def flowing_at_end(st, acc, t, tau_cf):
+    """A continuous-flow episode still running at the end of a call counts as one (longest flow, the run
+    of avalanches broken)."""
     if st.flowing and t - st.flow_start > tau_cf:
         _flow_ended(acc, t - st.flow_start, tau_cf)
         st.streak = 0
-    st.t, st.v, st.phi, st.mode, st.ext = t, v, phi, mode, ext
-    acc.time += a_time
-    acc.phi += a_phi
-    acc.phi2 += a_phi2
-    acc.v += a_v
-    acc.phi_peak = a_peak
-    acc.noise += a_noise
-    acc.n_max += n_max
-    acc.sum_max += sum_max
-    acc.n_min += n_min
-    acc.sum_min += sum_min
-    return status
 
 
 SOURCES = (sys.modules[__name__], model, schemes, status)

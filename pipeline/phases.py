@@ -11,7 +11,7 @@ each phase that ends in a stop; the phase still flowing at the end is open). Mea
   p_short         of the phases that start in the window and whose fate is known, the fraction that
                   end within tau (every phase starts from rest, at phi_s, with v = 0)
   f_CF            fraction of the window's time inside phases longer than tau
-  longest_streak  longest run of successive avalanches (phases ending within tau), as kernels.evolve
+  longest_streak  longest run of successive avalanches (phases ending within tau), as reference.evolve
                   counts it; per sub-window of length L for the run-length study
 """
 from __future__ import annotations

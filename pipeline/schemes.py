@@ -5,6 +5,7 @@ stability constants a priori, and the order tests compare observed orders with t
 """
 from __future__ import annotations
 
+from enum import IntEnum
 from typing import NamedTuple
 
 
@@ -35,3 +36,11 @@ SIEM_NOBRIDGE = Scheme("siem_nobridge", 1.0, 0.5, 2.0,
 
 BY_NAME = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, SIEM_NOBRIDGE)}
 DETERMINISTIC = (RK4, EULER, SEMI_IMPLICIT_EULER)   # the choices of [integrator] scheme, by their code 0, 1, 2
+
+
+class SchemeCode(IntEnum):
+    """How the deterministic kernel names the scheme of DETERMINISTIC it takes (RK4Config.scheme)."""
+
+    RK4 = 0
+    EULER = 1
+    SEMI_IMPLICIT_EULER = 2

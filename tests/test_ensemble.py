@@ -1,7 +1,7 @@
 """The lockstep ensemble kernel (issue 11): its random numbers, its sin and cos, and its physics.
 
 Its references are independent of it: numpy's own generators for every word, uniform and normal
-a lane draws; long-double sin and cos for the polynomial; the scalar kernel (kernels.evolve, libm
+a lane draws; long-double sin and cos for the polynomial; the scalar kernel (reference.evolve, libm
 sin and cos, numpy Generators) on the very same streams for every path; and, at Delta = 0, the
 numbers the previous kernel produced, frozen in tests/regression/values.json.
 """
@@ -126,7 +126,7 @@ def _close(a, b, tol=1e-12):
 @pytest.mark.parametrize("omega, Delta, dt, m_sub", REGIMES)
 def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, dt, m_sub):
     """Two segments (a ramp step: omega then 1.5 omega, Schmitt level moved), a trajectory, three seeds:
-    every statistic, the stops, the end state and every trajectory sample agree with kernels.evolve to
+    every statistic, the stops, the end state and every trajectory sample agree with reference.evolve to
     1e-12 (the only difference is sin and cos: the polynomial against libm)."""
     seeds = [0, 1, 2]
     lanes = noisy_lanes(omega, Delta, seeds, dt, m_sub=m_sub)

@@ -29,7 +29,7 @@ def eq4(v, phi):
 
 def one_step(path, omega=OMEGA):
     t0 = path.t
-    return path.run(omega, t0 + path.cfg.dt, float(P.phi_CF(omega)))
+    return path.run(omega, t0 + path.cfg.path.dt, float(P.phi_CF(omega)))
 
 
 @pytest.mark.parametrize("Delta", [0.0, 0.05])

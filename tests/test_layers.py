@@ -10,7 +10,7 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache"},
     {"model", "rng", "trig", "theory"},
-    {"spec", "kernels", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
+    {"spec", "kernels", "reference", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase"},
     {"analysis"},

@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import ensemble as E
 from .. import kernels as K
+from .. import reference as R
 from ..model import PHI_BOUND
 from ..status import Status
 
@@ -152,16 +153,16 @@ def statistics(a) -> dict:
 
 
 class ReferencePath:
-    """One path on the scalar kernel (kernels.evolve): the reference the ensemble is tested against,
+    """One path on the scalar kernel (reference.evolve): the reference the ensemble is tested against,
     and the previous kernel the benchmark compares with. No study uses it."""
 
     def __init__(self, params, Delta, dt, band, tau_cf, gauss, unif, m_sub=1, bridge=True):
         self.p = params
-        self.cfg = K.NoisyConfig(params.phi_s, params.tan_phi_d, params.dOm, Delta, dt, m_sub, bridge, band,
-                                 tau_cf, PHI_BOUND)
+        self.cfg = R.NoisyConfig(params.phi_s, params.tan_phi_d, params.dOm, Delta,
+                                 K.PathConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND))
         self.gauss, self.unif = gauss, unif
-        self.state = K.new_state(params.phi_s)
-        self.acc = K.new_accumulators()
+        self.state = R.new_state(params.phi_s)
+        self.acc = R.new_accumulators()
         self.traj, self.sample_dt = K.NO_TRAJECTORY, 1.0
 
     def set_flowing(self, v, phi):
@@ -175,7 +176,7 @@ class ReferencePath:
         return self.traj
 
     def run(self, omega, t_stop, level) -> Status:
-        return Status(K.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
+        return Status(R.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
                                self.traj, self.sample_dt))
 
     @property

@@ -32,9 +32,9 @@ OMEGA_T_XTOL = 1e-10    # root-finding tolerance on omega_T (well below its step
 def rk4_config(dt, t_max, scheme="rk4") -> K.RK4Config:
     """The kernel's configuration for a scheme named in schemes.DETERMINISTIC (default RK4)."""
     from .. import kernels as K
-    from ..schemes import DETERMINISTIC
+    from ..schemes import SchemeCode
 
-    return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND, [s.name for s in DETERMINISTIC].index(scheme))
+    return K.RK4Config(dt, t_max, FP_TOL, PHI_BOUND, int(SchemeCode[scheme.upper()]))
 
 
 def avalanche_cell(cell, cfg: K.RK4Config) -> K.Avalanche:
