@@ -424,7 +424,7 @@ def fig_ramp_continuous(data):
 
 def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
     """Error against kernel time for one method, one line per observable, with the fitted order."""
-    i = list(ds.method.values).index(method)
+    i = list(ds.scheme.values).index(method)
     for k, name in enumerate(names):
         err = ds[f"error_{name}"].values[i]
         ok = np.isfinite(err) & (err > 0)

@@ -47,7 +47,7 @@ class Outcome(NamedTuple):
 
 
 def numerics_version(study: str) -> str:
-    return driver(study).NUMERICS_VERSION
+    return driver(study).version
 
 
 def specs_in(experiments) -> list[Spec]:
@@ -126,7 +126,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
             failed.setdefault(Status(r["status"]), []).append(label)
     ds = study.assemble(spec, plan, results, executor)
     wall = time.perf_counter() - t0
-    ds.attrs.update(store.provenance(spec, study.NUMERICS_VERSION, wall))
+    ds.attrs.update(store.provenance(spec, study.version, wall))
     return Outcome(ds, wall, len(results), len(results) - len(todo), len(todo), failed)
 
 

@@ -416,14 +416,14 @@ def renewal_table(data):
 def accuracy_table(data):
     ds = data["accuracy"]
     canonical = {"rk4": 0.005, "siem": 1e-3, "siem_nobridge": 1e-3}
-    lines = ["| method | observable | observed order | error at the canonical step |", "|---|---|---|---|"]
+    lines = ["| scheme | observable | observed order | error at the canonical step |", "|---|---|---|---|"]
     observables = [v[len("error_"):] for v in ds.data_vars if v.startswith("error_")]   # the study's order
-    for method in ds.method.values:
+    for method in ds.scheme.values:
         for name in observables:
             err = ds[f"error_{name}"]
             order = err.attrs.get(f"observed_order_{method}")
-            row = err.sel({"method": method})
-            at = np.isclose(ds.dt.sel({"method": method}), canonical[str(method)], rtol=1e-9)
+            row = err.sel(scheme=method)
+            at = np.isclose(ds.dt.sel(scheme=method), canonical[str(method)], rtol=1e-9)
             if order is None and not np.isfinite(row.where(at)).any():
                 continue
             value = float(row.where(at).max()) if at.any() else math.nan

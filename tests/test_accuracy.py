@@ -54,23 +54,23 @@ def order(ds, name, method):
 
 
 def row(ds, name, method):
-    return ds[f"error_{name}"].sel({"method": method}).values
+    return ds[f"error_{name}"].sel(scheme=method).values
 
 
 def test_dataset_is_labelled_by_method_and_level(accuracy):
     ds, _ = accuracy
-    assert list(ds.method.values) == ["rk4", "siem", "siem_nobridge"]
+    assert list(ds.scheme.values) == ["rk4", "siem", "siem_nobridge"]
     for name, var in ds.variables.items():
         assert "units" in var.attrs and "long_name" in var.attrs, name
         if name.startswith(("error_", "wall_time", "dt")):
-            assert var.dims == ("method", "level"), name
+            assert var.dims == ("scheme", "level"), name
     # Only what a method computes is there: rk4 has no stop statistics, the bridge-free run no flow errors.
     assert np.all(np.isnan(row(ds, "stop_time", "rk4")))
     assert np.all(np.isnan(row(ds, "phi_strong", "siem_nobridge")))
     assert np.isfinite(row(ds, "T_av", "rk4")[:4]).all()
     # Finer steps cost more.
     for m in ("rk4", "siem"):
-        w = ds.wall_time.sel({"method": m}).values
+        w = ds.wall_time.sel(scheme=m).values
         w = w[np.isfinite(w)]
         assert w[-1] > 2 * w[0], (m, w)
 
@@ -111,7 +111,7 @@ def test_errors_fall_with_the_step_and_the_bridge_pays_more_the_finer_the_step(a
 
 def test_variance_agrees_with_the_ornstein_uhlenbeck_prediction(accuracy):
     ds, _ = accuracy
-    err, se = row(ds, "phi_var", "siem")[:4], ds.stderr_phi_var.sel({"method": "siem"}).values[:4]
+    err, se = row(ds, "phi_var", "siem")[:4], ds.stderr_phi_var.sel(scheme="siem").values[:4]
     assert np.all(err < 4 * se + 0.02), (err, se)
 
 

@@ -2,16 +2,18 @@
 lane study's cell hashes exactly what its compute reads (issue 17)."""
 from __future__ import annotations
 
+import inspect
 import textwrap
 
 import pytest
+import xarray as xr
 
 from pipeline import cells as cellstore
 from pipeline import studies
 from pipeline.studies import Study
 
 from .helpers import MODEL
-from .test_regression import CASES
+from .test_regression import CASES, run_case
 
 # The store keys of the regression cases' first cells: value-keyed, so a refactoring of the plans that keeps
 # them keeps every stored cell valid (recorded before the lane plans were shared, at noisy-lanes-7).
@@ -83,3 +85,16 @@ seeds = 1
 base_seed = 1
 """)
     assert list(spec.phases.cf_duration) == [30.0, 50.0, 100.0] and spec.sections()["phases"] is spec.phases
+
+
+SEL_KEYWORDS = {p for f in (xr.Dataset.sel, xr.Dataset.isel) for p in inspect.signature(f).parameters} - {"self"}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_no_dimension_or_coordinate_is_named_like_a_keyword_of_sel(case, tmp_path):
+    """ds.sel(method="rk4") passes "rk4" as sel's lookup method and selects nothing, without an error: no
+    study may name a dimension or coordinate like sel's or isel's keywords."""
+    run_case(case, tmp_path)
+    with xr.open_dataset(tmp_path / f"{case}.nc") as ds:
+        clash = (set(ds.dims) | set(ds.coords)) & SEL_KEYWORDS
+    assert not clash and "method" in SEL_KEYWORDS, clash

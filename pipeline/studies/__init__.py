@@ -8,6 +8,8 @@ A study is one module, studies/NAME.py, that declares everything about itself in
                       of spec.key(...) fields (default, kind, units, meaning, declared once); docs/spec-keys.md
                       is generated from them. The generic [model] and [sweep] axes come from spec.py.
     numerics_version  bumped whenever its numbers would change; part of every dataset's hash and cell key
+    layout            optional: bumped when its dataset's layout changes and its numbers do not (the hash
+                      changes, the cells' keys do not)
     stores_cells      whether its cells go through the cell store
     plan(spec) -> Plan                      the cells, what determines each one's numbers, its compute
     assemble(spec, plan, results, executor) -> xarray.Dataset
@@ -74,6 +76,12 @@ class Study:
     usable: Callable = _always
     cell: type | None = None
     doc: str = ""
+    layout: str = ""   # bumped when the dataset's layout changes but not its numbers (a renamed dimension)
+
+    @property
+    def version(self) -> str:
+        """What a dataset's hash and its `numerics_version` attribute carry: the numerics, and the layout."""
+        return self.numerics_version + (f"+layout-{self.layout}" if self.layout else "")
 
     # The spellings the rest of the package and the tests have used since issue 2.
     @property

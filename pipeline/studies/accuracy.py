@@ -1,6 +1,6 @@
 """Accuracy study: error against run time for every integrator the pipeline uses (a work-precision diagram).
 
-Methods (the `method` dimension):
+Methods (the `scheme` dimension; `method` until layout 2, renamed: it is a keyword of Dataset.sel):
   rk4            the deterministic kernel (kernels.avalanche) on a dt ladder; error of T_av, phi_r,
                  phi_max, phi_min against the same kernel at reference_dt (its error there is below
                  1e-12, and tests check it against scipy's DOP853).
@@ -53,7 +53,7 @@ from .deterministic import avalanche_cell, rk4_config
 
 NUMERICS_VERSION = "accuracy-3"   # 3: the lockstep ensemble kernel, a stream per stop trial
 STORES_CELLS = False   # its point is to time every run afresh
-LADDERS = (RK4, SIEM, SIEM_NOBRIDGE)   # the schemes of the `method` dimension, one work-precision ladder each
+LADDERS = (RK4, SIEM, SIEM_NOBRIDGE)   # the `scheme` dimension, one work-precision ladder each
 METHODS = tuple(s.name for s in LADDERS)
 RK4_OBS = ("T_av", "phi_r", "phi_max", "phi_min")
 OBS_ATTRS = {
@@ -306,7 +306,7 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
                 if name in se:
                     se[name][i, j] = s
 
-    dims = ("method", "level")
+    dims = ("scheme", "level")
     data = {
         "dt": cf(dt, dims, "1", "time step"),
         "wall_time": cf(wall, dims, "s", "wall-clock time in the kernel for one avalanche (rk4) or the "
@@ -325,7 +325,7 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
         if name in se:
             data[f"stderr_{name}"] = cf(se[name], dims, units, f"standard error of error_{name}")
     ds = xr.Dataset(data, coords={
-        "method": cf(np.array(METHODS), ("method",), "1", "integrator"),
+        "scheme": cf(np.array(METHODS), ("scheme",), "1", "integrator (schemes.BY_NAME)"),
         "level": cf(np.arange(n_level), ("level",), "1", "position on the step ladder, coarsest first"),
     })
     ds.attrs.update({
@@ -393,4 +393,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "rk4": (S.RK4Ladder, True),
               "siem": (S.SiemLadder, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("accuracy",))
+    estimate=estimate, check=check, datasets=("accuracy",), layout="2")   # 2: dimension method -> scheme
