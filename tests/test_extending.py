@@ -34,7 +34,7 @@ def test_the_page_builds_a_study_that_runs(tmp_path):
     assert "cells: 6 total, 0 cached, 6 to compute" in r.stdout
     ds = store.read(tmp_path / "results" / "rest.nc")
     assert ds.rest_fraction.dims == ("omega", "Delta", "seed") and ds.attrs["study"] == "rest"
-    assert ds.rest_fraction.attrs["units"] == "1"
+    assert ds.rest_fraction.attrs["units"] == "1" and ds.n_avalanches.encoding["dtype"] == "int32"
     slow, fast = ds.rest_fraction.sel(omega=0.05).values, ds.rest_fraction.sel(omega=0.8).values
     assert np.all(slow > 0.5) and np.all(fast < 0.2), (slow, fast)   # stick-slip rests; continuous flow hardly
     again = drumflow(tmp_path, "run", "rest.toml", "--force")

@@ -98,3 +98,28 @@ def test_no_dimension_or_coordinate_is_named_like_a_keyword_of_sel(case, tmp_pat
     with xr.open_dataset(tmp_path / f"{case}.nc") as ds:
         clash = (set(ds.dims) | set(ds.coords)) & SEL_KEYWORDS
     assert not clash and "method" in SEL_KEYWORDS, clash
+
+
+def test_every_study_declares_its_outputs_and_the_docs_are_generated_from_them():
+    from pathlib import Path
+
+    from pipeline.labels import Variable, outputs_markdown
+
+    for name, s in studies.registry().items():
+        assert s.outputs and all(isinstance(v, Variable) and v.units and v.long_name for v in s.outputs.values()), name
+    text = (Path(__file__).parents[1] / "docs" / "datasets.md").read_text()
+    assert text[text.index("<!-- generated"):] == outputs_markdown(studies.registry()), (
+        "docs/datasets.md is out of date with the studies' OUTPUTS: regenerate the part below the marker")
+
+
+def test_an_undeclared_output_is_refused_naming_it():
+    import numpy as np
+
+    from pipeline.labels import declare
+
+    spec = case_spec("schemes")
+    ds = xr.Dataset({"omega_T": (("scheme", "dt"), np.zeros((1, 1))), "extra": ((), 1.0)})
+    with pytest.raises(RuntimeError, match="'extra' is not declared"):
+        declare(ds, studies.study("schemes").outputs, spec)
+    with pytest.raises(RuntimeError, match="'omega_T' has dimensions"):
+        declare(xr.Dataset({"omega_T": (("dt", "scheme"), np.zeros((1, 1)))}), studies.study("schemes").outputs, spec)

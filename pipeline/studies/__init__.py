@@ -20,6 +20,9 @@ A study is one module, studies/NAME.py, that declares everything about itself in
     usable(result, cell) -> bool            optional: a stored result that serves only some requests of its
                                             cell (a noisy cell stored without the trajectory a spec now asks for)
     cell              optional: the NamedTuple type of its cells
+    outputs           {name: labels.Variable}: every data variable of its dataset (dimensions, units,
+                      long_name, encoding), declared once; its assembly labels with labels.declare, and
+                      docs/datasets.md is generated from them
 
 Orchestration plans a spec's cells, takes the stored ones, computes the others (storing each chunk as its
 task ends) and assembles the dataset; nothing outside a study's module branches on its name.
@@ -76,6 +79,7 @@ class Study:
     usable: Callable = _always
     cell: type | None = None
     doc: str = ""
+    outputs: dict = None   # name -> labels.Variable: every data variable of its dataset, declared once
     layout: str = ""   # bumped when the dataset's layout changes but not its numbers (a renamed dimension)
 
     @property

@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 import xarray as xr
 
-from ..labels import cell_grid, cell_values, cf
+from ..labels import Variable, cell_grid, cell_values, cf
 from ..schemes import SIEM
 from ..status import Status
 from . import Plan
@@ -39,20 +39,26 @@ STAT_ATTRS = {
 COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk; -1 marks a failed cell
 
 
-def statistics_variables(results, names, extra_dims=(), suffix="", attrs=STAT_ATTRS) -> dict:
-    """Per-path statistics over 'cell' (and `extra_dims`), NaN where a cell failed; counts encoded as integers.
-    attrs: name -> (units, long_name)."""
-    out = {}
+COUNT_ENCODING = {"dtype": "int32", "_FillValue": np.int32(-1)}
+
+
+def statistics_variables(results, names, extra_dims=()) -> dict:
+    """Per-path statistics over 'cell' (and `extra_dims`), NaN where a cell failed; their labels and encoding
+    come from their declaration (stat_outputs)."""
     failed = np.array([r["status"] != Status.OK for r in results])
+    out = {}
     for name in names:
         values = np.array([r[name] for r in results], dtype=float)
         values[failed] = np.nan
-        units, long_name = attrs[name]
-        da = xr.DataArray(values, dims=("cell", *extra_dims), attrs={"units": units, "long_name": long_name + suffix})
-        if name in COUNTS:
-            da.encoding.update(dtype="int32", _FillValue=np.int32(-1))
-        out[name] = da
+        out[name] = xr.DataArray(values, dims=("cell", *extra_dims))
     return out
+
+
+def stat_outputs(names, dims, suffix="", attrs=STAT_ATTRS) -> dict:
+    """The declarations (labels.Variable) of per-path statistics over `dims`; counts are integers on disk.
+    attrs: name -> (units, long_name)."""
+    return {name: Variable(tuple(dims), attrs[name][0], attrs[name][1] + suffix,
+                           encoding=COUNT_ENCODING if name in COUNTS else {}) for name in names}
 
 
 # ------------------------------------------------------------------------ one plan for every lane study

@@ -42,7 +42,7 @@ from ..model import Params
 from ..observables import observed_order
 from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
 from ..status import Status, message
-from ..labels import cf
+from ..labels import Variable, cf, declare
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -70,6 +70,18 @@ OBS_ATTRS = {
     "stop_rate": ("1", "weak error of the stop rate P(tau < stop_t) / E[min(tau, stop_t)] (per unit flowing time)"),
 }
 WEAK = ("phi_mean", "phi_var", "stop_time", "stop_probability", "stop_rate")
+DIMS = ("scheme", "level")
+OUTPUTS = {
+    "dt": Variable(DIMS, "1", "time step"),
+    "wall_time": Variable(DIMS, "s", "wall-clock time in the kernel for one avalanche (rk4) or the stop ensemble "
+                                     "(siem, siem_nobridge)",
+                          {"comment": "siem: production runs at that step (one normal per step), stream set-up "
+                                      "excluded; the same work for both siem methods"}),
+    "wall_time_flow": Variable(DIMS, "s", "wall-clock time in the kernel for the continuous-flow ensemble (behind "
+                                          "the strong errors)"),
+    **{f"error_{name}": Variable(DIMS, units, long_name) for name, (units, long_name) in OBS_ATTRS.items()},
+    **{f"stderr_{name}": Variable(DIMS, OBS_ATTRS[name][0], f"standard error of error_{name}") for name in WEAK},
+}
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
 BAND, TAU_CF = 0.01, math.inf   # Schmitt band and streak definition: unused by these observables
 FLOW, STOP, VARIANCE = 1, 2, 3   # stream tags: each ensemble draws from its own streams
@@ -306,24 +318,16 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
                 if name in se:
                     se[name][i, j] = s
 
-    dims = ("scheme", "level")
-    data = {
-        "dt": cf(dt, dims, "1", "time step"),
-        "wall_time": cf(wall, dims, "s", "wall-clock time in the kernel for one avalanche (rk4) or the "
-                                         "stop ensemble (siem, siem_nobridge)",
-                        comment="siem: production runs at that step (one normal per step), stream set-up "
-                                "excluded; the same work for both siem methods"),
-        "wall_time_flow": cf(wall_flow, dims, "s", "wall-clock time in the kernel for the continuous-flow "
-                                                   "ensemble (behind the strong errors)"),
-    }
-    for name, (units, long_name) in OBS_ATTRS.items():
-        orders = {f"observed_order_{m}": observed_order(dt[i], err[name][i], ROUND_OFF if name not in se
-                                                        else 2.0 * se[name][i])
-                  for i, m in enumerate(METHODS)}
-        data[f"error_{name}"] = cf(err[name], dims, units, long_name,
-                                   **{k: v for k, v in orders.items() if math.isfinite(v)})
+    dims = DIMS
+    data = {"dt": (dims, dt), "wall_time": (dims, wall), "wall_time_flow": (dims, wall_flow)}
+    orders = {}
+    for name in OBS_ATTRS:
+        orders[name] = {f"observed_order_{m}": observed_order(dt[i], err[name][i], ROUND_OFF if name not in se
+                                                              else 2.0 * se[name][i])
+                        for i, m in enumerate(METHODS)}
+        data[f"error_{name}"] = (dims, err[name])
         if name in se:
-            data[f"stderr_{name}"] = cf(se[name], dims, units, f"standard error of error_{name}")
+            data[f"stderr_{name}"] = (dims, se[name])
     ds = xr.Dataset(data, coords={
         "scheme": cf(np.array(METHODS), ("scheme",), "1", "integrator (schemes.BY_NAME)"),
         "level": cf(np.arange(n_level), ("level",), "1", "position on the step ladder, coarsest first"),
@@ -339,6 +343,9 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
                              f"omega={siem.flow_omega:g}",
         "base_seed": siem.base_seed,
     })
+    declare(ds, OUTPUTS, spec)
+    for name, fitted in orders.items():   # measured, not declared: the fitted orders that are resolved
+        ds[f"error_{name}"].attrs.update({k: v for k, v in fitted.items() if math.isfinite(v)})
     return ds
 
 
@@ -393,4 +400,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "rk4": (S.RK4Ladder, True),
               "siem": (S.SiemLadder, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("accuracy",), layout="2")   # 2: dimension method -> scheme
+    estimate=estimate, check=check, datasets=("accuracy",), layout="2", outputs=OUTPUTS)   # 2: dimension method -> scheme

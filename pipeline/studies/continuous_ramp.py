@@ -13,7 +13,7 @@ import xarray as xr
 
 from ..observables import observed_order
 from ..status import Status
-from ..labels import cf, label_model, status_variable
+from ..labels import Variable, cf, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
@@ -22,6 +22,15 @@ from .deterministic import omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "continuous-ramp-rk4-1"
 STORES_CELLS = False   # a few cells, each a single deterministic path
+
+
+OUTPUTS = {
+    "switch_omega": Variable(("epsilon",), "1", "up-ramp switching point: omega at the last stop"),
+    "gap": Variable(("epsilon",), "1", "omega_T minus the switching point"),
+    "avalanches": Variable(("epsilon",), "1", "stops on the ramp", encoding={"dtype": "int32", "_FillValue": np.int32(-1)}),
+    "omega_T": Variable((), "1", "transition rotation rate (RK4, the same step)"),
+    "status": status_output(("epsilon",)),
+}
 
 
 def ramp_cell(cell, omega0, omega_max, dt, t_max) -> dict:
@@ -50,18 +59,18 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     gap = omega_T - switch
     power = observed_order(eps, gap)
     ds = xr.Dataset({
-        "switch_omega": cf(switch, ("epsilon",), "1", "up-ramp switching point: omega at the last stop"),
-        "gap": cf(gap, ("epsilon",), "1", "omega_T minus the switching point",
-                  **({"fitted_power": power} if math.isfinite(power) else {})),
-        "avalanches": cf(np.where(ok, [r["avalanches"] for r in results], np.nan), ("epsilon",), "1",
-                         "stops on the ramp"),
-        "omega_T": cf(omega_T, (), "1", "transition rotation rate (RK4, the same step)"),
+        "switch_omega": ("epsilon", switch),
+        "gap": ("epsilon", gap),
+        "avalanches": ("epsilon", np.where(ok, [r["avalanches"] for r in results], np.nan)),
+        "omega_T": ((), omega_T),
         "status": status_variable(results).rename({"cell": "epsilon"}),
     }, coords={"epsilon": cf(eps, ("epsilon",), "1", "ramp rate d(omega)/dt")})
-    ds["avalanches"].encoding.update(dtype="int32", _FillValue=np.int32(-1))
     label_model(ds, spec)
     ds.attrs.update({"integrator": f"RK4, dt={dt:g}, stops located on the step length",
                      "omega0": spec.ramp.omega0, "omega_max": spec.ramp.omega_max})
+    declare(ds, OUTPUTS, spec)
+    if math.isfinite(power):
+        ds["gap"].attrs["fitted_power"] = power
     return ds
 
 
@@ -89,4 +98,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "ramp": (S.ContinuousRamp, True),
               "integrator": (S.ContinuousRampIntegrator, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("ramp_continuous",))
+    estimate=estimate, check=check, datasets=("ramp_continuous",), outputs=OUTPUTS)

@@ -15,7 +15,7 @@ from ..model import PHI_BOUND
 from ..observables import REGIME_FLAGS, rigid_rotation_time, transition_point
 from ..schemes import BY_NAME
 from ..status import Status
-from ..labels import cell_grid, cell_values, cf, label_model, status_variable
+from ..labels import Variable, cell_grid, cell_values, cf, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -73,6 +73,26 @@ def avalanche_result(cell, cfg: K.RK4Config) -> dict:
 
 
 OMEGA = ("1", "dimensionless rotation rate of the drum")
+OUTPUTS = {
+    "T_av": Variable(("omega",), "1", "avalanche duration", {"comment": "time in units of 1/sqrt(g a)"}),
+    "T_rpr": Variable(("omega",), "1", "duration of the rigid pile rotation"),
+    "T": Variable(("omega",), "1", "period of the stick-slip cycle, T_av + T_rpr"),
+    "phi_r": Variable(("omega",), "rad", "minimum angle of repose (angle where the avalanche stops)"),
+    "phi_max": Variable(("omega",), "rad", "maximum inclination during an avalanche"),
+    "phi_min": Variable(("omega",), "rad", "minimum inclination during an avalanche"),
+    "phi_CF": Variable(("omega",), "rad", "continuous-flow inclination, Eq. (6)"),
+    "regime": Variable(("omega",), "1", "flow regime from rest at phi_s (continuous where the cell failed)",
+                       {"flag_values": np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
+                        "flag_meanings": " ".join(REGIME_FLAGS)}),
+    "v_min": Variable(("omega",), "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
+                      {"comment": "velocity in units of sqrt(g/a)"}),
+    "phi_peak": Variable(("omega",), "rad", "largest inclination on the path from rest at phi_s",
+                         {"comment": "above pi/2 the start-up transient of a fast drum leaves the physical domain; "
+                                     "regime, phi_CF and the stick-slip observables are unaffected"}),
+    "status": status_output(("omega",)),
+    "omega_T": Variable((), "1", "transition rotation rate to continuous flow",
+                        {"comment": f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition"}),
+}
 
 
 def plan(spec) -> Plan:
@@ -100,22 +120,9 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     phi_cf = xr.DataArray([spec.params_at(c).phi_CF(c["omega"]) for c in cell_values(grid)], dims="cell")
     regime = xr.where(stopped, REGIME_FLAGS["avalanching"], REGIME_FLAGS["continuous"]).astype(np.int8)
     ds = grid.assign({
-        "T_av": cf(stick_slip["T_av"], "cell", "1", "avalanche duration", comment="time in units of 1/sqrt(g a)"),
-        "T_rpr": cf(T_rpr, "cell", "1", "duration of the rigid pile rotation"),
-        "T": cf(stick_slip["T_av"] + T_rpr, "cell", "1", "period of the stick-slip cycle, T_av + T_rpr"),
-        "phi_r": cf(stick_slip["phi_r"], "cell", "rad", "minimum angle of repose (angle where the avalanche stops)"),
-        "phi_max": cf(stick_slip["phi_max"], "cell", "rad", "maximum inclination during an avalanche"),
-        "phi_min": cf(stick_slip["phi_min"], "cell", "rad", "minimum inclination during an avalanche"),
-        "phi_CF": cf(phi_cf, "cell", "rad", "continuous-flow inclination, Eq. (6)"),
-        "regime": cf(regime, "cell", "1", "flow regime from rest at phi_s (continuous where the cell failed)",
-                     flag_values=np.array(list(REGIME_FLAGS.values()), dtype=np.int8),
-                     flag_meanings=" ".join(REGIME_FLAGS)),
-        "v_min": cf(field("v_min"), "cell", "1", "first minimum of v with chi = 1 (omega_T criterion: < 0 stops)",
-                    comment="velocity in units of sqrt(g/a)"),
-        "phi_peak": cf(field("phi_peak"), "cell", "rad", "largest inclination on the path from rest at phi_s",
-                       comment="above pi/2 the start-up transient of a fast drum leaves the physical "
-                               "domain; regime, phi_CF and the stick-slip observables are unaffected"),
-        "status": status_variable(results),
+        "T_av": stick_slip["T_av"], "T_rpr": T_rpr, "T": stick_slip["T_av"] + T_rpr, "phi_r": stick_slip["phi_r"],
+        "phi_max": stick_slip["phi_max"], "phi_min": stick_slip["phi_min"], "phi_CF": phi_cf, "regime": regime,
+        "v_min": field("v_min"), "phi_peak": field("phi_peak"), "status": status_variable(results),
     }).unstack("cell")
     ds["omega"].attrs.update(zip(("units", "long_name"), OMEGA))
     label_model(ds, spec)
@@ -126,12 +133,10 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
             for idx in np.ndindex(*v_min.shape[:-1])]
     omega_T = executor.map(omega_T_cell, [(spec.params_at(s).coefficients(), spec.sweep.omega,
                                            v_min.sel(s).values) for s in sets], cfg, label="omega_T roots")
-    ds["omega_T"] = cf(np.reshape(omega_T, v_min.shape[:-1]), tuple(spec.param_dims), "1",
-                       "transition rotation rate to continuous flow",
-                       comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: no transition")
+    ds["omega_T"] = xr.DataArray(np.reshape(omega_T, v_min.shape[:-1]), dims=tuple(spec.param_dims))
     scheme = BY_NAME[spec.integrator.scheme]
     ds.attrs["integrator"] = f"{scheme.summary} (order {scheme.order:g}), dt={spec.integrator.dt:g}"
-    return ds
+    return declare(ds, OUTPUTS, spec)
 
 
 def estimate(spec) -> budget.Estimate:
@@ -149,4 +154,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
               "integrator": (S.DeterministicIntegrator, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("deterministic", "omega_T_delta"))
+    estimate=estimate, check=check, datasets=("deterministic", "omega_T_delta"), outputs=OUTPUTS)

@@ -14,12 +14,12 @@ import xarray as xr
 
 from .. import theory
 from ..model import Params
-from ..labels import PARAM_ATTRS, cf, label_model, over_cells, status_variable
+from ..labels import PARAM_ATTRS, Variable, cf, declare, label_model, over_cells, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study
-from ._lanes import STAT_ATTRS, Reads, integrator_note, lane_plan, statistics_variables
+from ._lanes import STAT_ATTRS, Reads, integrator_note, lane_plan, stat_outputs, statistics_variables
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
@@ -29,6 +29,24 @@ CV_ATTRS = {
     "phi_mean_cv": ("rad", "time average of phi with the control variate of theory.control_variate subtracted "
                            "(continuous flow only, else NaN)"),
     "phi_mean_cv_se": ("rad", "standard error of phi_mean_cv from its scatter over the windows of the run"),
+}
+
+
+CELL_DIMS = ("omega", "Delta", "seed")
+OUTPUTS = {
+    **stat_outputs(STATS, CELL_DIMS),
+    **stat_outputs(CV_ATTRS, CELL_DIMS, attrs=CV_ATTRS),
+    "status": status_output(CELL_DIMS),
+    "phi_CF": Variable(("omega",), "rad", "continuous-flow inclination, Eq. (6)"),
+    "phi_shift_theory": Variable(("omega", "Delta"), "rad", "predicted <phi> - phi_CF in continuous flow, "
+                                                           "Delta^2 / (4 omega k) (theory.phi_shift)"),
+    "width_theory": Variable(("omega", "Delta"), "rad", "predicted <phi_max> - <phi_min> in continuous flow, "
+                                                       "Delta sqrt(pi / (gamma k)) (theory.extremes_width)"),
+    "gamma": Variable(("omega",), "1", "relaxation rate of the flow linearised about (omega, phi_CF)"),
+    "k": Variable(("omega",), "1", "restoring rate of the flow linearised about (omega, phi_CF)"),
+    "traj_t": Variable(("trajectory", "sample"), "1", "time of the trajectory sample"),
+    "traj_v": Variable(("trajectory", "sample"), "1", "surface velocity v"),
+    "traj_phi": Variable(("trajectory", "sample"), "rad", "inclination phi"),
 }
 
 
@@ -156,23 +174,16 @@ def usable(result, cell) -> bool:
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds = plan.grid.assign(statistics_variables(results, STATS)).assign(status=status_variable(results))
-    ds = ds.assign(statistics_variables(results, CV_ATTRS, attrs=CV_ATTRS))
+    ds = ds.assign(statistics_variables(results, CV_ATTRS))
     ds = ds.unstack("cell")
     label_model(ds, spec)
     ds["phi_CF"] = over_cells(spec, {"omega": ds.omega}, lambda p, c: p.phi_CF(c["omega"]))
-    ds["phi_CF"].attrs.update(units="rad", long_name="continuous-flow inclination, Eq. (6)")
     ds["phi_shift_theory"] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
                                         lambda p, c: theory.phi_shift(p, c["omega"], c["Delta"]))
-    ds["phi_shift_theory"].attrs.update(units="rad", long_name="predicted <phi> - phi_CF in continuous flow, "
-                                                               "Delta^2 / (4 omega k) (theory.phi_shift)")
     ds["width_theory"] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
                                     lambda p, c: theory.extremes_width(p, c["omega"], c["Delta"]))
-    ds["width_theory"].attrs.update(units="rad", long_name="predicted <phi_max> - <phi_min> in continuous flow, "
-                                                           "Delta sqrt(pi / (gamma k)) (theory.extremes_width)")
-    for name, col, long_name in (("gamma", 0, "relaxation rate of the flow linearised about (omega, phi_CF)"),
-                                 ("k", 1, "restoring rate of the flow linearised about (omega, phi_CF)")):
+    for name, col in (("gamma", 0), ("k", 1)):
         ds[name] = over_cells(spec, {"omega": ds.omega}, lambda p, c, col=col: p.linearised(c["omega"])[col])
-        ds[name].attrs.update(units="1", long_name=long_name)
     recorded = [(cell, r) for cell, r in zip(plan.cells, results) if cell.record is not None and "traj" in r]
     if recorded:
         n = max(len(r["traj"]) for _, r in recorded)
@@ -180,9 +191,8 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         for k, (_, r) in enumerate(recorded):
             arr[k, :len(r["traj"])] = r["traj"]
         tdims = ("trajectory", "sample")
-        ds["traj_t"] = cf(arr[..., 0], tdims, "1", "time of the trajectory sample")
-        ds["traj_v"] = cf(arr[..., 1], tdims, "1", "surface velocity v")
-        ds["traj_phi"] = cf(arr[..., 2], tdims, "rad", "inclination phi")
+        for k, name in enumerate(("traj_t", "traj_v", "traj_phi")):
+            ds[name] = xr.DataArray(arr[..., k], dims=tdims)
         ds.coords["traj_omega"] = cf([c.omega for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
         ds.coords["traj_Delta"] = cf([c.Delta for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
         ds.coords["traj_seed"] = cf([c.seed for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
@@ -198,7 +208,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         "base_seed": spec.sweep.base_seed,
         "measured_time": spec.integrator.t_end - spec.integrator.transient,
     })
-    return ds
+    return declare(ds, OUTPUTS, spec)
 
 
 def _wanted(wanted, w, D, s):
@@ -239,4 +249,5 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "observables": (S.Observables, False), "output": (S.Output, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"), cell=NoisyCell)
+    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"), cell=NoisyCell,
+    outputs=OUTPUTS)

@@ -18,7 +18,7 @@ from .. import phases as ph
 from .. import theory
 from ..model import Params
 from ..status import Status
-from ..labels import cf, label_model, over_cells, status_variable
+from ..labels import Variable, cf, declare, label_model, over_cells, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
@@ -53,6 +53,30 @@ THEORY = {   # name -> (function, long name)
                               "inverse mean first-passage time of energy diffusion (theory.energy_diffusion_rate)"),
     "rate_melnikov_meshkov": (theory.melnikov_meshkov_rate,
                               "Mel'nikov-Meshkov turnover escape rate (theory.melnikov_meshkov_rate)"),
+}
+
+
+CELL_DIMS = ("omega", "Delta", "seed")
+PER_TAU = (*CELL_DIMS, "cf_duration")
+POOLED = ("omega", "Delta", "cf_duration")
+OUTPUTS = {
+    "status": status_output(CELL_DIMS),
+    "n_stops": Variable(CELL_DIMS, "1", "stops in the measured window"),
+    "rest_time": Variable(CELL_DIMS, "1", "time at rest in the measured window"),
+    **{name: Variable(PER_TAU, units, long_name) for name, (units, long_name) in COUNT_ATTRS.items()},
+    "longest_streak": Variable(PER_TAU, "1", "longest run of successive avalanches (phases within cf_duration)"),
+    "avalanching_windows": Variable((*PER_TAU, "criterion", "run_length"), "1",
+                                    "windows of run_length with at least `criterion` successive avalanches"),
+    "n_windows": Variable(("run_length",), "1", "windows of run_length per path"),
+    **{name: Variable(PER_TAU, units, long_name) for name, (units, long_name) in RATE_ATTRS.items()},
+    "stop_rate": Variable(CELL_DIMS, "1", "all stops per unit time"),
+    **{f"{name}_pooled": Variable(POOLED, units, long_name + ", seeds pooled")
+       for name, (units, long_name) in RATE_ATTRS.items()},
+    "renewal_f_CF": Variable(POOLED, "1", "f_CF of the two-state renewal model (theory.renewal_f_CF)"),
+    "renewal_cycle_time": Variable(POOLED, "1", "mean time per flowing phase and the rest after it, renewal model"),
+    "renewal_avalanching": Variable((*POOLED, "criterion", "run_length"), "1", "chance that a run of run_length "
+                                    "holds `criterion` successive avalanches, renewal model"),
+    **{name: Variable(("omega", "Delta"), "1", long_name) for name, (_, long_name) in THEORY.items()},
 }
 
 
@@ -140,45 +164,37 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
 
     sizes = {"cf_duration": len(taus), "criterion": len(criteria), "run_length": len(lengths)}
 
-    def column(name, units, long_name, *dims):
-        """The results' `name` over 'cell' and `dims`, NaN where the cell failed."""
+    def column(name):
+        """The results' `name` over 'cell' and its declared dimensions beyond the cell's, NaN where it failed."""
+        dims = OUTPUTS[name].dims[len(CELL_DIMS):]
         values = np.array([r[name] for r in results], float).reshape(len(results), *(sizes[d] for d in dims))
         values[failed] = np.nan
-        return cf(values, ("cell", *dims), units, long_name)
+        return xr.DataArray(values, dims=("cell", *dims))
 
     ds = plan.grid.assign(status=status_variable(results))
-    ds["n_stops"] = column("n_stops", "1", "stops in the measured window")
-    ds["rest_time"] = column("rest_time", "1", "time at rest in the measured window")
-    for name, (units, long_name) in COUNT_ATTRS.items():
-        ds[name] = column(name, units, long_name, "cf_duration")
-    ds["longest_streak"] = column("longest_streak", "1", "longest run of successive avalanches (phases within "
-                                                         "cf_duration)", "cf_duration")
-    ds["avalanching_windows"] = column("avalanching_windows", "1", "windows of run_length with at least `criterion` "
-                                       "successive avalanches", "cf_duration", "criterion", "run_length")
+    for name in ("n_stops", "rest_time", *COUNT_ATTRS, "longest_streak", "avalanching_windows"):
+        ds[name] = column(name)
     ds = ds.unstack("cell")
     ds.coords["cf_duration"] = cf(taus, ("cf_duration",), "1", "a flowing phase longer than this is continuous flow")
     ds.coords["criterion"] = cf(np.asarray(criteria), ("criterion",), "1", "N of the N-successive-avalanche criterion")
     ds.coords["run_length"] = cf(lengths, ("run_length",), "1", "length of the windows the criterion is applied to")
-    ds["n_windows"] = cf(np.floor(measured / lengths + 1e-9), ("run_length",), "1", "windows of run_length per path")
+    ds["n_windows"] = xr.DataArray(np.floor(measured / lengths + 1e-9), dims=("run_length",))
     ds = ds.transpose(*spec.param_dims, "omega", "Delta", "seed", "cf_duration", "criterion", "run_length")
     label_model(ds, spec)
     # Per path, and pooled over seeds (sums of the counts): the rates and the renewal model built on them.
     for name, da in _rates(ds, measured).items():
-        ds[name] = cf(da, da.dims, *RATE_ATTRS.get(name, ("1", "stops per unit time")))
-    ds["stop_rate"].attrs["long_name"] = "all stops per unit time"
+        ds[name] = da
     pooled = _rates(ds.sum("seed", min_count=1), measured * ds.sizes["seed"])
     for name in RATE_ATTRS:
-        ds[f"{name}_pooled"] = cf(pooled[name], pooled[name].dims, RATE_ATTRS[name][0],
-                                  RATE_ATTRS[name][1] + ", seeds pooled")
+        ds[f"{name}_pooled"] = pooled[name]
     _renewal(ds, pooled, measured)
-    for name, (fn, long_name) in THEORY.items():
+    for name, (fn, _) in THEORY.items():
         ds[name] = over_cells(spec, {"omega": ds.omega, "Delta": ds.Delta},
                               lambda p, c, fn=fn: fn(p, c["omega"], c["Delta"]))
-        ds[name].attrs.update(units="1", long_name=long_name)
     lo, hi = spec.phases.f_CF_regimes
     ds.attrs.update({"integrator": integrator_note(spec.integrator.dt), "base_seed": spec.sweep.base_seed,
                      "measured_time": measured, "f_CF_low": lo, "f_CF_high": hi})
-    return ds
+    return declare(ds, OUTPUTS, spec)
 
 
 def _rates(ds, measured) -> dict:
@@ -207,12 +223,9 @@ def _renewal(ds, pooled, measured):
     chance = np.stack([1.0 - theory.no_run_probability(p_runs, trials, int(N))
                        for N in ds.criterion.values], axis=-1)
     chance[~known] = np.nan
-    ds["renewal_f_CF"] = cf(np.where(known, f, np.nan), p.dims, "1",
-                            "f_CF of the two-state renewal model (theory.renewal_f_CF)")
-    ds["renewal_cycle_time"] = cf(np.where(known, cycle, np.nan), p.dims, "1",
-                                  "mean time per flowing phase and the rest after it, renewal model")
-    ds["renewal_avalanching"] = cf(chance, (*p.dims, "run_length", "criterion"), "1", "chance that a run of "
-                                   "run_length holds `criterion` successive avalanches, renewal model")
+    ds["renewal_f_CF"] = xr.DataArray(np.where(known, f, np.nan), dims=p.dims)
+    ds["renewal_cycle_time"] = xr.DataArray(np.where(known, cycle, np.nan), dims=p.dims)
+    ds["renewal_avalanching"] = xr.DataArray(chance, dims=(*p.dims, "run_length", "criterion"))
     ds["renewal_avalanching"] = ds.renewal_avalanching.transpose(*[d for d in ds.avalanching_windows.dims if d != "seed"])
 
 
@@ -238,4 +251,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "phases": (S.Phases, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("phase",), cell=PhaseCell)
+    estimate=estimate, check=check, datasets=("phase",), cell=PhaseCell, outputs=OUTPUTS)

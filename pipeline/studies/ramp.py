@@ -13,17 +13,19 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..labels import cf, label_model, status_variable
+from ..labels import cf, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
-from ._lanes import Reads, integrator_note, lane_plan, statistics_variables
+from ._lanes import Reads, integrator_note, lane_plan, stat_outputs, statistics_variables
 
 NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
          "longest_flow")
 DIRECTIONS = ("up", "down")
+OUTPUTS = {**stat_outputs(STATS, ("(time_per_step)", "direction", "omega", "Delta", "seed"), ", per ramp step"),
+           "status": status_output(("(time_per_step)", "Delta", "seed"))}
 
 
 def ramp_cells(cells, dt, observables, omegas):
@@ -93,7 +95,7 @@ def plan(spec) -> Plan:
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     omegas = spec.ramp.omega
     tps, swept_tps = _time_per_step(spec)
-    ds = plan.grid.assign(statistics_variables(results, STATS, ("direction", "omega"), ", per ramp step"))
+    ds = plan.grid.assign(statistics_variables(results, STATS, ("direction", "omega")))
     ds = ds.assign(status=status_variable(results)).assign_coords({
         "direction": xr.DataArray(list(DIRECTIONS), dims=("direction",),
                                   attrs={"units": "1", "long_name": "ramp direction (up first, then down)"}),
@@ -111,7 +113,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         "base_seed": spec.sweep.base_seed,
         "omega_step": float(omegas[1] - omegas[0]) if len(omegas) > 1 else 0.0,
     })
-    return ds
+    return declare(ds, OUTPUTS, spec)
 
 
 def estimate(spec) -> budget.Estimate:
@@ -129,4 +131,5 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.RampSweep, False), "ramp": (S.Ramp, True),
               "integrator": (S.RampIntegrator, False), "observables": (S.Observables, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell)
+    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell,
+    outputs=OUTPUTS)

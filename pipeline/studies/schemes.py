@@ -11,7 +11,7 @@ import numpy as np
 import xarray as xr
 
 from ..schemes import BY_NAME
-from ..labels import cf, label_model, status_variable
+from ..labels import Variable, cf, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -19,6 +19,13 @@ from .deterministic import OMEGA_T_XTOL, omega_T_of_sweep, rk4_config
 
 NUMERICS_VERSION = "schemes-1"
 STORES_CELLS = False   # a cell is a few deterministic sweeps, cheaper than a run's bookkeeping
+
+
+OUTPUTS = {
+    "omega_T": Variable(("scheme", "dt"), "1", "transition rotation rate to continuous flow",
+                        {"comment": f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: none, or a failed run"}),
+    "status": status_output(("scheme", "dt")),
+}
 
 
 def scheme_cell(cell, omega, t_max) -> dict:
@@ -40,19 +47,14 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     integ = spec.integrator
     shape = (len(integ.schemes), len(integ.dt))
     ds = xr.Dataset(
-        {"omega_T": cf(np.array([r["omega_T"] for r in results]).reshape(shape), ("scheme", "dt"), "1",
-                       "transition rotation rate to continuous flow",
-                       comment=f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: none, or a failed run"),
-         },
+        {"omega_T": (("scheme", "dt"), np.array([r["omega_T"] for r in results]).reshape(shape))},
         coords={"scheme": xr.DataArray(list(integ.schemes), dims="scheme",
                                        attrs={"units": "1", "long_name": "deterministic integrator"}),
                 "dt": cf(np.asarray(integ.dt, float), ("dt",), "1", "time step")})
-    flags = status_variable(results)
-    ds["status"] = cf(flags.values.reshape(shape), ("scheme", "dt"), "1", "outcome of the cell",
-                      flag_values=flags.attrs["flag_values"], flag_meanings=flags.attrs["flag_meanings"])
+    ds["status"] = (("scheme", "dt"), status_variable(results).values.reshape(shape))
     label_model(ds, spec)
     ds.attrs["integrator"] = "; ".join(f"{s}: {BY_NAME[s].summary} (order {BY_NAME[s].order:g})" for s in integ.schemes)
-    return ds
+    return declare(ds, OUTPUTS, spec)
 
 
 def estimate(spec) -> budget.Estimate:
@@ -73,4 +75,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
               "integrator": (S.SchemesIntegrator, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("omega_T_scheme",))
+    estimate=estimate, check=check, datasets=("omega_T_scheme",), outputs=OUTPUTS)
