@@ -122,6 +122,7 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
                         f"{type(spec_or_path).__name__} {spec_or_path!r:.60}")
     if out is not None:
         store.check_writable(out, create_parent=False)
+    orchestration.driver(spec.study).precheck(spec)
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client
     cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec))

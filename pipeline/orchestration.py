@@ -192,6 +192,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     out = Path(out)
     store.check_writable(out, create_parent=not explicit_out)
     _check_space(out, driver(spec.study).estimate(spec).cells)
+    driver(spec.study).precheck(spec)
     store.remove_stale_temporaries(out.parent)
     version = numerics_version(spec.study)
     if not force and dataset_state(spec, out) == "up to date":

@@ -92,17 +92,19 @@ class Executor:
             self._client.close()
         self._client = None
 
-    def map(self, func, cells, *const, label="cells", on_result=None, batched=False):
+    def map(self, func, cells, *const, label="cells", on_result=None, batched=False, serial=False):
         """[func(cell, *const) for cell in cells], computed as dask tasks.
 
         batched: func takes a whole chunk, func(cells, *const) -> results (the lockstep ensembles).
         on_result(indices, results), if given, receives each finished chunk: the positions of its cells
         in `cells` and their results.
+        serial: one task a cell, one at a time (timings: a thread that waits for the GIL while another
+        runs Python adds milliseconds to a timed kernel call).
         """
         cells = list(cells)
         if not cells:
             return []
-        n_tasks = min(len(cells), self.workers * self.tasks_per_worker)
+        n_tasks = len(cells) if serial else min(len(cells), self.workers * self.tasks_per_worker)
         if batched:   # about LANES_PER_TASK cells a task, and every worker busy
             n_tasks = min(n_tasks, max(self.workers, -(-len(cells) // LANES_PER_TASK)))
             # Contiguous chunks: neighbouring cells (the seeds of one omega) need about as many lockstep
@@ -131,9 +133,15 @@ class Executor:
         if self._client is not None:
             from distributed import as_completed
 
-            futures = [self._client.submit(_run_chunk, func, c, const, batched, key=f"chunk-{k}-{time.time_ns()}",
+            def submit(k, c):
+                return self._client.submit(_run_chunk, func, c, const, batched, key=f"chunk-{k}-{time.time_ns()}",
                                            pure=False)
-                       for k, c in enumerate(chunks)]
+
+            if serial:
+                for k, c in enumerate(chunks):
+                    finished(k, submit(k, c).result())
+                return ordered
+            futures = [submit(k, c) for k, c in enumerate(chunks)]
             index = {f.key: k for k, f in enumerate(futures)}
             try:
                 for future in as_completed(futures, loop=self._client.loop):
@@ -143,7 +151,8 @@ class Executor:
                 raise
         else:
             tasks = {f"chunk-{k}": (_run_chunk, func, c, const, batched) for k, c in enumerate(chunks)}
-            dask.threaded.get(tasks, list(tasks), num_workers=self.workers, callbacks=_chunk_callbacks(finished))
+            dask.threaded.get(tasks, list(tasks), num_workers=1 if serial else self.workers,
+                              callbacks=_chunk_callbacks(finished))
         return ordered
 
 

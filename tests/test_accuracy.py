@@ -57,7 +57,7 @@ def row(ds, name, method):
     return ds[f"error_{name}"].sel(scheme=method).values
 
 
-def test_dataset_is_labelled_by_method_and_level(accuracy):
+def test_dataset_is_labelled_by_scheme_and_level(accuracy):
     ds, _ = accuracy
     assert list(ds.scheme.values) == ["rk4", "siem", "siem_nobridge"]
     for name, var in ds.variables.items():
@@ -175,3 +175,15 @@ def test_rk4_ladder_beyond_the_stability_limit_is_refused(project, capsys):
     err = capsys.readouterr().err
     assert "rk4.dt" in err and "dt=4 " in err and "cannot be stable" in err
     assert list((project / "results").iterdir()) == []
+
+
+@pytest.mark.parametrize("edit, key, words", [
+    (("omega = 0.15", "omega = 0.5"), "rk4.omega", "must give an avalanche"),
+    (("[siem]", "[siem]\nflow_omega = 0.1"), "siem.flow_omega", "must be in continuous flow"),
+])
+def test_physics_that_needs_the_kernel_is_refused_before_any_cell_runs(project, capsys, edit, key, words):
+    spec = write_spec(project / "experiments", SMALL.replace(*edit))
+    assert main(["run", str(spec)]) == 2
+    out = capsys.readouterr()
+    assert len(out.err.strip().splitlines()) == 1 and key in out.err and words in out.err, out.err
+    assert "ladder runs" not in out.err and list((project / "results").iterdir()) == []

@@ -16,6 +16,8 @@ A study is one module, studies/NAME.py, that declares everything about itself in
     estimate(spec) -> budget.Estimate       cells, steps, core seconds and bytes, before anything runs
     check(spec)                             its cross-key physics checks, raising SpecError (optional; the
                                             model, stability-independent and size checks are generic)
+    precheck(spec)                          optional: checks that need the kernels (so not run when a spec is
+                                            only read), made before a run opens a file or computes a cell
     datasets          canonical dataset names it makes, as the figure registry names them (figures.py)
     usable(result, cell) -> bool            optional: a stored result that serves only some requests of its
                                             cell (a noisy cell stored without the trajectory a spec now asks for)
@@ -75,6 +77,7 @@ class Study:
     assemble: Callable
     estimate: Callable
     check: Callable = _no_check
+    precheck: Callable = _no_check   # checks that need the kernels: before a run opens or computes anything
     datasets: tuple = ()
     usable: Callable = _always
     cell: type | None = None

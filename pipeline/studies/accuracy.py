@@ -198,7 +198,8 @@ def siem_wall_times(p: Params, siem, m, bridge):
     """Kernel seconds of the stop and (with the bridge) flow ensembles at step m * fine_dt.
 
     The coupled runs draw m normals per step; a production run draws one, so the diagram is timed on
-    uncoupled runs (m_sub = 1), serially, so that no other thread competes for the cores.
+    uncoupled runs (m_sub = 1). It runs as a cell of its own on the executor, a core to itself, as a
+    production run has.
     """
     dt, best_stop, best_flow = m * siem.fine_dt, math.inf, math.inf if bridge else math.nan
     for _ in range(TIMING_ROUNDS):
@@ -251,11 +252,35 @@ def siem_errors(levels_out, ref, p, siem):
 
 
 def ladder_cell(cell, p: Params, rk4, siem) -> dict:
-    """One run of a ladder: ("rk4", dt) -> an avalanche; ("siem", level, bridge) -> the raw ensembles."""
+    """One run of a ladder: ("rk4", dt) -> an avalanche; ("siem", level, bridge) -> the raw ensembles;
+    ("time_rk4", dt) and ("time_siem", level, bridge) -> the kernel's seconds (best of TIMING_ROUNDS)."""
     if cell[0] == "rk4":
         return rk4_cell(cell[1], p, rk4)._asdict()
+    if cell[0] == "time_rk4":
+        return {"status": int(Status.OK), "seconds": rk4_wall_time(p, rk4, cell[1]), "seconds_flow": math.nan}
+    if cell[0] == "time_siem":
+        stop, flow = siem_wall_times(p, siem, cell[1], cell[2])
+        return {"status": int(Status.OK), "seconds": stop, "seconds_flow": flow}
     status, out = siem_cell(cell[1:], p, siem)
     return {"status": int(status), **out}
+
+
+def precheck(spec) -> None:
+    """The checks that need the deterministic kernel, made before a run opens or computes anything: the
+    avalanche at rk4.omega must stop at every step of the ladder, and flow_omega must be in continuous flow."""
+    p, rk4, siem = spec.param_grid()[0][1], spec.rk4, spec.siem
+    for dt in [*map(float, rk4.dt), rk4.reference_dt]:
+        out = rk4_cell(dt, p, rk4)
+        if out.status == Status.UNSTABLE:
+            raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} (RK4): {message(out.status)}")
+        if out.status != Status.OK or not out.stopped:
+            what = message(out.status) if out.status != Status.OK else "the flow did not stop"
+            raise SpecError(spec.path, "rk4.omega", f"omega={rk4.omega:g} must give an avalanche at "
+                                                    f"dt={dt:g} ({what}): choose one below omega_T")
+    flow = avalanche_cell((p.coefficients(), siem.flow_omega), rk4_config(min(map(float, rk4.dt)), RK4_T_MAX))
+    if flow.status == Status.OK and flow.stopped:
+        raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem.flow_omega:g} must be in continuous flow: "
+                                                      f"without noise the flow stops there; choose one above omega_T")
 
 
 def plan(spec) -> Plan:
@@ -275,24 +300,17 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
     n_rk4 = len(rk4_dts) + 1
     from .. import kernels as K
 
-    rk4_outs = [K.Avalanche(**r) for r in results[:n_rk4]]
-    siem_outs = [(r["status"], r) for r in results[n_rk4:]]
-    for out, dt in zip(rk4_outs, [*rk4_dts, rk4.reference_dt]):
-        if out.status == Status.UNSTABLE:
-            raise SpecError(spec.path, "rk4.dt", f"dt={dt:g} (RK4): {message(out.status)}")
-        if out.status != Status.OK or not out.stopped:
-            what = message(out.status) if out.status != Status.OK else "the flow did not stop"
-            raise SpecError(spec.path, "rk4.omega", f"omega={rk4.omega:g} must give an avalanche at "
-                                                    f"dt={dt:g} ({what}): choose one below omega_T")
     levels = siem.levels
-    cells = [c[1:] for c in plan.cells[n_rk4:]]
-    for (m, bridge), (status, _) in zip(cells, siem_outs):
-        if status == Status.STOPPED:
-            raise SpecError(spec.path, "siem.flow_omega", f"flow_omega={siem.flow_omega:g} must be in "
-                                                          f"continuous flow: {message(status)} at level {m}")
-        if status != Status.OK:
-            raise SpecError(spec.path, "siem.levels", f"{message(status)} at level {m} "
-                                                      f"(dt={m * siem.fine_dt:g}): use smaller levels")
+    n_siem = 2 * len(levels) + 1
+    rk4_outs = [K.Avalanche(**r) for r in results[:n_rk4]]
+    siem_outs = [(r["status"], r) for r in results[n_rk4:n_rk4 + n_siem]]
+    # The timings run through the executor too, once every error run is done (no kernel is compiled then),
+    # one at a time: a second thread running Python holds the GIL a timed call needs to enter and leave
+    # its kernel, which made the coarse levels' timings erratic.
+    timing_cells = [("time_rk4", dt) for dt in rk4_dts]
+    timing_cells += [("time_siem", m, bridge) for bridge in (True, False) for m in levels]
+    timings = iter(executor.map(ladder_cell, timing_cells, *plan.const, label="timings", serial=True))
+    # A run that failed (its cell's status, which orchestration's warning names) leaves its errors NaN.
 
     n_level = max(len(rk4_dts), len(levels))
     shape = (len(METHODS), n_level)
@@ -304,16 +322,20 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
 
     ref = rk4_outs[-1]
     for j, (dt_j, out) in enumerate(zip(rk4_dts, rk4_outs)):
-        dt[0, j], wall[0, j] = dt_j, rk4_wall_time(p, rk4, dt_j)
-        for name in RK4_OBS:
-            err[name][0, j] = abs(getattr(out, name) - getattr(ref, name))
-    ref_out = siem_outs[len(levels)][1]
+        dt[0, j], wall[0, j] = dt_j, next(timings)["seconds"]
+        if out.status == Status.OK and ref.status == Status.OK:
+            for name in RK4_OBS:
+                err[name][0, j] = abs(getattr(out, name) - getattr(ref, name))
+    ref_status, ref_out = siem_outs[len(levels)]
     for i, sl in ((1, slice(0, len(levels))), (2, slice(len(levels) + 1, None))):
         outs = siem_outs[sl]
-        for j, row in enumerate(siem_errors([o[1] for o in outs], ref_out, p, siem)):
+        for j, (status, out) in enumerate(outs):
             dt[i, j] = levels[j] * siem.fine_dt
-            wall[i, j], wall_flow[i, j] = siem_wall_times(p, siem, levels[j], LADDERS[i] is SIEM)
-            for name, (e, s) in row.items():
+            timing = next(timings)
+            wall[i, j], wall_flow[i, j] = timing["seconds"], timing["seconds_flow"]
+            if status != Status.OK or ref_status != Status.OK:
+                continue
+            for name, (e, s) in siem_errors([out], ref_out, p, siem)[0].items():
                 err[name][i, j] = e
                 if name in se:
                     se[name][i, j] = s
@@ -400,4 +422,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "rk4": (S.RK4Ladder, True),
               "siem": (S.SiemLadder, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("accuracy",), layout="2", outputs=OUTPUTS)   # 2: dimension method -> scheme
+    estimate=estimate, check=check, precheck=precheck, datasets=("accuracy",), layout="2", outputs=OUTPUTS)   # 2: dimension method -> scheme
