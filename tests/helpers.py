@@ -1,12 +1,16 @@
 """What several test modules share: an independent scipy reference, small specs, kernel shortcuts."""
 from __future__ import annotations
 
+import hashlib
 import math
 import textwrap
+from pathlib import Path
 
 import numpy as np
+import xarray as xr
 from scipy.integrate import solve_ivp
 
+from pipeline.cli import main
 from pipeline.model import Params
 from pipeline.observables import observed_order  # noqa: F401  (re-exported: the one log-log fit)
 from pipeline.studies import deterministic as D
@@ -92,12 +96,188 @@ def linearised_variances(omega, Delta, p=PAPER):
 SMALL_DETERMINISTIC = """\
 name = "det_small"
 study = "deterministic"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
+""" + MODEL + """[sweep]
 omega = { start = 0.02, stop = 0.6, num = 12 }
 [integrator]
 dt = 0.01
 """
+
+
+# ------------------------------------------------------------------------ the regression cases
+# Tiny specs of every study (tests/test_regression.py records their numbers; other modules run them too).
+
+VALUES = Path(__file__).parent / "regression" / "values.json"
+TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of the model
+# Inputs a dataset echoes as coordinates (attributes before issue 8): the spec's values, not computed ones.
+ECHOED = ("phi_s", "phi_d", "delta", "Omega0sq")
+INLINE = 48                                  # longer arrays are stored as a digest of their hex values
+
+CASES = {
+    # stick-slip, a near-tangential stop, continuous flow, a start-up past pi/2; omega_T from the root
+    "deterministic": ("deterministic", MODEL + """
+        [sweep]
+        omega = [0.05, 0.2, 0.3, 1.0]
+        [integrator]
+        dt = 0.01
+        """),
+    # stick-slip with bridge stops and Schmitt extremes, continuous flow, Delta = 0, a trajectory
+    "noisy": ("noisy", MODEL + """
+        [sweep]
+        omega = [0.1, 0.6]
+        Delta = [0.0, 0.05]
+        seeds = 2
+        base_seed = 5
+        [integrator]
+        dt = 2e-3
+        t_end = 60
+        transient = 10
+        [output]
+        trajectories = [{ omega = 0.1, Delta = 0.05, seed = 1 }]
+        trajectory_dt = 0.1
+        trajectory_t = 10
+        """),
+    "ramp": ("ramp", MODEL + """
+        [sweep]
+        Delta = [0.0, 0.05]
+        seeds = 1
+        base_seed = 9
+        [ramp]
+        omega = { start = 0.15, stop = 0.3, num = 4 }
+        time_per_step = 15
+        [integrator]
+        dt = 2e-3
+        """),
+    # omega_T of each deterministic scheme at two steps
+    "schemes": ("schemes", MODEL + """
+        [sweep]
+        omega = { start = 0.1, stop = 0.6, num = 6 }
+        [integrator]
+        schemes = ["rk4", "euler", "semi_implicit_euler"]
+        dt = [0.01, 0.04]
+        """),
+    # a continuous deterministic up-ramp, two rates
+    "continuous_ramp": ("continuous_ramp", MODEL + """
+        [ramp]
+        epsilon = [1e-3, 3e-4]
+        """),
+    # intermittent and continuous flow, the phase log in segments, two definitions of continuous flow
+    "phase": ("phase", MODEL + """
+        [sweep]
+        omega = [0.25, 0.5]
+        Delta = [0.1]
+        seeds = 2
+        base_seed = 4
+        [integrator]
+        dt = 2e-3
+        t_end = 700
+        transient = 100
+        [phases]
+        cf_duration = [10, 30]
+        criterion = [5, 20]
+        run_length = [200, 600]
+        """),
+    # one short ladder of each integrator, with and without the bridge
+    "accuracy": ("accuracy", MODEL + """
+        [rk4]
+        omega = 0.15
+        dt = [0.04, 0.02]
+        reference_dt = 5e-3
+        repeats = 1
+        [siem]
+        Delta = 0.05
+        base_seed = 3
+        fine_dt = 1e-3
+        levels = [8, 4]
+        flow_seeds = 2
+        flow_t = 2.048
+        stop_trials = 40
+        stop_t = 1.28
+        variance_seeds = 2
+        variance_t = 40.96
+        """),
+}
+
+
+def _hex(values) -> list[str]:
+    return [float(x).hex() for x in np.asarray(values, dtype=float).ravel()]
+
+
+def numbers(ds: xr.Dataset) -> dict:
+    """Every number of a dataset by name: its values as float.hex (or their digest), coordinates included."""
+    out = {}
+    for name in sorted(ds.variables):
+        var = ds[name]
+        if name in TIMINGS or var.dtype.kind not in "fiub" or (name in ECHOED + ("time_per_step",)
+                                                                 and name not in ds.dims):
+            continue
+        # One canonical order whatever the dimension order: sorted dimension names.
+        values = _hex(var.transpose(*sorted(var.dims)).values)
+        out[name] = values if len(values) <= INLINE else "sha256:" + hashlib.sha256(
+            " ".join(values).encode()).hexdigest()
+    return out
+
+
+def run_case(case, folder, cache=False) -> dict:
+    """The numbers of a case's dataset, run through the CLI in `folder` (its own results folder); without
+    the cell store unless `cache`, so that the numbers are always computed by the code under test."""
+    study, body = CASES[case]
+    spec = folder / f"{case}.toml"
+    spec.write_text(f'name = "{case}"\nstudy = "{study}"\n' + textwrap.dedent(body))
+    out = folder / f"{case}.nc"
+    args = ["--results", str(folder / "results"), "run", str(spec), "--out", str(out), "--workers", "2", "--force"]
+    assert main(args + ([] if cache else ["--no-cache"])) == 0
+    with xr.open_dataset(out) as ds:
+        return numbers(ds.load())
+
+
+
+
+# A small variant of experiments/accuracy.toml: steps 0.016 .. 0.002 against 2.5e-4.
+ACCURACY_SMALL = """\
+name = "accuracy"
+study = "accuracy"
+""" + MODEL + """[rk4]
+omega = 0.15
+dt = [0.04, 0.02, 0.01, 0.005]
+reference_dt = 5e-4
+repeats = 2
+[siem]
+Delta = 0.05
+base_seed = 3
+fine_dt = 2.5e-4
+levels = [64, 32, 16, 8]
+flow_seeds = 64
+flow_t = 10.24
+stop_trials = 8000
+stop_t = 1.28
+variance_seeds = 2
+variance_t = 160.0
+"""
+
+
+# ------------------------------------------------------------------------ a small noisy spec, to format
+
+NOISY = """name = "noisy"
+study = "noisy"
+""" + MODEL + """[sweep]
+omega = {omega}
+Delta = {Delta}
+seeds = {seeds}
+base_seed = 3
+[integrator]
+dt = {dt}
+t_end = {t_end}
+transient = 10
+[observables]
+avalanche_criterion = {criterion}
+[output]
+trajectories = {trajectories}
+trajectory_t = 5
+"""
+
+
+def noisy(omega="[0.1, 0.3]", Delta="[0.05]", seeds=3, t_end=40, criterion=200, trajectories="[]", dt=2e-3):
+    return NOISY.format(omega=omega, Delta=Delta, seeds=seeds, t_end=t_end, criterion=criterion,
+                        trajectories=trajectories, dt=dt)
+
+

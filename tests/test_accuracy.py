@@ -9,34 +9,10 @@ from pipeline import figures, store, theory
 from pipeline.cli import main
 from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
 
+from .helpers import ACCURACY_SMALL as SMALL
 from .helpers import PAPER, linearised, noisy_path, write_spec
 
 
-# A small variant of experiments/accuracy.toml: steps 0.016 .. 0.002 against 2.5e-4.
-SMALL = """\
-name = "accuracy"
-study = "accuracy"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[rk4]
-omega = 0.15
-dt = [0.04, 0.02, 0.01, 0.005]
-reference_dt = 5e-4
-repeats = 2
-[siem]
-Delta = 0.05
-base_seed = 3
-fine_dt = 2.5e-4
-levels = [64, 32, 16, 8]
-flow_seeds = 64
-flow_t = 10.24
-stop_trials = 8000
-stop_t = 1.28
-variance_seeds = 2
-variance_t = 160.0
-"""
 
 
 @pytest.fixture(scope="module")

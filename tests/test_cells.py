@@ -18,35 +18,7 @@ from pipeline.cli import main
 from pipeline.runner import LANES_PER_TASK
 from pipeline.status import Status
 
-from .helpers import write_spec
-
-NOISY = """name = "noisy"
-study = "noisy"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
-omega = {omega}
-Delta = {Delta}
-seeds = {seeds}
-base_seed = 3
-[integrator]
-dt = {dt}
-t_end = {t_end}
-transient = 10
-[observables]
-avalanche_criterion = {criterion}
-[output]
-trajectories = {trajectories}
-trajectory_t = 5
-"""
-
-
-def noisy(omega="[0.1, 0.3]", Delta="[0.05]", seeds=3, t_end=40, criterion=200, trajectories="[]", dt=2e-3):
-    return NOISY.format(omega=omega, Delta=Delta, seeds=seeds, t_end=t_end, criterion=criterion,
-                        trajectories=trajectories, dt=dt)
-
+from .helpers import noisy, write_spec
 
 def cells_line(out: str):
     m = re.search(r"^cells: (\d+) total, (\d+) cached, (\d+) to compute$", out, re.M)

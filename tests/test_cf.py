@@ -7,8 +7,8 @@ import pytest
 from pipeline.cli import main
 
 from .helpers import SMALL_DETERMINISTIC, write_spec
-from .test_accuracy import SMALL as ACCURACY
-from .test_regression import CASES
+from .helpers import ACCURACY_SMALL as ACCURACY
+from .helpers import CASES
 
 # Accepted, with the reason in docs/methods.md ("CF conventions").
 ACCEPTED = {"Variables are not case sensitive. Duplicate variables named: delta"}   # delta and Delta: the paper's

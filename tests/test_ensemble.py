@@ -23,7 +23,7 @@ from pipeline.status import Status
 from pipeline.studies._paths import stream_seeds
 
 from .helpers import BAND, PAPER, TAU_CF, noisy_lanes, noisy_path
-from .test_regression import CASES, VALUES, numbers
+from .helpers import CASES, VALUES, numbers
 
 
 # ---------------------------------------------------------------------------------------------

@@ -14,11 +14,7 @@ from .helpers import MODEL, avalanche, linearised_variances, noisy_path, write_s
 NOISY = """\
 name = "noisy_small"
 study = "noisy"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
+""" + MODEL + """[sweep]
 omega = {omega}
 Delta = [0.0, 0.05]
 seeds = {seeds}
@@ -112,11 +108,7 @@ def test_trajectories_are_stored_when_asked(project):
 RAMP = """\
 name = "ramp_small"
 study = "ramp"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
+""" + MODEL + """[sweep]
 Delta = [0.0]
 seeds = 1
 base_seed = 7

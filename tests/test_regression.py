@@ -10,132 +10,17 @@ fails here, and says so. Record the values of a new version, or of a variable ne
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
-import xarray as xr
 
-from pipeline.cli import main
 from pipeline.studies import driver
 
-from .helpers import MODEL
+from .helpers import CASES, VALUES, run_case
 
-VALUES = Path(__file__).parent / "regression" / "values.json"
 RECORD = os.environ.get("DRUMFLOW_RECORD_REGRESSION") == "1" and os.environ.get("CI") != "true"
-TIMINGS = ("wall_time", "wall_time_flow")   # machine-dependent, not numbers of the model
-# Inputs a dataset echoes as coordinates (attributes before issue 8): the spec's values, not computed ones.
-ECHOED = ("phi_s", "phi_d", "delta", "Omega0sq")
-INLINE = 48                                  # longer arrays are stored as a digest of their hex values
-
-CASES = {
-    # stick-slip, a near-tangential stop, continuous flow, a start-up past pi/2; omega_T from the root
-    "deterministic": ("deterministic", MODEL + """
-        [sweep]
-        omega = [0.05, 0.2, 0.3, 1.0]
-        [integrator]
-        dt = 0.01
-        """),
-    # stick-slip with bridge stops and Schmitt extremes, continuous flow, Delta = 0, a trajectory
-    "noisy": ("noisy", MODEL + """
-        [sweep]
-        omega = [0.1, 0.6]
-        Delta = [0.0, 0.05]
-        seeds = 2
-        base_seed = 5
-        [integrator]
-        dt = 2e-3
-        t_end = 60
-        transient = 10
-        [output]
-        trajectories = [{ omega = 0.1, Delta = 0.05, seed = 1 }]
-        trajectory_dt = 0.1
-        trajectory_t = 10
-        """),
-    "ramp": ("ramp", MODEL + """
-        [sweep]
-        Delta = [0.0, 0.05]
-        seeds = 1
-        base_seed = 9
-        [ramp]
-        omega = { start = 0.15, stop = 0.3, num = 4 }
-        time_per_step = 15
-        [integrator]
-        dt = 2e-3
-        """),
-    # omega_T of each deterministic scheme at two steps
-    "schemes": ("schemes", MODEL + """
-        [sweep]
-        omega = { start = 0.1, stop = 0.6, num = 6 }
-        [integrator]
-        schemes = ["rk4", "euler", "semi_implicit_euler"]
-        dt = [0.01, 0.04]
-        """),
-    # a continuous deterministic up-ramp, two rates
-    "continuous_ramp": ("continuous_ramp", MODEL + """
-        [ramp]
-        epsilon = [1e-3, 3e-4]
-        """),
-    # intermittent and continuous flow, the phase log in segments, two definitions of continuous flow
-    "phase": ("phase", MODEL + """
-        [sweep]
-        omega = [0.25, 0.5]
-        Delta = [0.1]
-        seeds = 2
-        base_seed = 4
-        [integrator]
-        dt = 2e-3
-        t_end = 700
-        transient = 100
-        [phases]
-        cf_duration = [10, 30]
-        criterion = [5, 20]
-        run_length = [200, 600]
-        """),
-    # one short ladder of each integrator, with and without the bridge
-    "accuracy": ("accuracy", MODEL + """
-        [rk4]
-        omega = 0.15
-        dt = [0.04, 0.02]
-        reference_dt = 5e-3
-        repeats = 1
-        [siem]
-        Delta = 0.05
-        base_seed = 3
-        fine_dt = 1e-3
-        levels = [8, 4]
-        flow_seeds = 2
-        flow_t = 2.048
-        stop_trials = 40
-        stop_t = 1.28
-        variance_seeds = 2
-        variance_t = 40.96
-        """),
-}
-
-
-def _hex(values) -> list[str]:
-    return [float(x).hex() for x in np.asarray(values, dtype=float).ravel()]
-
-
-def numbers(ds: xr.Dataset) -> dict:
-    """Every number of a dataset by name: its values as float.hex (or their digest), coordinates included."""
-    out = {}
-    for name in sorted(ds.variables):
-        var = ds[name]
-        if name in TIMINGS or var.dtype.kind not in "fiub" or (name in ECHOED + ("time_per_step",)
-                                                                 and name not in ds.dims):
-            continue
-        # One canonical order whatever the dimension order: sorted dimension names.
-        values = _hex(var.transpose(*sorted(var.dims)).values)
-        out[name] = values if len(values) <= INLINE else "sha256:" + hashlib.sha256(
-            " ".join(values).encode()).hexdigest()
-    return out
-
 
 def _recorded() -> dict:
     return json.loads(VALUES.read_text()) if VALUES.exists() else {}
@@ -152,19 +37,6 @@ def _first_difference(expected: dict, got: dict) -> str:
         return f"{name}: recorded {a if a is None or isinstance(a, str) else f'{len(a)} values'}, now " \
                f"{b if b is None or isinstance(b, str) else f'{len(b)} values'}"
     return "no difference"
-
-
-def run_case(case, folder, cache=False) -> dict:
-    """The numbers of a case's dataset, run through the CLI in `folder` (its own results folder); without
-    the cell store unless `cache`, so that the numbers are always computed by the code under test."""
-    study, body = CASES[case]
-    spec = folder / f"{case}.toml"
-    spec.write_text(f'name = "{case}"\nstudy = "{study}"\n' + textwrap.dedent(body))
-    out = folder / f"{case}.nc"
-    args = ["--results", str(folder / "results"), "run", str(spec), "--out", str(out), "--workers", "2", "--force"]
-    assert main(args + ([] if cache else ["--no-cache"])) == 0
-    with xr.open_dataset(out) as ds:
-        return numbers(ds.load())
 
 
 @pytest.mark.parametrize("case", CASES)

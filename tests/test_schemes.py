@@ -5,15 +5,11 @@ import pytest
 from pipeline import store
 from pipeline.cli import main
 
-from .helpers import observed_order, write_spec
+from .helpers import MODEL, observed_order, write_spec
 
 SPEC = """name = "omega_T_scheme"
 study = "schemes"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
+""" + MODEL + """[sweep]
 omega = {{ start = 0.05, stop = 1.0, num = 20 }}
 [integrator]
 schemes = {schemes}
@@ -64,11 +60,7 @@ def test_a_continuous_deterministic_ramp_switches_at_omega_T_minus_a_gap_linear_
     """omega(t) = 0.15 + epsilon t with RK4: the last stop approaches omega_T, the gap falling as epsilon^1."""
     text = """name = "ramp_continuous"
 study = "continuous_ramp"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[ramp]
+""" + MODEL + """[ramp]
 epsilon = [1e-3, 3e-4, 1e-4, 3e-5]
 """
     spec = write_spec(project / "experiments", text)

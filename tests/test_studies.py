@@ -13,7 +13,7 @@ from pipeline import studies
 from pipeline.studies import Study
 
 from .helpers import MODEL
-from .test_regression import CASES, run_case
+from .helpers import CASES, run_case
 
 # The store keys of the regression cases' first cells: value-keyed, so a refactoring of the plans that keeps
 # them keeps every stored cell valid (recorded before the lane plans were shared, at noisy-lanes-7).

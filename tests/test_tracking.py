@@ -12,7 +12,7 @@ from pipeline import figures
 from pipeline.cli import main
 
 from .helpers import SMALL_DETERMINISTIC, write_spec
-from .test_cells import noisy
+from .helpers import noisy
 
 
 @pytest.fixture
