@@ -63,6 +63,24 @@ def stat_outputs(names, dims, suffix="", attrs=STAT_ATTRS) -> dict:
 
 # ------------------------------------------------------------------------ one plan for every lane study
 
+class PathCell(NamedTuple):
+    """One path of a lane study over (omega, Delta, seed): its model fields and the values that key it and its
+    streams (the phase study's cell; a study with more per cell declares its own, as noisy does)."""
+
+    params: tuple            # (phi_s, phi_d, delta, Omega0sq)
+    omega: float
+    Delta: float
+    seed: int
+    base_seed: int
+
+    def identity(self) -> dict:
+        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
+
+    @property
+    def streams(self):
+        return self.base_seed, (self.omega, self.Delta, self.seed)
+
+
 class Reads(NamedTuple):
     """What a lane study's compute reads of its spec, declared once: {section: (key, ...)}. The cell's store
     key hashes exactly these values (and the cell's own), and compute gets a view of exactly these keys,

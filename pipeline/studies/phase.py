@@ -9,8 +9,6 @@ rates, the renewal model's predictions and the transitions follow from the datas
 """
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 import xarray as xr
 
@@ -23,7 +21,7 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study, noisy
-from ._lanes import Reads, integrator_note, lane_plan
+from ._lanes import PathCell, Reads, integrator_note, lane_plan
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -123,21 +121,7 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
     return results
 
 
-class PhaseCell(NamedTuple):
-    """One path of the phase study: its model fields and the values that key it and its streams."""
-
-    params: tuple            # (phi_s, phi_d, delta, Omega0sq)
-    omega: float
-    Delta: float
-    seed: int
-    base_seed: int
-
-    def identity(self) -> dict:
-        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
-
-    @property
-    def streams(self):
-        return self.base_seed, (self.omega, self.Delta, self.seed)
+PhaseCell = PathCell   # one path from rest at phi_s, keyed by (omega, Delta, seed)
 
 
 READS = Reads({"integrator": ("dt", "t_end", "transient")})
