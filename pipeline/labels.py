@@ -114,7 +114,7 @@ def declare(ds: xr.Dataset, outputs: dict, spec) -> xr.Dataset:
     if undeclared:
         raise RuntimeError(f"{ds.attrs.get('study', 'study')}: output {undeclared[0]!r} is not declared")
     for name, var in outputs.items():
-        if name not in ds.data_vars:
+        if name not in ds.variables:
             continue   # an optional output (a trajectory no cell recorded)
         present = ds[name].dims
         own = tuple(d for d in present if d not in spec.param_dims)

@@ -42,7 +42,7 @@ from ..model import Params
 from ..observables import observed_order
 from ..schemes import RK4, SIEM, SIEM_NOBRIDGE
 from ..status import Status, message
-from ..labels import Variable, cf, declare
+from ..labels import Variable, declare
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -81,6 +81,8 @@ OUTPUTS = {
                                           "the strong errors)"),
     **{f"error_{name}": Variable(DIMS, units, long_name) for name, (units, long_name) in OBS_ATTRS.items()},
     **{f"stderr_{name}": Variable(DIMS, OBS_ATTRS[name][0], f"standard error of error_{name}") for name in WEAK},
+    "scheme": Variable(("scheme",), "1", "integrator (schemes.BY_NAME)"),   # its coordinates
+    "level": Variable(("level",), "1", "position on the step ladder, coarsest first"),
 }
 ROUND_OFF = 1e-13   # rk4 errors below this are round-off, not step error
 BAND, TAU_CF = 0.01, math.inf   # Schmitt band and streak definition: unused by these observables
@@ -351,8 +353,7 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
         if name in se:
             data[f"stderr_{name}"] = (dims, se[name])
     ds = xr.Dataset(data, coords={
-        "scheme": cf(np.array(METHODS), ("scheme",), "1", "integrator (schemes.BY_NAME)"),
-        "level": cf(np.arange(n_level), ("level",), "1", "position on the step ladder, coarsest first"),
+        "scheme": ("scheme", np.array(METHODS)), "level": ("level", np.arange(n_level)),
     })
     ds.attrs.update({
         "rk4": f"kernels.avalanche, omega={rk4.omega:g}, reference dt={rk4.reference_dt:g}, "

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ..observables import observed_order
 from ..status import Status
-from ..labels import Variable, cf, declare, label_model, status_output, status_variable
+from ..labels import Variable, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
@@ -30,6 +30,7 @@ OUTPUTS = {
     "avalanches": Variable(("epsilon",), "1", "stops on the ramp", encoding={"dtype": "int32", "_FillValue": np.int32(-1)}),
     "omega_T": Variable((), "1", "transition rotation rate (RK4, the same step)"),
     "status": status_output(("epsilon",)),
+    "epsilon": Variable(("epsilon",), "1", "ramp rate d(omega)/dt"),   # its coordinate
 }
 
 
@@ -64,7 +65,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         "avalanches": ("epsilon", np.where(ok, [r["avalanches"] for r in results], np.nan)),
         "omega_T": ((), omega_T),
         "status": status_variable(results).rename({"cell": "epsilon"}),
-    }, coords={"epsilon": cf(eps, ("epsilon",), "1", "ramp rate d(omega)/dt")})
+    }, coords={"epsilon": ("epsilon", eps)})
     label_model(ds, spec)
     ds.attrs.update({"integrator": f"RK4, dt={dt:g}, stops located on the step length",
                      "omega0": spec.ramp.omega0, "omega_max": spec.ramp.omega_max})

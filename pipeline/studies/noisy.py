@@ -47,6 +47,10 @@ OUTPUTS = {
     "traj_t": Variable(("trajectory", "sample"), "1", "time of the trajectory sample"),
     "traj_v": Variable(("trajectory", "sample"), "1", "surface velocity v"),
     "traj_phi": Variable(("trajectory", "sample"), "rad", "inclination phi"),
+    # coordinates of its own (the cell axes are _lanes.AXIS_ATTRS'; traj_<parameter> is PARAM_ATTRS')
+    "traj_omega": Variable(("trajectory",), "1", "omega of the trajectory"),
+    "traj_Delta": Variable(("trajectory",), "1", "Delta of the trajectory"),
+    "traj_seed": Variable(("trajectory",), "1", "seed of the trajectory"),
 }
 
 
@@ -193,9 +197,9 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
         tdims = ("trajectory", "sample")
         for k, name in enumerate(("traj_t", "traj_v", "traj_phi")):
             ds[name] = xr.DataArray(arr[..., k], dims=tdims)
-        ds.coords["traj_omega"] = cf([c.omega for c, _ in recorded], ("trajectory",), "1", "omega of the trajectory")
-        ds.coords["traj_Delta"] = cf([c.Delta for c, _ in recorded], ("trajectory",), "1", "Delta of the trajectory")
-        ds.coords["traj_seed"] = cf([c.seed for c, _ in recorded], ("trajectory",), "1", "seed of the trajectory")
+        ds.coords["traj_omega"] = ("trajectory", [c.omega for c, _ in recorded])
+        ds.coords["traj_Delta"] = ("trajectory", [c.Delta for c, _ in recorded])
+        ds.coords["traj_seed"] = ("trajectory", [c.seed for c, _ in recorded])
         for d in spec.param_dims:   # with a swept model parameter, a recorded cell is named by it too
             i = ("phi_s", "phi_d", "delta", "Omega0sq").index(d)
             ds.coords[f"traj_{d}"] = cf([c.params[i] for c, _ in recorded], ("trajectory",), *PARAM_ATTRS[d])

@@ -16,7 +16,7 @@ from .. import phases as ph
 from .. import theory
 from ..model import Params
 from ..status import Status
-from ..labels import Variable, cf, declare, label_model, over_cells, status_output, status_variable
+from ..labels import Variable, declare, label_model, over_cells, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
@@ -75,6 +75,10 @@ OUTPUTS = {
     "renewal_avalanching": Variable((*POOLED, "criterion", "run_length"), "1", "chance that a run of run_length "
                                     "holds `criterion` successive avalanches, renewal model"),
     **{name: Variable(("omega", "Delta"), "1", long_name) for name, (_, long_name) in THEORY.items()},
+    # coordinates of its own (the cell axes are _lanes.AXIS_ATTRS')
+    "cf_duration": Variable(("cf_duration",), "1", "a flowing phase longer than this is continuous flow"),
+    "criterion": Variable(("criterion",), "1", "N of the N-successive-avalanche criterion"),
+    "run_length": Variable(("run_length",), "1", "length of the windows the criterion is applied to"),
 }
 
 
@@ -159,9 +163,9 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     for name in ("n_stops", "rest_time", *COUNT_ATTRS, "longest_streak", "avalanching_windows"):
         ds[name] = column(name)
     ds = ds.unstack("cell")
-    ds.coords["cf_duration"] = cf(taus, ("cf_duration",), "1", "a flowing phase longer than this is continuous flow")
-    ds.coords["criterion"] = cf(np.asarray(criteria), ("criterion",), "1", "N of the N-successive-avalanche criterion")
-    ds.coords["run_length"] = cf(lengths, ("run_length",), "1", "length of the windows the criterion is applied to")
+    ds.coords["cf_duration"] = ("cf_duration", taus)
+    ds.coords["criterion"] = ("criterion", np.asarray(criteria))
+    ds.coords["run_length"] = ("run_length", lengths)
     ds["n_windows"] = xr.DataArray(np.floor(measured / lengths + 1e-9), dims=("run_length",))
     ds = ds.transpose(*spec.param_dims, "omega", "Delta", "seed", "cf_duration", "criterion", "run_length")
     label_model(ds, spec)

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ..model import Params
 from ..status import Status
-from ..labels import cf, declare, label_model, status_output, status_variable
+from ..labels import Variable, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -25,7 +25,11 @@ STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_
          "longest_flow")
 DIRECTIONS = ("up", "down")
 OUTPUTS = {**stat_outputs(STATS, ("(time_per_step)", "direction", "omega", "Delta", "seed"), ", per ramp step"),
-           "status": status_output(("(time_per_step)", "Delta", "seed"))}
+           "status": status_output(("(time_per_step)", "Delta", "seed")),
+           # coordinates of its own (the cell axes are _lanes.AXIS_ATTRS')
+           "direction": Variable(("direction",), "1", "ramp direction (up first, then down)"),
+           "omega": Variable(("omega",), "1", "rotation rate of the ramp step"),
+           "time_per_step": Variable(("(time_per_step)",), "1", "time spent at each ramp step")}
 
 
 def ramp_cells(cells, dt, observables, omegas):
@@ -79,7 +83,7 @@ READS = Reads({"integrator": ("dt",), "observables": ("extrema_band", "cf_durati
 def plan(spec) -> Plan:
     sweep, omegas = spec.sweep, spec.ramp.omega
     tps, swept_tps = _time_per_step(spec)
-    axes = {"time_per_step": cf(tps, ("time_per_step",), "1", "time spent at each ramp step")} if swept_tps else {}
+    axes = {"time_per_step": xr.DataArray(tps, dims=("time_per_step",))} if swept_tps else {}
     axes.update({"Delta": sweep.Delta, "seed": np.arange(sweep.seeds)})
 
     def cell(fields, c):
@@ -97,14 +101,13 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     tps, swept_tps = _time_per_step(spec)
     ds = plan.grid.assign(statistics_variables(results, STATS, ("direction", "omega")))
     ds = ds.assign(status=status_variable(results)).assign_coords({
-        "direction": xr.DataArray(list(DIRECTIONS), dims=("direction",),
-                                  attrs={"units": "1", "long_name": "ramp direction (up first, then down)"}),
-        "omega": cf(omegas, ("omega",), "1", "rotation rate of the ramp step"),
+        "direction": xr.DataArray(list(DIRECTIONS), dims=("direction",)),
+        "omega": xr.DataArray(omegas, dims=("omega",)),
     }).unstack("cell")
     lead = (*spec.param_dims, *(("time_per_step",) if swept_tps else ()))
     ds = ds.transpose(*lead, "direction", "omega", "Delta", "seed")
     if not swept_tps:
-        ds.coords["time_per_step"] = cf(float(tps[0]), (), "1", "time spent at each ramp step")
+        ds.coords["time_per_step"] = float(tps[0])
     label_model(ds, spec)
     obs = spec.observables
     ds.attrs.update({

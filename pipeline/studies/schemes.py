@@ -11,7 +11,7 @@ import numpy as np
 import xarray as xr
 
 from ..schemes import BY_NAME
-from ..labels import Variable, cf, declare, label_model, status_output, status_variable
+from ..labels import Variable, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
@@ -25,6 +25,8 @@ OUTPUTS = {
     "omega_T": Variable(("scheme", "dt"), "1", "transition rotation rate to continuous flow",
                         {"comment": f"root of v_min(omega), tolerance {OMEGA_T_XTOL:g}; NaN: none, or a failed run"}),
     "status": status_output(("scheme", "dt")),
+    "scheme": Variable(("scheme",), "1", "deterministic integrator"),   # its coordinates
+    "dt": Variable(("dt",), "1", "time step"),
 }
 
 
@@ -48,9 +50,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     shape = (len(integ.schemes), len(integ.dt))
     ds = xr.Dataset(
         {"omega_T": (("scheme", "dt"), np.array([r["omega_T"] for r in results]).reshape(shape))},
-        coords={"scheme": xr.DataArray(list(integ.schemes), dims="scheme",
-                                       attrs={"units": "1", "long_name": "deterministic integrator"}),
-                "dt": cf(np.asarray(integ.dt, float), ("dt",), "1", "time step")})
+        coords={"scheme": ("scheme", list(integ.schemes)), "dt": ("dt", np.asarray(integ.dt, float))})
     ds["status"] = (("scheme", "dt"), status_variable(results).values.reshape(shape))
     label_model(ds, spec)
     ds.attrs["integrator"] = "; ".join(f"{s}: {BY_NAME[s].summary} (order {BY_NAME[s].order:g})" for s in integ.schemes)
