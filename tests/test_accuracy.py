@@ -10,7 +10,7 @@ from pipeline.cli import main
 from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
 
 from .helpers import ACCURACY_SMALL as SMALL
-from .helpers import PAPER, linearised, noisy_path, write_spec
+from .helpers import PAPER, linearised, noisy_path, observed_order, write_spec
 
 
 
@@ -23,6 +23,29 @@ def accuracy(tmp_path_factory):
     out.parent.mkdir()
     assert main(["--results", str(root / "results"), "run", str(spec), "--out", str(out), "--workers", "2"]) == 0
     return store.read(out), root / "results"
+
+
+@pytest.fixture(scope="module")
+def ladder():
+    """The small ladder's runs on the kernels directly (no CLI, no store, no timings): (dt, err, se) by scheme,
+    as accuracy.ladder_errors gives them to the dataset."""
+    from pipeline.studies import accuracy as A
+    from pipeline.studies import parse
+
+    spec = parse(SMALL, "accuracy.toml")
+    plan = A.plan(spec)
+    results = [A.ladder_cell(c, *plan.const) for c in plan.cells]
+    dt, err, se = A.ladder_errors(plan, results)
+    return {m: (dt[i], {k: v[i] for k, v in err.items()}, {k: v[i] for k, v in se.items()})
+            for i, m in enumerate(A.METHODS)}
+
+
+def direct_order(ladder, name, method):
+    """The observed order as the study fits it: the errors above round-off (rk4) or twice their standard error."""
+    from pipeline.studies.accuracy import ROUND_OFF
+
+    dt, err, se = ladder[method]
+    return observed_order(dt, err[name], 2.0 * se[name] if name in se else ROUND_OFF)
 
 
 def order(ds, name, method):
@@ -70,24 +93,29 @@ ORDERS = [
 
 
 @pytest.mark.parametrize("scheme, name, declared, band", ORDERS, ids=[f"{s.name}-{n}" for s, n, *_ in ORDERS])
-def test_observed_order_is_the_declared_one(accuracy, scheme, name, declared, band):
-    ds, _ = accuracy
-    observed = order(ds, name, scheme.name)
+def test_observed_order_is_the_declared_one(ladder, scheme, name, declared, band):
+    observed = direct_order(ladder, name, scheme.name)
     assert declared + band[0] < observed < declared + band[1], (scheme.name, name, observed)
 
 
-def test_errors_fall_with_the_step_and_the_bridge_pays_more_the_finer_the_step(accuracy):
-    """Issue 3: the Brownian-bridge crossing test is what makes stop statistics first order in dt."""
+def test_the_dataset_carries_the_orders_of_the_ladder_run_directly(accuracy, ladder):
+    """End to end (CLI, executor, assembly): the same errors and fitted orders as the kernels give directly."""
     ds, _ = accuracy
-    assert np.all(np.diff(row(ds, "T_av", "rk4")[:4]) < 0)
-    with_bridge, without = row(ds, "stop_time", "siem")[:4], row(ds, "stop_time", "siem_nobridge")[:4]
+    for scheme, name, *_ in ORDERS:
+        assert order(ds, name, scheme.name) == direct_order(ladder, name, scheme.name), (scheme.name, name)
+        assert np.array_equal(row(ds, name, scheme.name), ladder[scheme.name][1][name], equal_nan=True)
+
+
+def test_errors_fall_with_the_step_and_the_bridge_pays_more_the_finer_the_step(ladder):
+    """Issue 3: the Brownian-bridge crossing test is what makes stop statistics first order in dt."""
+    assert np.all(np.diff(ladder["rk4"][1]["T_av"][:4]) < 0)
+    with_bridge, without = ladder["siem"][1]["stop_time"][:4], ladder["siem_nobridge"][1]["stop_time"][:4]
     ratio = without / with_bridge
     assert ratio[-1] > 2.5 and ratio[-1] > ratio[0], ratio
 
 
-def test_variance_agrees_with_the_ornstein_uhlenbeck_prediction(accuracy):
-    ds, _ = accuracy
-    err, se = row(ds, "phi_var", "siem")[:4], ds.stderr_phi_var.sel(scheme="siem").values[:4]
+def test_variance_agrees_with_the_ornstein_uhlenbeck_prediction(ladder):
+    err, se = ladder["siem"][1]["phi_var"][:4], ladder["siem"][2]["phi_var"][:4]
     assert np.all(err < 4 * se + 0.02), (err, se)
 
 

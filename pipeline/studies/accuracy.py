@@ -296,51 +296,56 @@ def plan(spec) -> Plan:
     return Plan(cells, [None] * len(cells), labels, ladder_cell, (p, rk4, siem), "ladder runs")
 
 
-def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
-    p, rk4, siem = plan.const
-    rk4_dts = sorted(map(float, rk4.dt), reverse=True)
-    n_rk4 = len(rk4_dts) + 1
+def ladder_errors(plan: Plan, results):
+    """(dt, err, se) over (scheme, level) from the ladder's runs in plan order: the step, and per observable
+    the error against the reference level and, for the weak errors, its standard error. A run that failed
+    (its cell's status, which orchestration's warning names) leaves its errors NaN."""
     from .. import kernels as K
 
-    levels = siem.levels
-    n_siem = 2 * len(levels) + 1
+    p, rk4, siem = plan.const
+    rk4_dts = sorted(map(float, rk4.dt), reverse=True)
+    n_rk4, levels = len(rk4_dts) + 1, siem.levels
     rk4_outs = [K.Avalanche(**r) for r in results[:n_rk4]]
-    siem_outs = [(r["status"], r) for r in results[n_rk4:n_rk4 + n_siem]]
-    # The timings run through the executor too, once every error run is done (no kernel is compiled then),
-    # one at a time: a second thread running Python holds the GIL a timed call needs to enter and leave
-    # its kernel, which made the coarse levels' timings erratic.
-    timing_cells = [("time_rk4", dt) for dt in rk4_dts]
-    timing_cells += [("time_siem", m, bridge) for bridge in (True, False) for m in levels]
-    timings = iter(executor.map(ladder_cell, timing_cells, *plan.const, label="timings", serial=True))
-    # A run that failed (its cell's status, which orchestration's warning names) leaves its errors NaN.
-
-    n_level = max(len(rk4_dts), len(levels))
-    shape = (len(METHODS), n_level)
+    siem_outs = [(r["status"], r) for r in results[n_rk4:n_rk4 + 2 * len(levels) + 1]]
+    shape = (len(METHODS), max(len(rk4_dts), len(levels)))
     dt = np.full(shape, np.nan)
-    wall = np.full(shape, np.nan)
-    wall_flow = np.full(shape, np.nan)
     err = {k: np.full(shape, np.nan) for k in OBS_ATTRS}
     se = {k: np.full(shape, np.nan) for k in WEAK}
-
     ref = rk4_outs[-1]
     for j, (dt_j, out) in enumerate(zip(rk4_dts, rk4_outs)):
-        dt[0, j], wall[0, j] = dt_j, next(timings)["seconds"]
+        dt[0, j] = dt_j
         if out.status == Status.OK and ref.status == Status.OK:
             for name in RK4_OBS:
                 err[name][0, j] = abs(getattr(out, name) - getattr(ref, name))
     ref_status, ref_out = siem_outs[len(levels)]
     for i, sl in ((1, slice(0, len(levels))), (2, slice(len(levels) + 1, None))):
-        outs = siem_outs[sl]
-        for j, (status, out) in enumerate(outs):
+        for j, (status, out) in enumerate(siem_outs[sl]):
             dt[i, j] = levels[j] * siem.fine_dt
-            timing = next(timings)
-            wall[i, j], wall_flow[i, j] = timing["seconds"], timing["seconds_flow"]
             if status != Status.OK or ref_status != Status.OK:
                 continue
             for name, (e, s) in siem_errors([out], ref_out, p, siem)[0].items():
                 err[name][i, j] = e
                 if name in se:
                     se[name][i, j] = s
+    return dt, err, se
+
+
+def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
+    p, rk4, siem = plan.const
+    rk4_dts, levels = sorted(map(float, rk4.dt), reverse=True), siem.levels
+    dt, err, se = ladder_errors(plan, results)
+    n_level = dt.shape[1]
+    # The timings run through the executor too, once every error run is done (no kernel is compiled then),
+    # one at a time: a second thread running Python holds the GIL a timed call needs to enter and leave
+    # its kernel, which made the coarse levels' timings erratic.
+    timing_cells = [("time_rk4", dt_j) for dt_j in rk4_dts]
+    timing_cells += [("time_siem", m, bridge) for bridge in (True, False) for m in levels]
+    timings = executor.map(ladder_cell, timing_cells, *plan.const, label="timings", serial=True)
+    wall, wall_flow = np.full(dt.shape, np.nan), np.full(dt.shape, np.nan)
+    wall[0, :len(rk4_dts)] = [t["seconds"] for t in timings[:len(rk4_dts)]]
+    for i, part in ((1, timings[len(rk4_dts):len(rk4_dts) + len(levels)]), (2, timings[len(rk4_dts) + len(levels):])):
+        wall[i, :len(levels)] = [t["seconds"] for t in part]
+        wall_flow[i, :len(levels)] = [t["seconds_flow"] for t in part]
 
     dims = DIMS
     data = {"dt": (dims, dt), "wall_time": (dims, wall), "wall_time_flow": (dims, wall_flow)}
