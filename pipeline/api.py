@@ -150,7 +150,7 @@ def open(name_or_path, results="results") -> xr.Dataset:   # noqa: A001 (drumflo
 def figure(name, datasets):
     """The matplotlib Figure `name` drawn from datasets, without saving it.
 
-    datasets: a dict {dataset name: Dataset} as the figure registry names them (figures.FIGURES), or a
+    datasets: a dict {dataset name: Dataset} as the figure registry names them (figures.registered()), or a
     single Dataset for a figure that reads one; a figure's secondary datasets may be left out.
     """
     from . import figures
