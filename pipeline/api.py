@@ -101,12 +101,13 @@ def load_spec(path, set=None) -> Spec:
 
 
 def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results="results",
-        use_cache=True, progress=False) -> xr.Dataset:
+        use_cache=True, progress=False, force=False) -> xr.Dataset:
     """Compute a spec's dataset and return it; write it only when `out` is given.
 
     spec_or_path: a Spec (from load_spec) or the path of a spec file; set: overrides applied on top;
     client: an existing distributed.Client to run the cells on (default: local threads, `workers`);
-    results: the folder whose cell store serves and keeps the cells (use_cache=False: none).
+    results: the folder whose cell store serves and keeps the cells (use_cache=False: none); force: replace a
+    dataset at `out` that another spec file made.
     """
     from .runner import Executor
 
@@ -122,6 +123,7 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
                         f"{type(spec_or_path).__name__} {spec_or_path!r:.60}")
     if out is not None:
         store.check_writable(out, create_parent=False)
+        store.check_replaceable_by(out, spec, force)
     orchestration.driver(spec.study).precheck(spec)
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client

@@ -191,6 +191,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
     out = Path(out)
     store.check_writable(out, create_parent=not explicit_out)
+    store.check_replaceable_by(out, spec, force)
     _check_space(out, driver(spec.study).estimate(spec).cells)
     driver(spec.study).precheck(spec)
     store.remove_stale_temporaries(out.parent)

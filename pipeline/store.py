@@ -200,6 +200,43 @@ def check_writable(path, create_parent=True) -> None:
         raise UsageError(f"{path}: cannot be written ({fault_reason(e)})") from None
 
 
+def git_tracked(path) -> bool:
+    """Whether git tracks the file at `path` (False outside a repository, or without git)."""
+    path = Path(path)
+    try:
+        r = subprocess.run(["git", "ls-files", "--error-unmatch", path.name], cwd=path.parent, capture_output=True,
+                           timeout=5)
+        return r.returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
+def check_replaceable_by(path, spec, force: bool) -> None:
+    """Refuse, before anything runs, to replace a drumflow dataset that another spec made: a dataset replaced
+    only by a run of the spec file it came from (or with --force), and a dataset git tracks never by a run of
+    another study. A damaged dataset, whose provenance cannot be read, is recomputed as before."""
+    path = Path(path)
+    if not path.is_file():
+        return
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            made_from, study, spec_name = ds.attrs.get("spec_path"), ds.attrs.get("study"), ds.attrs.get("spec_name")
+    except Exception:   # damaged: make recomputes it
+        return
+    if made_from is None:
+        return
+    if study is not None and study != spec.study and git_tracked(path):
+        raise UsageError(f"{path}: is tracked by git and holds the {study} study, not {spec.study}; drumflow does "
+                         f"not replace it: choose another --name or --out")
+    # The same file, or (a run from another folder: the stored path is relative to where it ran) a file of
+    # the same name that makes the same dataset name.
+    same = os.path.realpath(made_from) == os.path.realpath(spec.path) or (
+        Path(made_from).name == Path(spec.path).name and spec_name == spec.name)
+    if not same and not force:
+        raise UsageError(f"{path}: was made from {made_from}, not {spec.path}; drumflow does not replace it: choose "
+                         f"another --name or --out, or --force to replace it")
+
+
 def remove_stale_temporaries(folder) -> list[Path]:
     """Remove the temporary files of drumflow's own writes whose process is gone (killed while writing):
     only names of temporary()'s pattern, and only when no process with that PID and start time runs."""

@@ -540,3 +540,35 @@ trajectory_t = 55
     assert r.returncode == 1, r.stdout + r.stderr
     assert "results/tiny.nc: cannot be written" in one_line(r.stderr) and "no space left" in r.stderr
     assert ".tmp" not in r.stdout.split("computing")[-1].split("written")[-1]   # the folder's listing
+
+
+# ------------------------------------------------------------------------ names are protected (issue 19 item 2)
+
+def test_a_name_replaces_only_a_dataset_of_the_same_spec_file(project, capsys):
+    """`--name X` once replaced results/X.nc whatever had made it, and exited 0."""
+    first = write_spec(project / "experiments", tiny("mine"), "mine.toml")
+    other = write_spec(project / "experiments", tiny("other", seeds=1), "other.toml")
+    assert main(["run", str(first)]) == 0
+    before = (project / "results" / "mine.nc").read_bytes()
+    capsys.readouterr()
+    assert main(["run", str(other), "--name", "mine"]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "was made from" in line and "--force" in line and "another --name" in line, line
+    assert (project / "results" / "mine.nc").read_bytes() == before
+    first.write_text(first.read_text().replace("seeds = 2", "seeds = 1"))   # the same file, edited: replaced
+    assert main(["run", str(first)]) == 0
+    assert main(["run", str(other), "--name", "mine", "--force"]) == 0
+    assert store.read(project / "results" / "mine.nc").attrs["spec_path"] == str(other)
+
+
+def test_a_dataset_git_tracks_is_never_replaced_by_another_study(project, capsys):
+    subprocess.run(["git", "init", "-q"], cwd=project, check=True)
+    det = write_spec(project / "experiments", 'name = "deterministic"\nstudy = "deterministic"\n' + MODEL
+                     + "[sweep]\nomega = [0.1, 0.5]\n", "deterministic.toml")
+    assert main(["run", str(det)]) == 0
+    subprocess.run(["git", "add", "results/deterministic.nc"], cwd=project, check=True)
+    capsys.readouterr()
+    noisy_spec = write_spec(project / "experiments", tiny("x"), "x.toml")
+    assert main(["run", str(noisy_spec), "--name", "deterministic", "--force"]) == 2
+    assert "tracked by git" in one_line(capsys.readouterr().err)
+    assert store.read(project / "results" / "deterministic.nc").attrs["study"] == "deterministic"
