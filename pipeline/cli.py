@@ -66,6 +66,10 @@ def cmd_diff(args) -> int:
     from . import tracking
 
     a, b = _dataset(args.results, args.a), _dataset(args.results, args.b)
+    if a.attrs.get("study") != b.attrs.get("study") and not args.force:
+        raise DrumflowError(f"diff: {args.a} is a {a.attrs.get('study')} dataset and {args.b} a "
+                            f"{b.attrs.get('study')} one: their same-named variables need not mean the same; "
+                            f"--force compares them anyway")
     print(f"A = {args.a}, B = {args.b}")
     print("\n".join(tracking.diff(a, b)))
     return 0
@@ -201,6 +205,7 @@ def parser() -> argparse.ArgumentParser:
     df = verb("diff", "spec keys and largest differences between two datasets", cmd_diff)
     df.add_argument("a")
     df.add_argument("b")
+    df.add_argument("--force", action="store_true", help="compare datasets of different studies too")
     rp = verb("report", "result tables from the stored datasets, as markdown (no simulation)", cmd_report)
     rp.add_argument("names", nargs="*", help="report names (default: every report whose datasets exist)")
     rp.add_argument("--check", metavar="FILE", help="exit 1 when a report block in FILE differs from the datasets")

@@ -181,7 +181,7 @@ def diff(a: xr.Dataset, b: xr.Dataset) -> list[str]:
         d = abs(x.astype(float) - y.astype(float))
         both = np.isfinite(x) & np.isfinite(y)
         text = f"  {name:<18} {float(d.where(both).max()) if bool(both.any()) else math.nan:.3g}"
-        if "seed" in x.dims and x.sizes["seed"] > 1:
+        if "seed" in x.dims and "seed" in y.dims and x.sizes["seed"] > 1:
             se = np.sqrt(x.var("seed", ddof=1) / x.notnull().sum("seed") + y.var("seed", ddof=1) / y.notnull().sum("seed"))
             z = abs(x.mean("seed") - y.mean("seed")) / se.where(se > 0)
             text += f"   seed means: {float(z.max()):.2f} s.e. at most" if bool(np.isfinite(z).any()) else ""

@@ -572,3 +572,16 @@ def test_a_dataset_git_tracks_is_never_replaced_by_another_study(project, capsys
     assert main(["run", str(noisy_spec), "--name", "deterministic", "--force"]) == 2
     assert "tracked by git" in one_line(capsys.readouterr().err)
     assert store.read(project / "results" / "deterministic.nc").attrs["study"] == "deterministic"
+
+
+def test_diff_refuses_datasets_of_different_studies_unless_forced(project, capsys):
+    """`diff fig3 deterministic` ended in a traceback, and `diff fig3 phase` compared same-named variables."""
+    assert main(["run", str(write_spec(project / "experiments", tiny("a"), "a.toml"))]) == 0
+    det = write_spec(project / "experiments", 'name = "d"\nstudy = "deterministic"\n' + MODEL
+                     + "[sweep]\nomega = [0.1, 0.6]\n", "d.toml")
+    assert main(["run", str(det)]) == 0
+    capsys.readouterr()
+    assert main(["diff", "a", "d"]) == 2
+    assert "--force" in one_line(capsys.readouterr().err)
+    assert main(["diff", "a", "d", "--force"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
