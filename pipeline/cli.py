@@ -83,7 +83,10 @@ def cmd_clean(args) -> int:
         print(f"{Path(args.results) / cells.FILE}: " + (f"moved aside to {aside}; the next run starts a fresh store"
                                                         if aside else "no cell store there"))
         return 0
-    removed, freed = orch.clean(args.experiments, args.results)
+    removed, freed = orch.clean(args.experiments, args.results, dry_run=args.dry_run)
+    if args.dry_run:
+        print(f"would remove {removed} stored cells that no spec in {args.experiments} references")
+        return 0
     print(f"removed {removed} stored cells that no spec in {args.experiments} references; freed {freed / 1e6:.2f} MB")
     return 0
 
@@ -194,6 +197,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("-v", "--verbose", action="store_true", help="for a stale dataset, the keys that changed")
     s.add_argument("--check", action="store_true", help="exit 1 when any dataset is not up to date")
     c = verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
+    c.add_argument("-n", "--dry-run", action="store_true", help="say how many cells would be removed; remove none")
     c.add_argument("--store", action="store_true",
                    help="move the whole cell store aside (a damaged one) and start a fresh one")
     m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)

@@ -416,16 +416,19 @@ def store_status(results) -> str:
         f"; {bad} fail their check and will be recomputed" if bad else ", every one verified")
 
 
-def clean(experiments, results) -> tuple[int, int]:
-    """Remove stored cells that no spec in `experiments` references. Returns (cells removed, bytes freed)."""
+def clean(experiments, results, dry_run=False) -> tuple[int, int]:
+    """Remove stored cells that no spec in `experiments` references. Returns (cells removed, bytes freed);
+    dry_run: (cells that would be removed, 0), the store opened read-only."""
     path = Path(results) / cellstore.FILE
     if not path.exists():
         return 0, 0
     wanted = set()
     for spec in specs_in(experiments):
         wanted.update(cellstore.cell_key(w) for w in driver(spec.study).plan(spec).what if w is not None)
-    cells = open_cells(results)
+    cells = cellstore.CellStore(results, readonly=True) if dry_run else open_cells(results)
     try:
+        if dry_run:
+            return len(cells.keys() - wanted), 0
         before = cells.size()
         removed = cells.delete(cells.keys() - wanted)
         cells.compact()

@@ -585,3 +585,14 @@ def test_diff_refuses_datasets_of_different_studies_unless_forced(project, capsy
     assert "--force" in one_line(capsys.readouterr().err)
     assert main(["diff", "a", "d", "--force"]) == 0
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_clean_n_counts_and_removes_nothing(stored, capsys):
+    spec, _, db = stored
+    spec.write_text(spec.read_text().replace("seeds = 2", "seeds = 1"))   # two of the four cells unreferenced
+    before = db.read_bytes()
+    assert main(["clean", "-n"]) == 0
+    assert "would remove 2 stored cells" in capsys.readouterr().out
+    assert db.read_bytes() == before and len(cellstore.CellStore(db.parent.parent).keys()) == 4
+    assert main(["clean"]) == 0
+    assert "removed 2 stored cells" in capsys.readouterr().out
