@@ -19,7 +19,7 @@ from pathlib import Path
 import xarray as xr
 
 from . import orchestration, store
-from .errors import UsageError
+from .errors import Fault, UsageError
 from .spec import Spec
 from .studies import load, parse
 
@@ -128,14 +128,22 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client
     cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec))
+    record = orchestration.run_record(spec, orchestration.numerics_version(spec.study), out, "api",
+                                      scheduler or (client.scheduler.address if client is not None else None))
     try:
         with Executor(workers=workers, scheduler=scheduler, client=client, progress=progress) as ex:
+            record["workers"] = ex.workers
             outcome = orchestration.compute(spec, ex, cells, say=lambda line: None)
     finally:
         cells.close()
     orchestration.warn_failures(outcome.failed)
     if out is not None:
-        store.write(outcome.dataset, out)
+        try:
+            store.write(outcome.dataset, out)
+        except Fault:
+            orchestration.record_outcome(results, record, outcome, exit_status=1)
+            raise
+    orchestration.record_outcome(results, record, outcome)   # the API's runs join the history as the CLI's do
     return outcome.dataset
 
 

@@ -230,8 +230,8 @@ def _check_space(out, cells):
 def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells):
     from .runner import Executor
 
-    record = dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
-                  numerics_version=version, scheduler=scheduler, overrides=list(spec.overrides))
+    t0 = time.perf_counter()
+    record = run_record(spec, version, out, "cli", scheduler)
     try:
         with lock(results, spec.name) if use_cache else _nothing():
             if not force and dataset_state(spec, out) == "up to date":   # another drumflow just made it
@@ -251,7 +251,7 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
                 raise
     except Interrupted as e:
         _record(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
-                cells_failed=0, wall_time_s=None, exit_status=130)
+                cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=130)
         raise
     _record(results, **record, **counts, exit_status=3 if n_failed else 0)
     warn_failures(outcome.failed)
@@ -314,6 +314,21 @@ def _file_stem(name: str) -> str:
     import hashlib
 
     return name[:60] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
+
+
+def run_record(spec, version, out, caller, scheduler=None) -> dict:
+    """What the history keeps of a run besides its counts: the spec, the code, who ran it and where it wrote."""
+    return dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
+                numerics_version=version, scheduler=scheduler, overrides=list(spec.overrides), caller=caller,
+                out_path=str(Path(out).resolve()) if out is not None else None)   # absolute: where it ran
+
+
+def record_outcome(results, record, outcome, exit_status=None):
+    """Append a finished run to the history (a warning where it cannot be written)."""
+    n_failed = sum(map(len, outcome.failed.values()))
+    _record(results, **record, cells_total=outcome.total, cells_cached=outcome.cached, cells_computed=outcome.computed,
+            cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3),
+            exit_status=exit_status if exit_status is not None else (3 if n_failed else 0))
 
 
 def _record(results, **fields):

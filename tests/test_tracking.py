@@ -44,6 +44,7 @@ def test_every_run_is_recorded_and_logged_oldest_first(project, noisy_spec, caps
                      "--workers", "1"]) == 2   # a bad override is refused before anything runs
         assert main(["run", str(noisy_spec), "--force", "--set", "sweep.seeds=3", "--workers", "1"]) == 130
     assert history(project)[-1]["exit_status"] == 130 and history(project)[-1]["overrides"] == ["sweep.seeds=3"]
+    assert history(project)[-1]["wall_time_s"] >= 0   # an interrupted run keeps its wall time too
     capsys.readouterr()
     assert main(["log"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -176,3 +177,16 @@ def test_a_closed_output_pipe_does_not_abort_the_run(project, noisy_spec):
     p.stdout.close()          # what `| head -1` does
     assert p.wait(timeout=120) == 0
     assert (project / "results" / "noisy.nc").exists()
+
+
+def test_api_runs_are_recorded_with_their_caller_and_output(project, noisy_spec):
+    """Issue 19 item 5: drumflow.run() was not recorded, and nothing said where a run wrote."""
+    import drumflow
+
+    out = project / "elsewhere.nc"
+    drumflow.run(noisy_spec, workers=1, out=out)
+    assert main(["run", str(noisy_spec), "--workers", "1"]) == 0
+    api, cli = history(project)[-2:]
+    assert (api["caller"], api["out_path"], api["exit_status"]) == ("api", str(out), 0)
+    assert (cli["caller"], cli["out_path"]) == ("cli", str(project / "results" / "noisy.nc"))
+    assert api["cells_total"] == cli["cells_total"] and cli["cells_cached"] == cli["cells_total"]
