@@ -147,6 +147,21 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
     return outcome.dataset
 
 
+def log(name=None, results="results"):
+    """The run history (RESULTS/runs.jsonl) as a pandas DataFrame, a row per run, oldest first; `name`: only
+    that dataset's runs. Lines that are not run records are skipped with a warning, as `drumflow log` does."""
+    import pandas as pd
+
+    from . import tracking
+
+    if name is not None and not isinstance(name, str):
+        raise TypeError(f"name: a dataset name (str) or None, got {type(name).__name__} {name!r:.60}")
+    runs = tracking.history(_path("results", results, optional=False), name)
+    frame = pd.DataFrame(runs, columns=list(tracking.RECORD_KEYS))
+    frame["time"] = pd.to_datetime(frame["time"])
+    return frame
+
+
 def open(name_or_path, results="results") -> xr.Dataset:   # noqa: A001 (drumflow.open, as xarray's)
     """A stored dataset by name (RESULTS/NAME.nc) or path, loaded into memory."""
     path = Path(_path("name_or_path", name_or_path, optional=False))
@@ -182,4 +197,4 @@ def figure(name, datasets):
     return fn(data)
 
 
-__all__ = ["figure", "load_spec", "open", "run"]
+__all__ = ["figure", "load_spec", "log", "open", "run"]

@@ -41,6 +41,11 @@ def cmd_log(args) -> int:
     from . import tracking
 
     runs = tracking.history(args.results, args.name)
+    if args.json:
+        import json
+
+        print(json.dumps(runs, indent=1))
+        return 0
     if not runs:
         print(f"no runs recorded in {Path(args.results) / tracking.HISTORY}" + (f" for {args.name}" if args.name else ""))
         return 0
@@ -204,6 +209,7 @@ def parser() -> argparse.ArgumentParser:
     m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")
     lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
     lg.add_argument("name", nargs="?", help="only the runs of this dataset")
+    lg.add_argument("--json", action="store_true", help="the records as a JSON list (every field, oldest first)")
     sh = verb("show", "a dataset's provenance, effective spec, dimensions and variables", cmd_show)
     sh.add_argument("dataset", help="a dataset name (results/NAME.nc) or path")
     df = verb("diff", "spec keys and largest differences between two datasets", cmd_diff)

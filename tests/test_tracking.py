@@ -190,3 +190,16 @@ def test_api_runs_are_recorded_with_their_caller_and_output(project, noisy_spec)
     assert (api["caller"], api["out_path"], api["exit_status"]) == ("api", str(out), 0)
     assert (cli["caller"], cli["out_path"]) == ("cli", str(project / "results" / "noisy.nc"))
     assert api["cells_total"] == cli["cells_total"] and cli["cells_cached"] == cli["cells_total"]
+
+
+def test_the_history_as_json_and_as_a_dataframe(project, noisy_spec, capsys):
+    import drumflow
+
+    assert main(["run", str(noisy_spec), "--workers", "1"]) == 0
+    capsys.readouterr()
+    assert main(["log", "--json"]) == 0
+    runs = json.loads(capsys.readouterr().out)
+    assert len(runs) == 1 and runs[0]["name"] == "noisy" and runs[0]["caller"] == "cli"
+    frame = drumflow.log(results=project / "results")
+    assert list(frame["name"]) == ["noisy"] and int(frame["cells_computed"][0]) == 4
+    assert len(drumflow.log("other", results=project / "results")) == 0
