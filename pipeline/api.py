@@ -128,11 +128,10 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client
     cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec))
-    record = orchestration.run_record(spec, orchestration.numerics_version(spec.study), out, "api",
-                                      scheduler or (client.scheduler.address if client is not None else None))
+    record = orchestration.run_record(spec, orchestration.numerics_version(spec.study), out, "api")
     try:
         with Executor(workers=workers, scheduler=scheduler, client=client, progress=progress) as ex:
-            record["workers"] = ex.workers
+            record.update(workers=ex.workers, scheduler=ex.scheduler)
             outcome = orchestration.compute(spec, ex, cells, say=lambda line: None)
     finally:
         cells.close()

@@ -153,11 +153,11 @@ def _datasets(results):
     out = {}
     for path in sorted(Path(results).glob("*.nc")):
         try:
-            with xr.open_dataset(path, engine="netcdf4") as ds:
-                if "study" in ds.attrs and "spec_hash" in ds.attrs:
-                    out[path.stem] = (path, ds.attrs["study"])
+            attrs = store.global_attrs(path)
         except Exception:   # corrupt or foreign: status and make deal with it
             continue
+        if "study" in attrs and "spec_hash" in attrs:
+            out[path.stem] = (path, attrs["study"])
     return out
 
 
@@ -274,6 +274,11 @@ class NotOurs(UsageError):
 
     def __init__(self, written, refused):
         self.written, self.refused = written, refused
-        super().__init__(f"{refused[0]}: exists and is not a figure drumflow wrote (or is a link); drumflow "
-                         f"does not overwrite it: move it away to have it drawn"
-                         + (f" (and {len(refused) - 1} more such paths)" if len(refused) > 1 else ""))
+        super().__init__(refusal(refused[0]) + (f" (and {len(refused) - 1} more such paths)" if len(refused) > 1
+                                                else ""))
+
+
+def refusal(path) -> str:
+    """The one line that refuses a figure path somebody else's file (or a link) holds."""
+    return f"{path}: exists and is not a figure drumflow wrote (or is a link); drumflow does not overwrite it: " \
+           f"move it away to have it drawn"

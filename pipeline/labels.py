@@ -85,6 +85,9 @@ def label_model(ds: xr.Dataset, spec) -> xr.Dataset:
     return ds
 
 
+COUNT_ENCODING = {"dtype": "int32", "_FillValue": np.int32(-1)}   # a count on disk: -1 marks a failed cell
+
+
 class Variable(NamedTuple):
     """An output variable of a study, declared once (as xarray-simlab's variable(intent="out")).
 

@@ -111,7 +111,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
             i = todo[j]
             results[i] = out
             if keys[i] is not None:
-                entries.append((keys[i], spec.study, study.NUMERICS_VERSION, plan.what[i], out))
+                entries.append((keys[i], spec.study, study.numerics_version, plan.what[i], out))
         cells.put(entries)
 
     try:
@@ -165,7 +165,7 @@ def lock(results, name):
 
 
 def stores_cells(spec: Spec) -> bool:
-    return driver(spec.study).STORES_CELLS
+    return driver(spec.study).stores_cells
 
 
 def open_cells(results, use_cache=True):
@@ -231,7 +231,7 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
     from .runner import Executor
 
     t0 = time.perf_counter()
-    record = run_record(spec, version, out, "cli", scheduler)
+    record = run_record(spec, version, out, "cli")
     try:
         with lock(results, spec.name) if use_cache else _nothing():
             if not force and dataset_state(spec, out) == "up to date":   # another drumflow just made it
@@ -239,21 +239,19 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
                 return None
             say(f"{out}: computing {spec.study} study '{spec.name}' from {spec.path}")
             with Executor(workers=workers, scheduler=scheduler, progress=not quiet) as ex:
-                record["workers"] = ex.workers
+                record.update(workers=ex.workers, scheduler=ex.scheduler)
                 outcome = compute(spec, ex, cells, say)
-            n_failed = sum(map(len, outcome.failed.values()))
-            counts = dict(cells_total=outcome.total, cells_cached=outcome.cached, cells_computed=outcome.computed,
-                          cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3))
             try:
                 store.write(outcome.dataset, out)
             except Fault:
-                _record(results, **record, **counts, exit_status=1)
+                record_outcome(results, record, outcome, exit_status=1)
                 raise
     except Interrupted as e:
         _record(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
                 cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=130)
         raise
-    _record(results, **record, **counts, exit_status=3 if n_failed else 0)
+    record_outcome(results, record, outcome)
+    n_failed = sum(map(len, outcome.failed.values()))
     warn_failures(outcome.failed)
     rate = f", {outcome.computed / outcome.wall_time:.3g} cells/s" if outcome.computed and outcome.wall_time else ""
     say(f"{out}: written in {outcome.wall_time:.2f} s{rate}" + (f"; {n_failed} cells failed (status variable)"
@@ -266,44 +264,47 @@ def _tee(results, name, say):
     convenience: where it cannot be written (a read-only results folder, a name too long, a full disk) a
     warning says so once and the run goes on without it."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    path = Path(results) / "logs" / f"{_file_stem(name)}-{stamp}.log"
-    state = {"log": None}
-
-    def lost(e):
-        print(f"drumflow: warning: {path}: the run log cannot be written ({fault_reason(e)}); the run goes on "
-              f"without it", file=sys.stderr)
-        if state["log"] is not None:
-            try:
-                state["log"].close()
-            except OSError:
-                pass
-        state["log"] = None
-
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # surrogateescape: a file name read under a C locale goes out as the bytes it came in as
-        state["log"] = open(path, "a", encoding="utf-8", errors="surrogateescape")
-    except OSError as e:
-        lost(e)
+    log = _RunLog(Path(results) / "logs" / f"{_file_stem(name)}-{stamp}.log")
 
     def tee(line):
         say(line)
-        if state["log"] is not None:
-            try:
-                state["log"].write(line + "\n")
-                state["log"].flush()
-            except OSError as e:
-                lost(e)
+        log.write(line)
+    return log, tee
 
-    class _Log:
-        @staticmethod
-        def close():
-            if state["log"] is not None:
-                try:
-                    state["log"].close()
-                except OSError:
-                    pass
-    return _Log, tee
+
+class _RunLog:
+    """A run's log file, written line by line; the first fault is one warning and the log is given up."""
+
+    def __init__(self, path: Path):
+        self.path, self.file = path, None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            # surrogateescape: a file name read under a C locale goes out as the bytes it came in as
+            self.file = open(path, "a", encoding="utf-8", errors="surrogateescape")
+        except OSError as e:
+            self._lost(e)
+
+    def write(self, line: str):
+        if self.file is None:
+            return
+        try:
+            self.file.write(line + "\n")
+            self.file.flush()
+        except OSError as e:
+            self._lost(e)
+
+    def close(self):
+        if self.file is not None:
+            try:
+                self.file.close()
+            except OSError:
+                pass
+            self.file = None
+
+    def _lost(self, e):
+        print(f"drumflow: warning: {self.path}: the run log cannot be written ({fault_reason(e)}); the run goes on "
+              f"without it", file=sys.stderr)
+        self.close()
 
 
 def _file_stem(name: str) -> str:
@@ -316,10 +317,11 @@ def _file_stem(name: str) -> str:
     return name[:60] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
 
 
-def run_record(spec, version, out, caller, scheduler=None) -> dict:
-    """What the history keeps of a run besides its counts: the spec, the code, who ran it and where it wrote."""
+def run_record(spec, version, out, caller) -> dict:
+    """What the history keeps of a run besides its counts and where it ran (workers, scheduler: set once the
+    executor is up): the spec, the code, who ran it and where it wrote."""
     return dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
-                numerics_version=version, scheduler=scheduler, overrides=list(spec.overrides), caller=caller,
+                numerics_version=version, overrides=list(spec.overrides), caller=caller,
                 out_path=str(Path(out).resolve()) if out is not None else None)   # absolute: where it ran
 
 
@@ -396,8 +398,7 @@ def make(experiments, results, workers=None, scheduler=None, say=print, use_cach
     except figures.NotOurs as e:
         made = e.written
         for path in e.refused:
-            print(f"drumflow: {path}: exists and is not a figure drumflow wrote (or is a link); drumflow does not "
-                  f"overwrite it: move it away to have it drawn", file=sys.stderr)
+            print(f"drumflow: {figures.refusal(path)}", file=sys.stderr)
         refused += e.refused
     for path in made:
         say(f"{path}: written")

@@ -576,11 +576,6 @@ def read(text: str, path, overrides, schemas: dict) -> Spec:
 
 # ---------------------------------------------------------------- physics checks across keys
 
-def check_size(spec: Spec, estimate) -> None:
-    """The generic size limits (budget.check) on a study's estimate."""
-    budget.check(spec, estimate)
-
-
 def rk4_stable_dt(p: Params, omega_max: float, scheme=RK4) -> float:
     """A priori bound on a stable step of a deterministic scheme for one parameter set up to omega_max
     (Params.max_spectral_rate)."""

@@ -149,6 +149,18 @@ class ForeignFile(UsageError):
 NETCDF_SIGNATURES = (b"\x89HDF\r\n\x1a\n", b"CDF\x01", b"CDF\x02")
 
 
+def global_attrs(path) -> dict:
+    """A netCDF file's global attributes (its provenance, for a drumflow dataset), without loading its data.
+    Raises what netCDF and HDF raise for a file that does not open (OSError, ValueError and others)."""
+    with xr.open_dataset(path, engine="netcdf4") as ds:
+        return dict(ds.attrs)
+
+
+def ours(attrs: dict) -> bool:
+    """Whether global attributes are a drumflow dataset's provenance."""
+    return "drumflow_version" in attrs and "spec_hash" in attrs
+
+
 def replaceable(path) -> bool:
     """A regular file drumflow may replace: one of its datasets, or a damaged netCDF file (a truncated or
     corrupt dataset, which make recomputes). Anything else is somebody's file."""
@@ -156,8 +168,7 @@ def replaceable(path) -> bool:
     if not path.is_file():
         return False
     try:
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            return "drumflow_version" in ds.attrs and "spec_hash" in ds.attrs
+        return ours(global_attrs(path))
     except Exception:   # not readable as netCDF: replaceable only if it is a damaged one
         try:
             with open(path, "rb") as f:
@@ -219,10 +230,10 @@ def check_replaceable_by(path, spec, force: bool) -> None:
     if not path.is_file():
         return
     try:
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            made_from, study, spec_name = ds.attrs.get("spec_path"), ds.attrs.get("study"), ds.attrs.get("spec_name")
+        attrs = global_attrs(path)
     except Exception:   # damaged: make recomputes it
         return
+    made_from, study, spec_name = attrs.get("spec_path"), attrs.get("study"), attrs.get("spec_name")
     if made_from is None:
         return
     if study is not None and study != spec.study and git_tracked(path):
@@ -292,17 +303,15 @@ def file_state(path, spec_hash: str) -> str:
     if not os.access(path, os.R_OK):
         return "unreadable (permission denied)"
     try:
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            stored = ds.attrs.get("spec_hash")
-            ours = "drumflow_version" in ds.attrs
+        attrs = global_attrs(path)
     except Exception as e:   # truncated or not netCDF: HDF and netCDF raise OSError, ValueError and others
         if replaceable(path):
             return f"corrupt ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'cannot be opened'}; " \
                    f"make recomputes it)"
         return "foreign (not a netCDF file; make will not replace it: move it away)"
-    if stored is None or not ours:
+    if not ours(attrs):
         return "foreign (a netCDF file without drumflow's provenance; make will not replace it: move it away)"
-    return "up to date" if stored == spec_hash else "stale"
+    return "up to date" if attrs["spec_hash"] == spec_hash else "stale"
 
 
 REFERENCE = ("Surface flow of rotated granular systems and the impact of macromechanical stochastics "

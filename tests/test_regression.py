@@ -43,7 +43,7 @@ def _first_difference(expected: dict, got: dict) -> str:
 def test_numbers_are_those_recorded_for_the_numerics_version(case, tmp_path):
     study = CASES[case][0]
     got = run_case(case, tmp_path)
-    version = driver(study).NUMERICS_VERSION
+    version = driver(study).numerics_version
     recorded = _recorded()
     if version not in recorded.get(case, {}):
         if RECORD:

@@ -42,6 +42,7 @@ import pkgutil
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
+from .. import budget
 from .. import spec as _spec
 from ..errors import SpecError
 
@@ -90,15 +91,6 @@ class Study:
         """What a dataset's hash and its `numerics_version` attribute carry: the numerics, and the layout."""
         return self.numerics_version + (f"+layout-{self.layout}" if self.layout else "")
 
-    # The spellings the rest of the package and the tests have used since issue 2.
-    @property
-    def NUMERICS_VERSION(self) -> str:   # noqa: N802
-        return self.numerics_version
-
-    @property
-    def STORES_CELLS(self) -> bool:   # noqa: N802
-        return self.stores_cells
-
 
 _REGISTRY: dict[str, Study] = {}
 
@@ -143,7 +135,7 @@ def parse(text: str, path="<spec>", overrides=()) -> _spec.Spec:
     spec = _spec.read(text, path, overrides, schemas())
     _spec.check_model(spec)
     study(spec.study).check(spec)
-    _spec.check_size(spec, study(spec.study).estimate(spec))
+    budget.check(spec, study(spec.study).estimate(spec))
     return spec
 
 

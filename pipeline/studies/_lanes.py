@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 import xarray as xr
 
-from ..labels import Variable, cell_grid, cell_values, cf
+from ..labels import COUNT_ENCODING, Variable, cell_grid, cell_values, cf
 from ..schemes import SIEM
 from ..status import Status
 from . import Plan
@@ -36,10 +36,7 @@ STAT_ATTRS = {
     "bridge_stops_expected": ("1", "sum of the Brownian-bridge crossing chances over the steps that test "
                                    "one: the expected number of bridge stops"),
 }
-COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk; -1 marks a failed cell
-
-
-COUNT_ENCODING = {"dtype": "int32", "_FillValue": np.int32(-1)}
+COUNTS = ("n_avalanches", "n_phi_max", "longest_streak")   # integers on disk (labels.COUNT_ENCODING)
 
 
 def statistics_variables(results, names, extra_dims=()) -> dict:

@@ -13,7 +13,7 @@ import xarray as xr
 
 from ..observables import observed_order
 from ..status import Status
-from ..labels import Variable, declare, label_model, status_output, status_variable
+from ..labels import COUNT_ENCODING, Variable, declare, label_model, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
@@ -27,7 +27,7 @@ STORES_CELLS = False   # a few cells, each a single deterministic path
 OUTPUTS = {
     "switch_omega": Variable(("epsilon",), "1", "up-ramp switching point: omega at the last stop"),
     "gap": Variable(("epsilon",), "1", "omega_T minus the switching point"),
-    "avalanches": Variable(("epsilon",), "1", "stops on the ramp", encoding={"dtype": "int32", "_FillValue": np.int32(-1)}),
+    "avalanches": Variable(("epsilon",), "1", "stops on the ramp", encoding=COUNT_ENCODING),
     "omega_T": Variable((), "1", "transition rotation rate (RK4, the same step)"),
     "status": status_output(("epsilon",)),
     "epsilon": Variable(("epsilon",), "1", "ramp rate d(omega)/dt"),   # its coordinate

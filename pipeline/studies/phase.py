@@ -15,13 +15,12 @@ import xarray as xr
 from .. import phases as ph
 from .. import theory
 from ..model import Params
-from ..status import Status
 from ..labels import Variable, declare, label_model, over_cells, status_output, status_variable
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study, noisy
-from ._lanes import PathCell, Reads, integrator_note, lane_plan
+from ._lanes import PathCell, Reads, integrator_note, lane_plan, statistics_variables
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -148,20 +147,10 @@ def plan(spec) -> Plan:
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     taus, criteria, lengths = plan.const[1], plan.const[2], plan.const[3]
     measured = spec.integrator.t_end - spec.integrator.transient
-    failed = np.array([r["status"] != Status.OK for r in results])
-
-    sizes = {"cf_duration": len(taus), "criterion": len(criteria), "run_length": len(lengths)}
-
-    def column(name):
-        """The results' `name` over 'cell' and its declared dimensions beyond the cell's, NaN where it failed."""
-        dims = OUTPUTS[name].dims[len(CELL_DIMS):]
-        values = np.array([r[name] for r in results], float).reshape(len(results), *(sizes[d] for d in dims))
-        values[failed] = np.nan
-        return xr.DataArray(values, dims=("cell", *dims))
-
     ds = plan.grid.assign(status=status_variable(results))
     for name in ("n_stops", "rest_time", *COUNT_ATTRS, "longest_streak", "avalanching_windows"):
-        ds[name] = column(name)
+        # over 'cell' and the declared dimensions beyond the cell's, NaN where the cell failed
+        ds = ds.assign(statistics_variables(results, [name], OUTPUTS[name].dims[len(CELL_DIMS):]))
     ds = ds.unstack("cell")
     ds.coords["cf_duration"] = ("cf_duration", taus)
     ds.coords["criterion"] = ("criterion", np.asarray(criteria))
