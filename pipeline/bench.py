@@ -26,7 +26,7 @@ from numba import njit
 
 from . import ensemble as E
 from . import kernels as K
-from . import model, orchestration, trig
+from . import model, orchestration, overhead, trig
 from .jitcache import track_sources
 from .model import Params
 from .runner import Executor
@@ -256,46 +256,13 @@ def store_costs(spec, rounds=ROUNDS):
             cells = cellstore.CellStore(tmp)
             start = time.perf_counter()
             for i in range(0, len(results), chunk):
-                cells.put([(cellstore.cell_key(w), "noisy", noisy_study.NUMERICS_VERSION, w, r)
+                cells.put([(cellstore.key_of(w), "noisy", noisy_study.NUMERICS_VERSION, w, r)
                            for w, r in zip(plan.what[i:i + chunk], results[i:i + chunk])])
             best = min(best, (time.perf_counter() - start) / len(results))
             cells.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
             size = cells.size() / len(results)
             cells.close()
     return best, size
-
-
-def planning_costs(spec, n_seeds=200, rounds=ROUNDS):
-    """Per cell, best of rounds: seconds to plan a noisy sweep (grid, cells, store values) and to hash its
-    store keys, and to look the keys up and verify them in a store that holds them (issue 16: the estimate
-    of a large sweep is printed before these run, since they grow with the sweep)."""
-    import dataclasses
-    import tempfile
-
-    from . import cells as cellstore
-    from .studies import noisy as noisy_study
-
-    big = dataclasses.replace(spec, sweep=dataclasses.replace(spec.sweep, seeds=n_seeds))
-    plan_s = hash_s = look_s = math.inf
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        plan = noisy_study.plan(big)
-        t1 = time.perf_counter()
-        keys = [cellstore.cell_key(w) for w in plan.what]
-        t2 = time.perf_counter()
-        plan_s, hash_s = min(plan_s, (t1 - t0) / len(keys)), min(hash_s, (t2 - t1) / len(keys))
-    rng = np.random.default_rng(0)
-    with tempfile.TemporaryDirectory() as tmp:
-        cells = cellstore.CellStore(tmp)
-        cells.put([(k, "noisy", noisy_study.NUMERICS_VERSION, w, _synthetic_noisy_result(rng))
-                   for k, w in zip(keys, plan.what)])
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            got = cells.get(keys)
-            look_s = min(look_s, (time.perf_counter() - t0) / len(keys))
-        cells.close()
-    assert len(got) == len(keys)
-    return len(keys), plan_s, hash_s, look_s
 
 
 def step_bias(spec, omegas=(0.1, 0.25, 0.6, 1.0), dts=(2e-3, 1e-3), fine=5e-4):
@@ -361,7 +328,7 @@ plan = noisy.plan(spec)
 rng = np.random.default_rng(0)
 cells = cellstore.CellStore(sys.argv[2])
 for i in range(0, len(plan.cells), 1000):
-    cells.put([(cellstore.cell_key(w), "noisy", noisy.NUMERICS_VERSION, w, _synthetic_noisy_result(rng))
+    cells.put([(cellstore.key_of(w), "noisy", noisy.NUMERICS_VERSION, w, _synthetic_noisy_result(rng))
                for w in plan.what[i:i + 1000]])
 start = time.perf_counter()
 with Executor(workers=1, progress=False) as ex:
@@ -398,7 +365,7 @@ def deterministic_cell_costs(experiments):
     what = [{"study": "deterministic", "cell": list(c[0]) + [c[1]]} for c in plan.cells]
     with tempfile.TemporaryDirectory() as tmp:
         cells = cellstore.CellStore(tmp)
-        put, _ = best_of(lambda: cells.put([(cellstore.cell_key(w), "deterministic", det.NUMERICS_VERSION, w,
+        put, _ = best_of(lambda: cells.put([(cellstore.cell_key(w), "deterministic", det.NUMERICS_VERSION, cellstore.canonical(w),
                                               {k: float(v) for k, v in r.items()}) for w, r in zip(what, results)]))
         cells.close()
     return compute / len(plan.cells), put / len(plan.cells)
@@ -477,10 +444,10 @@ def report(experiments: Path, full: bool, out=print):
     row("compute a canonical Fig. 3 cell (one core, the seeds of 2 omegas as lanes)", f"{cell:.3f} s/cell")
     row("store overhead / compute", f"{100 * per_cell / cell:.3f} %", "target < 2 %")
     row("bytes per stored cell", f"{size:.0f} B")
-    n, plan_s, hash_s, look_s = planning_costs(fig3)
-    row(f"plan a noisy sweep ({n} cells: Fig. 3 with 200 seeds)", f"{1e6 * plan_s:.1f} us/cell")
-    row("hash its store keys", f"{1e6 * hash_s:.1f} us/cell")
-    row("look them up and verify them (checksum, values) in a store that holds them", f"{1e6 * look_s:.1f} us/cell")
+    n, plumbing = overhead.rows(fig3, full)
+    out(f"the pipeline's own cost per cell: a {n}-cell noisy sweep (Fig. 3's, t_end tiny), beside the code before")
+    for r in plumbing:
+        row(*r)
     det_compute, det_put = deterministic_cell_costs(experiments)
     row("deterministic cell: compute / store", f"{1e6 * det_compute:.0f} / {1e6 * det_put:.0f} us",
         "stored only if storing is cheaper")

@@ -19,6 +19,7 @@ import io
 import json
 import os
 import sqlite3
+import struct
 import threading
 import time
 from contextlib import contextmanager
@@ -27,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import Fault, fault_reason, write_fault
+from .gcpause import paused
 
 FILE = Path(".cache") / "cells.sqlite"   # under the results folder
 # Of the table and the encoding; a store of another version is emptied, not misread. 3: each row's checksum.
@@ -43,6 +45,11 @@ CREATE TABLE IF NOT EXISTS cells (
 )"""
 TIMEOUT = 60.0   # seconds a process waits for another one's lock on the store
 KEYS_PER_QUERY = 500   # SQLite's default limit on host parameters is 999
+# A commit writes every page it touched, and random keys touch an index page per cell: with 16 KiB pages
+# and a 64 MiB page cache a commit of 8192 cells costs 5.6 us a cell in SQLite, against 8.8 us with
+# SQLite's defaults (4 KiB, 2 MiB), measured on 200,000 cells (docs/benchmarks.md).
+PAGE_SIZE = 16384
+CACHE_KIB = 65536
 REMEDY = "drumflow clean --store moves it aside and starts a fresh one"
 
 
@@ -58,31 +65,96 @@ def canonical(what: dict) -> str:
 
 
 def cell_key(what: dict) -> str:
-    return _key_of(canonical(what))
+    return key_of(canonical(what))
 
 
-def _key_of(what_text: str) -> str:
+def key_of(what_text: str) -> str:
     return hashlib.sha256(what_text.encode()).hexdigest()[:32]
 
 
+def canonical_columns(constant: dict, columns: dict) -> list[str]:
+    """canonical({**constant, name: column[i] for each column}) for every i, written from one template:
+    the constant part is encoded once, and each column on its own. The texts, and so the keys, are exactly
+    canonical()'s (tests/test_cells.py); planning 1e6 cells spent most of its time in json.dumps of
+    near-identical dicts.
+
+    columns: name -> a sequence of JSON-typed values (tuples for lists), all of one length."""
+    names = list(columns)
+    marks = {n: json.dumps(f"\x00{i}\x00") for i, n in enumerate(names)}
+    text = canonical({**constant, **{n: json.loads(m) for n, m in marks.items()}})
+    if any(text.count(m) != 1 for m in marks.values()):   # a constant that looks like a mark: no template
+        return [canonical({**constant, **dict(zip(names, row))}) for row in zip(*columns.values())]
+    order = sorted(names, key=lambda n: text.index(marks[n]))
+    template = text.replace("%", "%%")
+    for n in order:
+        template = template.replace(marks[n], "%s")
+    encoded = [_encode_column(columns[n]) for n in order]
+    return [template % values for values in zip(*encoded)]
+
+
+def _encode_column(values) -> list[str]:
+    """json.dumps of each value, once per distinct object: a sweep's cells share the few objects of its grid's
+    axes (1000 omegas for 1e6 cells), and json's shortest repr of a float was a third of planning."""
+    values = list(values)
+    ids = list(map(id, values))   # every value is alive in `values`, so an id names one object
+    encoded = {i: json.dumps(v) for i, v in dict(zip(ids, values)).items()}
+    return list(map(encoded.__getitem__, ids))
+
+
 def checksum(key: str, what_text: str, blob: bytes) -> str:
-    """Of a row's identity and bytes: any change to the stored key, values or result shows in it."""
-    h = hashlib.blake2b(digest_size=16)
-    for part in (key.encode(), what_text.encode(), bytes(blob)):
-        h.update(len(part).to_bytes(8, "little"))
-        h.update(part)
-    return h.hexdigest()
+    """Of a row's identity and bytes: any change to the stored key, values or result shows in it. Each part
+    is hashed with its length in front, so that no two rows' parts run together alike."""
+    k, w, b = key.encode(), what_text.encode(), bytes(blob)
+    framed = b"".join((_LENGTH(len(k)), k, _LENGTH(len(w)), w, _LENGTH(len(b)), b))
+    return hashlib.blake2b(framed, digest_size=16).hexdigest()
+
+
+_LENGTH = struct.Struct("<Q").pack   # a part's length, 8 bytes little-endian
 
 
 def encode(result: dict) -> bytes:
     """One .npy record with a field per result (arrays as subarray fields): one header to read per cell."""
+    return encode_many([result])[0]
+
+
+def encode_many(results) -> list[bytes]:
+    """encode() of each result, byte for byte, with one record array and one header per record type: the
+    results of a chunk share their fields, and np.save of each cell alone took 30 us."""
+    out, groups = [None] * len(results), {}
+    for i, r in enumerate(results):
+        types = tuple(map(type, r.values()))
+        # Python scalars of the same names and types make the same record type; anything else (an array, a
+        # numpy scalar) is typed by its own values.
+        sig = (tuple(r), types) if all(t in _SCALARS for t in types) else _record_type(r)
+        groups.setdefault(sig, []).append(i)
+    for sig, members in groups.items():
+        dtype = sig if isinstance(sig, np.dtype) else _record_type(results[members[0]])
+        if _all_scalar(dtype):
+            records = np.array([tuple(results[i].values()) for i in members], dtype=dtype)
+        else:
+            records = np.zeros(len(members), dtype=dtype)
+            for name in dtype.names:
+                records[name] = [np.asarray(results[i][name]) for i in members]
+        header, data, size = _npy_prefix(dtype), records.tobytes(), dtype.itemsize
+        for k, i in enumerate(members):
+            out[i] = header + data[k * size:(k + 1) * size]
+    return out
+
+
+_SCALARS = (float, int, bool)
+
+
+def _record_type(result) -> np.dtype:
     values = {k: np.asarray(v) for k, v in result.items()}
-    record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
-    for k, v in values.items():
-        record[k] = v
+    return np.dtype([(k, v.dtype, v.shape) for k, v in values.items()])
+
+
+@functools.lru_cache(maxsize=256)
+def _npy_prefix(dtype) -> bytes:
+    """What np.save writes before the data of a 0-d array of `dtype` (magic, version, header)."""
     buf = io.BytesIO()
-    np.save(buf, record, allow_pickle=False)
-    return buf.getvalue()
+    np.save(buf, np.zeros((), dtype=dtype), allow_pickle=False)
+    return buf.getvalue()[:-dtype.itemsize]
 
 
 @functools.lru_cache(maxsize=1024)
@@ -108,7 +180,14 @@ def decode(blob: bytes) -> dict:
         record = np.load(io.BytesIO(blob), allow_pickle=False)[()]
     else:
         record = np.frombuffer(blob, dtype=header[0], count=1, offset=header[1])[0]
+        if _all_scalar(header[0]):   # one item() for the record, not one per field: a third of the cost
+            return dict(zip(header[0].names, record.item()))
     return {k: (record[k].item() if record[k].ndim == 0 else record[k].copy()) for k in record.dtype.names}
+
+
+@functools.lru_cache(maxsize=256)
+def _all_scalar(dtype) -> bool:
+    return all(dtype[name].shape == () and dtype[name].names is None for name in dtype.names)
 
 
 class CellStore:
@@ -134,9 +213,13 @@ class CellStore:
                 self.db.execute("SELECT count(*) FROM sqlite_master").fetchone()   # a file that is no database
                 return
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            if not self.path.exists():   # SQLite creates its files 0644; drumflow's files take the umask
+            new = not self.path.exists()
+            if new:   # SQLite creates its files 0644; drumflow's files take the umask
                 os.close(os.open(self.path, os.O_CREAT | os.O_WRONLY, 0o666))
             self.db = sqlite3.connect(self.path, timeout=TIMEOUT, check_same_thread=False)
+            if new:
+                self.db.execute(f"PRAGMA page_size={PAGE_SIZE}")   # before the first table; an old store keeps its own
+            self.db.execute(f"PRAGMA cache_size=-{CACHE_KIB}")
             self._initialise()
 
     @contextmanager
@@ -197,7 +280,7 @@ class CellStore:
         """key -> result for the keys that are stored and pass their check; rows that fail it are deleted
         (in a writable store) and counted in `rejected`."""
         keys, out, bad = list(keys), {}, []
-        with self._faults():
+        with self._faults(), paused():
             for i in range(0, len(keys), KEYS_PER_QUERY):
                 chunk = keys[i:i + KEYS_PER_QUERY]
                 rows = self.db.execute(f"SELECT key, what, result, checksum FROM cells WHERE key IN "
@@ -217,12 +300,13 @@ class CellStore:
         return out
 
     def put(self, entries) -> int:
-        """Store (key, study, numerics, what, result) entries in one transaction; returns how many.
+        """Store (key, study, numerics, what, result) entries (what: its canonical text) in one transaction; returns how many.
         Called after computing began: a fault here is exit code 1, with every earlier put kept."""
         now = time.time()
         rows = []
-        for k, study, numerics, what, result in entries:
-            text, blob = canonical(what), encode(result)
+        entries = list(entries)
+        blobs = encode_many([result for *_, result in entries])
+        for (k, study, numerics, text, _), blob in zip(entries, blobs):
             rows.append((k, study, numerics, text, blob, checksum(k, text, blob), now))
         with self._faults(exit_code=1), self.db:
             self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
@@ -273,7 +357,7 @@ def verified(key, what, blob, check) -> dict | None:
     try:
         if not isinstance(what, str) or not isinstance(check, str) or blob is None:
             return None
-        if checksum(key, what, blob) != check or _key_of(what) != key:
+        if checksum(key, what, blob) != check or key_of(what) != key:
             return None
         return decode(blob)
     except Exception:   # a header that no longer parses: damaged in a way the checksum missed

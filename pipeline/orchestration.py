@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import fcntl
+import math
 import sys
 import time
 from contextlib import contextmanager
@@ -20,6 +21,7 @@ import xarray as xr
 from . import store, tracking
 from . import cells as cellstore
 from .errors import DrumflowError, Fault, SpecError, UsageError, fault_reason
+from .gcpause import paused
 from .spec import FORMAT_VERSION, Spec
 from .studies import driver, load
 from .status import Status, message
@@ -91,20 +93,24 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     if whole.cells >= LARGE_SWEEP:   # planning and looking up a large sweep takes a while: the estimate first
         say(f"planning {whole.cells} cells; for the whole sweep, " + whole.describe(executor.workers))
     plan = study.plan(spec)
-    keys = [cellstore.cell_key(w) if w is not None else None for w in plan.what]
-    stored = cells.get(k for k in keys if k is not None)
+    with paused():
+        keys = [cellstore.key_of(w) if w is not None else None for w in plan.what]
+        stored = cells.get(k for k in keys if k is not None)
     rejected = getattr(cells, "rejected", 0)
     if rejected:
         print(f"drumflow: warning: {cells.path}: {rejected} stored cells failed their check (damaged or edited) "
               f"and are recomputed", file=sys.stderr)
     usable = study.usable
-    results = [stored[k] if k in stored and usable(stored[k], c) else None for k, c in zip(keys, plan.cells)]
+    with paused():
+        results = [stored[k] if k in stored and usable(stored[k], c) else None for k, c in zip(keys, plan.cells)]
     todo = [i for i, r in enumerate(results) if r is None]
     say(f"cells: {len(results)} total, {len(results) - len(todo)} cached, {len(todo)} to compute")
     if todo:
         share = len(todo) / len(results)
         say(whole._replace(cells=len(todo), steps=whole.steps * share, core_seconds=whole.core_seconds * share)
             .describe(executor.workers))
+    pending = _Pending(cells)
+
     def finished(positions, outs):
         entries = []
         for j, out in zip(positions, outs):
@@ -112,22 +118,52 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
             results[i] = out
             if keys[i] is not None:
                 entries.append((keys[i], spec.study, study.numerics_version, plan.what[i], out))
-        cells.put(entries)
+        pending.add(entries)
 
     try:
-        executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label, on_result=finished,
-                     batched=plan.batched)
+        try:
+            executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label,
+                         on_result=finished, batched=plan.batched)
+        finally:   # whatever ends the map, what finished is stored
+            pending.flush()
     except KeyboardInterrupt:   # the store says what was kept: an interrupt may land after a commit
         kept = len(cells.get(keys[i] for i in todo if keys[i] is not None))
         raise Interrupted(kept, cells.path or "nowhere (--no-cache)", len(results), len(results) - len(todo)) from None
     failed = {}
-    for label, r in zip(plan.labels, results):
+    for i, r in enumerate(results):
         if r["status"] != Status.OK:
-            failed.setdefault(Status(r["status"]), []).append(label)
-    ds = study.assemble(spec, plan, results, executor)
+            failed.setdefault(Status(r["status"]), []).append(plan.labels[i])
+    with paused():
+        ds = study.assemble(spec, plan, results, executor)
     wall = time.perf_counter() - t0
     ds.attrs.update(store.provenance(spec, study.version, wall))
     return Outcome(ds, wall, len(results), len(results) - len(todo), len(todo), failed)
+
+
+COMMIT_CELLS = 8192     # finished cells committed to the store together (_Pending)
+COMMIT_SECONDS = 1.0
+
+
+class _Pending:
+    """Finished cells on their way to the store: committed together once COMMIT_CELLS are waiting or
+    COMMIT_SECONDS have passed since the last commit (the first chunk at once), and at the end of the map however it ends. SQLite
+    writes every index page a transaction touches, and random keys touch one page a cell: a commit per
+    task of 128 cells cost 14 us a cell, one per 8192 cells 6 us (docs/benchmarks.md). A cell finished
+    in the last COMMIT_SECONDS before a crash of the process (not an interrupt) is computed again."""
+
+    def __init__(self, cells):
+        self.cells, self.entries, self.last = cells, [], -math.inf   # the first chunk at once
+
+    def add(self, entries):
+        self.entries.extend(entries)
+        if len(self.entries) >= COMMIT_CELLS or time.monotonic() - self.last >= COMMIT_SECONDS:
+            self.flush()
+
+    def flush(self):
+        if self.entries:
+            entries, self.entries = self.entries, []
+            self.cells.put(entries)
+        self.last = time.monotonic()
 
 
 def build(spec: Spec, executor) -> tuple[xr.Dataset, float]:
@@ -352,7 +388,7 @@ def dry_run(experiments, results, say=print) -> list:
         reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
                                                                   numerics_version(spec.study), FORMAT_VERSION)
         plan = driver(spec.study).plan(spec)
-        cached = cached_count(results, [cellstore.cell_key(w) for w in plan.what if w is not None])
+        cached = cached_count(results, [cellstore.key_of(w) for w in plan.what if w is not None])
         per_cell = tracking.seconds_per_cell(results, spec.name)
         to_compute = len(plan.cells) - cached
         eta = f"~{per_cell * to_compute:.0f} s from the run history" if per_cell is not None else "no estimate"
@@ -440,7 +476,7 @@ def clean(experiments, results, dry_run=False) -> tuple[int, int]:
         return 0, 0
     wanted = set()
     for spec in specs_in(experiments):
-        wanted.update(cellstore.cell_key(w) for w in driver(spec.study).plan(spec).what if w is not None)
+        wanted.update(cellstore.key_of(w) for w in driver(spec.study).plan(spec).what if w is not None)
     cells = cellstore.CellStore(results, readonly=True) if dry_run else open_cells(results)
     try:
         if dry_run:

@@ -183,7 +183,7 @@ def _open_and_put(folder, barrier, errors):
     barrier.wait()   # every process opens the new store at the same instant
     try:
         cells = cellstore.CellStore(folder)
-        cells.put([(f"k{os.getpid()}", "noisy", "v", {}, {"x": 1.0})])
+        cells.put([(f"k{os.getpid()}", "noisy", "v", "{}", {"x": 1.0})])
         cells.close()
     except Exception as e:
         errors.put(repr(e))
@@ -311,3 +311,19 @@ def test_a_damaged_numba_cache_is_recompiled_with_a_warning(project, tmp_path):
     assert "numba cache" in again.stderr and "compiling afresh" in again.stderr
     third = subprocess.run(cmd, capture_output=True, text=True, cwd=project, env=env)
     assert third.returncode == 0 and "numba cache" not in third.stderr   # the damaged files were replaced
+
+
+def _chunk_sizes(cells):
+    return [len(cells)] * len(cells)
+
+
+def test_a_large_sweep_is_cut_into_tasks_of_about_lanes_per_task():
+    """A task is what an interrupt or a lost worker costs and what one progress line covers: a million-cell
+    sweep was cut into 32 tasks of 31,250 lanes (16 tasks a worker), now into tasks of LANES_PER_TASK."""
+    from pipeline.runner import Executor
+
+    for n in (3, 1000, 20_000):
+        with Executor(workers=2, progress=False) as ex:
+            sizes = ex.map(_chunk_sizes, range(n), batched=True)
+        tasks = max(2, -(-n // LANES_PER_TASK)) if n >= 2 else 1
+        assert max(sizes) <= -(-n // tasks) and len(set(sizes)) <= 2 and sum(1 / s for s in sizes) == pytest.approx(min(n, tasks))

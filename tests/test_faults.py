@@ -99,7 +99,7 @@ def test_the_store_may_be_used_from_another_thread(project):
     db = cellstore.CellStore(project / "results")
     what = {"study": "x", "n": 1}
     out = []
-    t = threading.Thread(target=lambda: out.append(db.put([(cellstore.cell_key(what), "x", "1", what,
+    t = threading.Thread(target=lambda: out.append(db.put([(cellstore.cell_key(what), "x", "1", cellstore.canonical(what),
                                                              {"status": 0, "a": 1.5})])))
     t.start()
     t.join()

@@ -1,15 +1,21 @@
 """Property tests of the two readers that take text from outside: the spec reader and the history reader
 (hypothesis, a test-only dependency: it searches the inputs a hand-written case list would miss and shrinks a
 failure to its smallest form). Whatever the input, each either reads it or refuses it in its own way: a
-SpecError naming the file and a key, or a skipped and counted history line; never another exception."""
+SpecError naming the file and a key, or a skipped and counted history line; never another exception. And
+the store's fast paths (templated keys, chunked encoding, the checksum) against the plain code they replace."""
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import string
+
+import numpy as np
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from pipeline import cells as cellstore
 from pipeline import tracking
 from pipeline.errors import SpecError
 from pipeline.studies import parse
@@ -86,3 +92,62 @@ def test_the_history_reader_keeps_every_record_and_skips_the_rest(tmp_path_facto
         assert set(run) == set(tracking.RECORD_KEYS) and isinstance(run["time"], str)
     tracking.log_table(runs)
     tracking.seconds_per_cell(folder, None)
+
+
+# ---------------------------------------------------------------- the store's fast paths equal the plain ones
+
+JSON_SCALARS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**62, 2**62), st.booleans(),
+                         st.sampled_from([0.0, -0.0, 0, 1, 1.0, True, False]), st.text(max_size=5))
+COLUMN_VALUE = st.one_of(JSON_SCALARS, st.tuples(JSON_SCALARS, JSON_SCALARS))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 3).flatmap(lambda k: st.lists(st.tuples(*[COLUMN_VALUE] * k), min_size=1, max_size=12)),
+       st.dictionaries(st.sampled_from(["study", "numerics", "x%s", "%d", "z"]), JSON_SCALARS, max_size=3))
+def test_the_templated_store_values_are_json_dumps_of_each_cell(rows, constant):
+    """A lane plan writes its cells' store values from one template (cells.canonical_columns); each text, and so
+    each key, must be exactly json.dumps(sort_keys=True) of the cell's own dict, whatever the values: 1, 1.0
+    and True, 0.0 and -0.0, NaN, a '%' in a constant, the same object in many cells."""
+    names = [f"c{j}" for j in range(len(rows[0]))]
+    columns = {n: [row[j] for row in rows] for j, n in enumerate(names)}
+    texts = cellstore.canonical_columns(constant, columns)
+    assert texts == [json.dumps({**constant, **dict(zip(names, row))}, sort_keys=True) for row in rows]
+
+
+def test_a_constant_that_looks_like_a_template_mark_still_gives_json_dumps():
+    constant = {"a": "\x000\x00"}
+    assert cellstore.canonical_columns(constant, {"b": [1.5, 2]}) == [
+        json.dumps({"a": "\x000\x00", "b": 1.5}, sort_keys=True), json.dumps({"a": "\x000\x00", "b": 2}, sort_keys=True)]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.one_of(
+    st.fixed_dictionaries({"status": st.integers(0, 5), "x": st.floats(), "n": st.integers(-2**40, 2**40)}),
+    st.fixed_dictionaries({"status": st.integers(0, 5), "flag": st.booleans()}),
+    st.fixed_dictionaries({"status": st.integers(0, 5), "traj": st.integers(0, 3).map(lambda n: np.arange(2.0 * n))})),
+    min_size=1, max_size=10))
+def test_encoding_a_chunk_of_results_gives_each_cells_own_npy_record(results):
+    """The store encodes a chunk's results together (one record array per record type); each blob must be what
+    np.save writes for that cell alone, and decode back to the same values."""
+    for r, blob in zip(results, cellstore.encode_many(results)):
+        values = {k: np.asarray(v) for k, v in r.items()}
+        record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
+        for k, v in values.items():
+            record[k] = v
+        buf = io.BytesIO()
+        np.save(buf, record, allow_pickle=False)
+        assert blob == buf.getvalue()
+        back = cellstore.decode(blob)
+        assert back.keys() == r.keys()
+        for k in r:
+            np.testing.assert_array_equal(back[k], r[k])
+            assert type(back[k]) is (np.ndarray if isinstance(r[k], np.ndarray) else type(r[k]))
+
+
+def test_the_row_checksum_is_blake2b_of_the_length_framed_parts():
+    """Stored rows carry this checksum (SCHEMA_VERSION 3): computing it faster must not change it."""
+    key, what, blob = "0123abcd", '{"omega": 0.5}', b"\x93NUMPY\x01\x00"
+    h = hashlib.blake2b(digest_size=16)
+    for part in (key.encode(), what.encode(), blob):
+        h.update(len(part).to_bytes(8, "little") + part)
+    assert cellstore.checksum(key, what, blob) == h.hexdigest()

@@ -26,7 +26,7 @@ def case_spec(case, *overrides):
 
 
 def keys(spec):
-    return [cellstore.cell_key(w) for w in studies.study(spec.study).plan(spec).what]
+    return [cellstore.key_of(w) for w in studies.study(spec.study).plan(spec).what]
 
 
 def test_every_study_module_declares_itself():

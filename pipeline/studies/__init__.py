@@ -40,7 +40,7 @@ import importlib
 import os
 import pkgutil
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Sequence
 
 from .. import budget
 from .. import spec as _spec
@@ -49,8 +49,9 @@ from ..errors import SpecError
 
 class Plan(NamedTuple):
     cells: list                 # the first argument of `compute`, one per cell, in grid order
-    what: list                  # per cell: the dict its store key hashes (None: the study stores no cells)
-    labels: list[str]           # per cell: how a warning names it ("omega=0.3, Delta=0.05, seed=2")
+    what: list                  # per cell: the canonical JSON text (cells.canonical) of everything that determines
+                                # its numbers, which its store key hashes (None: the study stores no cells)
+    labels: Sequence[str]       # per cell: how a warning names it ("omega=0.3, Delta=0.05, seed=2")
     compute: Callable           # module-level compute(cell, *const) -> result dict with a "status"
     const: tuple = ()
     label: str = "cells"        # what a cell is, for the progress line

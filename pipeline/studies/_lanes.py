@@ -11,7 +11,9 @@ from typing import NamedTuple
 import numpy as np
 import xarray as xr
 
-from ..labels import COUNT_ENCODING, Variable, cell_grid, cell_values, cf
+from ..cells import canonical_columns
+from ..gcpause import paused
+from ..labels import COUNT_ENCODING, Variable, cell_grid, cf
 from ..schemes import SIEM
 from ..status import Status
 from . import Plan
@@ -115,19 +117,42 @@ def lane_plan(spec, *, study: str, numerics: str, axes: dict, cell, reads: Reads
     coords = {name: (values if isinstance(values, xr.DataArray) else
                      cf(values, (name,), *AXIS_ATTRS[name])) for name, values in axes.items()}
     grid = cell_grid(spec, coords)
-    declared = {**reads.values(spec), **extra}
-    cells, what, labels = [], [], []
-    for point in cell_values(grid):
-        p = spec.params_at(point)
-        fields = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
-        c = cell(fields, point)
-        identity = c.identity()
-        cells.append(c)
-        what.append({"study": study, "numerics": numerics, "params": fields, **identity, "base_seed": c.base_seed,
-                     **declared})
-        labels.append(", ".join([*(f"{d}={point[d]:g}" for d in spec.param_dims),
-                                 *(f"{k}={v:g}" for k, v in identity.items())]))
-    return Plan(cells, what, labels, compute, const, label, grid, batched=True)
+    index = grid.indexes["cell"]
+    dims, n_params = list(index.names), len(spec.param_dims)
+    # The grid's points as Python values, column by column (iterating the MultiIndex, or making a dict
+    # and a Params per cell, was most of the time of planning 1e6 cells).
+    columns = [np.array(level.tolist(), dtype=object)[codes].tolist() for level, codes in zip(index.levels, index.codes)]
+    fields_of, cells = {}, []
+    with paused():
+        for values in zip(*columns):
+            fields = fields_of.get(values[:n_params])
+            if fields is None:
+                p = spec.params_at(dict(zip(dims[:n_params], values[:n_params])))
+                fields = fields_of[values[:n_params]] = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+            cells.append(cell(fields, dict(zip(dims, values))))
+        identities = [c.identity() for c in cells]
+        names = tuple(identities[0]) if cells else ()
+        what = canonical_columns({"study": study, "numerics": numerics, **reads.values(spec), **extra},
+                                 {"params": [c.params for c in cells], **{n: [i[n] for i in identities] for n in names},
+                                  "base_seed": [c.base_seed for c in cells]})
+    return Plan(cells, what, CellLabels(cells, spec.param_dims), compute, const, label, grid, batched=True)
+
+
+class CellLabels:
+    """How a warning names each cell of a lane plan ("omega=0.3, Delta=0.05, seed=2"), made only for the cells
+    a warning names."""
+
+    def __init__(self, cells, param_dims):
+        self.cells, self.param_dims = cells, list(param_dims)
+
+    def __len__(self):
+        return len(self.cells)
+
+    def __getitem__(self, i) -> str:
+        c = self.cells[i]
+        fields = dict(zip(("phi_s", "phi_d", "delta", "Omega0sq"), c.params))
+        return ", ".join([*(f"{d}={fields[d]:g}" for d in self.param_dims),
+                          *(f"{k}={v:g}" for k, v in c.identity().items())])
 
 
 def _plain(x):

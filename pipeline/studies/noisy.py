@@ -161,7 +161,7 @@ def plan(spec) -> Plan:
 
     def cell(fields, c):
         w, D, s = float(c["omega"]), float(c["Delta"]), int(c["seed"])
-        record = (out.trajectory_dt, out.trajectory_t) if _wanted(wanted, w, D, s) else None
+        record = (out.trajectory_dt, out.trajectory_t) if wanted and _wanted(wanted, w, D, s) else None
         return NoisyCell(fields, w, D, s, sweep.base_seed, record)
 
     view = READS.view(spec)
