@@ -87,3 +87,15 @@ def write_fault(e: BaseException, path) -> str:
     if limit != resource.RLIM_INFINITY:
         return f"file too large for the file-size limit (ulimit -f) of {limit / 1e6:.2f} MB; {fault_reason(e)}"
     return fault_reason(e)
+
+
+class ClusterLost(Fault):
+    """The dask scheduler went away during a run (exit code 1); the caller keeps what finished."""
+
+    def __init__(self, address, reason, done=0, total=0, kept=None, where=None):
+        text = f"--scheduler {address}: the dask scheduler went away ({reason}) after {done} of {total} cells"
+        if kept is not None:
+            text += f"; {kept} cells finished in this run are kept in {where}: run again, against a new scheduler, " \
+                    f"to compute only the rest"
+        super().__init__(text, exit_code=1)
+        self.address, self.reason, self.done, self.total, self.kept = address, reason, done, total, kept

@@ -20,7 +20,7 @@ import xarray as xr
 
 from . import store, tracking
 from . import cells as cellstore
-from .errors import DrumflowError, Fault, SpecError, UsageError, fault_reason
+from .errors import ClusterLost, DrumflowError, Fault, SpecError, UsageError, fault_reason
 from .gcpause import paused
 from .spec import FORMAT_VERSION, Spec
 from .studies import driver, load
@@ -129,6 +129,11 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     except KeyboardInterrupt:   # the store says what was kept: an interrupt may land after a commit
         kept = len(cells.get(keys[i] for i in todo if keys[i] is not None))
         raise Interrupted(kept, cells.path or "nowhere (--no-cache)", len(results), len(results) - len(todo)) from None
+    except ClusterLost as e:
+        kept = len(cells.get(keys[i] for i in todo if keys[i] is not None))
+        lost = ClusterLost(e.address, e.reason, e.done, e.total, kept, cells.path or "nowhere (--no-cache)")
+        lost.cells = (len(results), len(results) - len(todo))
+        raise lost from None
     failed = {}
     for i, r in enumerate(results):
         if r["status"] != Status.OK:
@@ -285,6 +290,11 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
     except Interrupted as e:
         _record(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
                 cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=130)
+        raise
+    except ClusterLost as e:
+        total, cached = getattr(e, "cells", (e.total, 0))
+        _record(results, **record, cells_total=total, cells_cached=cached, cells_computed=e.kept or 0,
+                cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=1)
         raise
     record_outcome(results, record, outcome)
     n_failed = sum(map(len, outcome.failed.values()))

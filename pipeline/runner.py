@@ -15,7 +15,7 @@ from contextlib import contextmanager
 
 import dask.threaded
 
-from .errors import UsageError
+from .errors import ClusterLost, UsageError
 
 CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
 # Cells per task of a batched map. The lockstep kernel's cost per lane falls with the number of lanes
@@ -23,6 +23,12 @@ CONNECT_TIMEOUT = 10.0   # seconds to reach a scheduler before giving up
 # grid (1600 cells, 2 workers) tasks of 64, 128 and 200 cells took 22, 19 and 18 s: 128 keeps a dozen
 # tasks for load balance and resumable progress.
 LANES_PER_TASK = 128
+# A task that raises is run again this many times on a cluster. Tasks are pure (a cell's numbers depend
+# on its values alone, and nothing but the client writes the store), so a rerun gives the same numbers;
+# what fails once and not twice is the node's (memory, a full /tmp), not the cell's. A task whose
+# worker dies is rescheduled by dask itself (distributed.scheduler.allowed-failures, 3 by default).
+RETRIES = 2
+
 
 
 def _run_chunk(func, chunk, const, batched=False):
@@ -89,7 +95,8 @@ class Executor:
 
     def __exit__(self, *exc):
         if self._client is not None and self._own_client:
-            self._client.close()
+            with _quiet("distributed"):   # a client whose scheduler went away logs its reconnection attempts
+                self._client.close(timeout=CONNECT_TIMEOUT)
         self._client = None
 
     def map(self, func, cells, *const, label="cells", on_result=None, batched=False, serial=False):
@@ -137,25 +144,46 @@ class Executor:
 
             def submit(k, c):
                 return self._client.submit(_run_chunk, func, c, const, batched, key=f"chunk-{k}-{time.time_ns()}",
-                                           pure=False)
+                                           pure=False, retries=RETRIES)
 
-            if serial:
-                for k, c in enumerate(chunks):
-                    finished(k, submit(k, c).result())
-                return ordered
-            futures = [submit(k, c) for k, c in enumerate(chunks)]
-            index = {f.key: k for k, f in enumerate(futures)}
-            try:
-                for future in as_completed(futures, loop=self._client.loop):
-                    finished(index[future.key], future.result())
-            except BaseException:
-                self._client.cancel(futures)
-                raise
+            with self._lost(progress):
+                if serial:
+                    for k, c in enumerate(chunks):
+                        finished(k, submit(k, c).result())
+                    return ordered
+                futures = [submit(k, c) for k, c in enumerate(chunks)]
+                index = {f.key: k for k, f in enumerate(futures)}
+                try:
+                    for future in as_completed(futures, loop=self._client.loop):
+                        finished(index[future.key], future.result())
+                except BaseException:
+                    if self._client.status == "running":
+                        self._client.cancel(futures)
+                    raise
         else:
             tasks = {f"chunk-{k}": (_run_chunk, func, c, const, batched) for k, c in enumerate(chunks)}
             dask.threaded.get(tasks, list(tasks), num_workers=1 if serial else self.workers,
                               callbacks=_chunk_callbacks(finished))
         return ordered
+
+
+    @contextmanager
+    def _lost(self, progress):
+        """The scheduler gone (killed, its node lost, the network down) as one ClusterLost line, not
+        distributed's traceback: the futures are cancelled for 'scheduler-connection-lost' at once, or
+        a comm error surfaces."""
+        from distributed.client import FutureCancelledError
+
+        try:
+            with _quiet("distributed"):
+                yield
+        except FutureCancelledError as e:
+            reason = getattr(e, "reason", None) or "its futures were cancelled"
+            raise ClusterLost(self.scheduler, reason, progress.done, progress.total) from None
+        except (OSError, TimeoutError) as e:   # distributed's CommClosedError is an OSError
+            if self._client is not None and self._client.status == "running":
+                raise
+            raise ClusterLost(self.scheduler, type(e).__name__, progress.done, progress.total) from None
 
 
 def connect(address: str):
@@ -196,16 +224,19 @@ def connect(address: str):
 
 @contextmanager
 def _quiet(logger):
-    """distributed logs a failed handshake as an error with a traceback; the refusal's one line says it."""
+    """distributed logs a failed handshake, or a lost scheduler, as an error with a traceback, from the
+    logger and from children with levels of their own (distributed.client); drumflow's one line says it."""
     import logging
 
-    log = logging.getLogger(logger)
-    level = log.level
-    log.setLevel(logging.CRITICAL)
+    names = [logger, *(n for n in logging.root.manager.loggerDict if n.startswith(logger + "."))]
+    levels = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL)
     try:
         yield
     finally:
-        log.setLevel(level)
+        for n, level in levels.items():
+            logging.getLogger(n).setLevel(level)
 
 
 def _not_a_scheduler(address) -> str | None:
