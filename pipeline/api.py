@@ -18,7 +18,8 @@ from pathlib import Path
 
 import xarray as xr
 
-from . import orchestration, store
+from . import orchestration
+from . import store as datasets
 from .errors import Fault, UsageError
 from .spec import Spec
 from .studies import load, parse
@@ -101,13 +102,14 @@ def load_spec(path, set=None) -> Spec:
 
 
 def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results="results",
-        use_cache=True, progress=False, force=False) -> xr.Dataset:
+        use_cache=True, progress=False, force=False, store=None) -> xr.Dataset:
     """Compute a spec's dataset and return it; write it only when `out` is given.
 
     spec_or_path: a Spec (from load_spec) or the path of a spec file; set: overrides applied on top;
     client: an existing distributed.Client to run the cells on (default: local threads, `workers`);
-    results: the folder whose cell store serves and keeps the cells (use_cache=False: none); force: replace a
-    dataset at `out` that another spec file made.
+    results: the folder whose cell store serves and keeps the cells (use_cache=False: none); store: a folder
+    for the cell store instead (on a local disk when results is on a shared one: docs/cluster.md); force:
+    replace a dataset at `out` that another spec file made.
     """
     from .runner import Executor
 
@@ -122,12 +124,13 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
         raise TypeError(f"spec_or_path: a Spec (drumflow.load_spec) or the path of a spec file, got "
                         f"{type(spec_or_path).__name__} {spec_or_path!r:.60}")
     if out is not None:
-        store.check_writable(out, create_parent=False)
-        store.check_replaceable_by(out, spec, force)
+        datasets.check_writable(out, create_parent=False)
+        datasets.check_replaceable_by(out, spec, force)
     orchestration.driver(spec.study).precheck(spec)
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client
-    cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec))
+    _path("store", store)
+    cells = orchestration.open_cells(results, use_cache and orchestration.stores_cells(spec), store)
     record = orchestration.run_record(spec, orchestration.numerics_version(spec.study), out, "api")
     try:
         with Executor(workers=workers, scheduler=scheduler, client=client, progress=progress) as ex:
@@ -138,7 +141,7 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
     orchestration.warn_failures(outcome.failed)
     if out is not None:
         try:
-            store.write(outcome.dataset, out)
+            datasets.write(outcome.dataset, out)
         except Fault:
             orchestration.record_outcome(results, record, outcome, exit_status=1)
             raise
@@ -165,10 +168,10 @@ def open(name_or_path, results="results") -> xr.Dataset:   # noqa: A001 (drumflo
     """A stored dataset by name (RESULTS/NAME.nc) or path, loaded into memory."""
     path = Path(_path("name_or_path", name_or_path, optional=False))
     if path.suffix != ".nc" and not path.exists():
-        path = store.dataset_path(results, str(name_or_path))
+        path = datasets.dataset_path(results, str(name_or_path))
     if not path.exists():
         raise UsageError(f"{path}: no such dataset (drumflow make, or drumflow.run(..., out=...), makes it)")
-    return store.read(path)
+    return datasets.read(path)
 
 
 def figure(name, datasets):

@@ -50,7 +50,53 @@ KEYS_PER_QUERY = 500   # SQLite's default limit on host parameters is 999
 # SQLite's defaults (4 KiB, 2 MiB), measured on 200,000 cells (docs/benchmarks.md).
 PAGE_SIZE = 16384
 CACHE_KIB = 65536
-REMEDY = "drumflow clean --store moves it aside and starts a fresh one"
+REMEDY = "drumflow clean --aside moves it aside and starts a fresh one"
+
+
+def location(results, store=None) -> Path:
+    """The store's file: RESULTS/.cache/cells.sqlite, or cells.sqlite in the folder `store` (--store DIR, or the
+    environment's DRUMFLOW_STORE through the CLI): a store kept on the client's local disk while the
+    results folder is on a shared one (docs/cluster.md)."""
+    return Path(store) / FILE.name if store else Path(results) / FILE
+
+
+# Filesystems on which SQLite's locking, or the shared memory of its write-ahead log, cannot be trusted
+# (SQLite's own FAQ and WAL documentation; corruption reported on NFS and Lustre): by the fstype of
+# /proc/self/mountinfo.
+NETWORK_FILESYSTEMS = {"nfs": "NFS", "nfs4": "NFS", "lustre": "Lustre", "gpfs": "GPFS", "ceph": "CephFS",
+                       "fuse.ceph": "CephFS", "fuse.cephfs": "CephFS", "cifs": "SMB", "smb3": "SMB", "smbfs": "SMB",
+                       "fuse.sshfs": "SSHFS", "beegfs": "BeeGFS", "9p": "9p"}
+MOUNTS = Path("/proc/self/mountinfo")
+
+
+def filesystem_type(path, mountinfo: str) -> str | None:
+    """The fstype of the mount holding `path` (resolved), from the text of a /proc/PID/mountinfo."""
+    path, best, fstype = str(Path(path).resolve()), -1, None
+    for line in mountinfo.splitlines():
+        left, sep, right = line.partition(" - ")
+        fields = left.split()
+        if not sep or len(fields) < 5 or not right.split():
+            continue
+        point = fields[4].replace("\\040", " ").replace("\\011", "\t").replace("\\134", "\\")
+        inside = path == point or path.startswith(point.rstrip("/") + "/")
+        if inside and len(point) > best:   # the longest mount point that holds it: the last one mounted there wins ties
+            best, fstype = len(point), right.split()[0]
+        elif inside and len(point) == best:
+            fstype = right.split()[0]
+    return fstype
+
+
+def refuse_network_filesystem(path):
+    """A StoreFault (exit code 2, before any computing) for a store on a network filesystem."""
+    try:
+        fstype = filesystem_type(path.parent, MOUNTS.read_text())
+    except OSError:   # no /proc (not Linux): nothing to tell
+        return
+    name = NETWORK_FILESYSTEMS.get(fstype or "")
+    if name:
+        raise StoreFault(path, f"the cell store would be on a {name} filesystem ({fstype}), where SQLite's locks "
+                         f"are unsafe; keep it on the local disk with --store DIR (e.g. --store $TMPDIR/drumflow), "
+                         f"or run with --no-cache")
 
 
 class StoreFault(Fault):
@@ -199,8 +245,8 @@ class CellStore:
     cannot read or write becomes a StoreFault: one line, with the remedy.
     """
 
-    def __init__(self, results, readonly=False):
-        self.path = Path(results) / FILE
+    def __init__(self, results, readonly=False, store=None):
+        self.path = location(results, store)
         self.rejected = 0   # stored rows that failed their check, so far
         self._lock = threading.RLock()
         with self._faults(opening=True):
@@ -213,6 +259,7 @@ class CellStore:
                 self.db.execute("SELECT count(*) FROM sqlite_master").fetchone()   # a file that is no database
                 return
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            refuse_network_filesystem(self.path)
             new = not self.path.exists()
             if new:   # SQLite creates its files 0644; drumflow's files take the umask
                 os.close(os.open(self.path, os.O_CREAT | os.O_WRONLY, 0o666))
@@ -364,10 +411,10 @@ def verified(key, what, blob, check) -> dict | None:
         return None
 
 
-def set_aside(results) -> Path | None:
+def set_aside(results, store=None) -> Path | None:
     """Move a results folder's store (and its log and shared-memory files) aside, to
     cells.sqlite.damaged-TIME; the next run starts a fresh one. Returns the new path, or None: no store."""
-    path = Path(results) / FILE
+    path = location(results, store)
     if not path.exists():
         return None
     stamp = time.strftime("%Y%m%dT%H%M%S")

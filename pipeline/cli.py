@@ -33,7 +33,8 @@ def cmd_run(args) -> int:
     spec = named(load(args.spec, tuple(args.set)), args.name)
     out = Path(args.out) if args.out else orch.dataset_path(args.results, spec)
     outcome = orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler, say=_say,
-                            use_cache=not args.no_cache, results=args.results, explicit_out=bool(args.out))
+                            use_cache=not args.no_cache, results=args.results, explicit_out=bool(args.out),
+                            store_dir=args.store)
     return EXIT_CELLS_FAILED if outcome is not None and outcome.failed else 0
 
 
@@ -81,14 +82,14 @@ def cmd_diff(args) -> int:
 
 
 def cmd_clean(args) -> int:
-    if args.store:
+    if args.aside:
         from . import cells
 
-        aside = cells.set_aside(args.results)
-        print(f"{Path(args.results) / cells.FILE}: " + (f"moved aside to {aside}; the next run starts a fresh store"
-                                                        if aside else "no cell store there"))
+        aside = cells.set_aside(args.results, args.store)
+        print(f"{cells.location(args.results, args.store)}: " + (
+            f"moved aside to {aside}; the next run starts a fresh store" if aside else "no cell store there"))
         return 0
-    removed, freed = orch.clean(args.experiments, args.results, dry_run=args.dry_run)
+    removed, freed = orch.clean(args.experiments, args.results, dry_run=args.dry_run, store_dir=args.store)
     if args.dry_run:
         print(f"would remove {removed} stored cells that no spec in {args.experiments} references")
         return 0
@@ -110,7 +111,7 @@ def cmd_status(args) -> int:
             for line in tracking.why_stale(store.read(out).attrs, spec, orch.numerics_version(spec.study),
                                            FORMAT_VERSION):
                 print(f"    {line}")
-    print(orch.store_status(args.results))
+    print(orch.store_status(args.results, args.store))
     return 1 if args.check and behind else 0
 
 
@@ -135,10 +136,10 @@ def cmd_figures(args) -> int:
 
 def cmd_make(args) -> int:
     if args.dry_run:
-        orch.dry_run(args.experiments, args.results, say=_say)
+        orch.dry_run(args.experiments, args.results, say=_say, store_dir=args.store)
         return 0
     _, _, failed = orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
-                             say=_say, use_cache=not args.no_cache)
+                             say=_say, use_cache=not args.no_cache, store_dir=args.store)
     return EXIT_CELLS_FAILED if failed else 0
 
 
@@ -176,6 +177,9 @@ def parser() -> argparse.ArgumentParser:
         g.add_argument("--scheduler", default=default(None), help="address of a running dask.distributed scheduler")
         g.add_argument("--no-cache", action="store_true", default=default(False),
                        help="neither read nor write the cell store")
+        g.add_argument("--store", metavar="DIR", default=default(os.environ.get("DRUMFLOW_STORE") or None),
+                       help="keep the cell store in DIR, on a local disk, not in RESULTS/.cache "
+                            "(default: $DRUMFLOW_STORE; docs/cluster.md)")
         return g
 
     common = global_options(suppress=True)
@@ -203,7 +207,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--check", action="store_true", help="exit 1 when any dataset is not up to date")
     c = verb("clean", "remove stored cells that no spec in experiments/ references", cmd_clean)
     c.add_argument("-n", "--dry-run", action="store_true", help="say how many cells would be removed; remove none")
-    c.add_argument("--store", action="store_true",
+    c.add_argument("--aside", action="store_true",
                    help="move the whole cell store aside (a damaged one) and start a fresh one")
     m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)
     m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")

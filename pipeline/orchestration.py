@@ -187,9 +187,10 @@ def warn_failures(failed: dict, out=None, shown=3) -> None:
 
 
 @contextmanager
-def lock(results, name):
-    """Hold the lock of dataset `name`: a second drumflow computing the same dataset waits, then reuses."""
-    path = Path(results) / cellstore.FILE.parent / "locks" / f"{_file_stem(name)}.lock"
+def lock(results, name, store_dir=None):
+    """Hold the lock of dataset `name`: a second drumflow computing the same dataset waits, then reuses. The
+    locks live beside the cell store they guard."""
+    path = cellstore.location(results, store_dir).parent / "locks" / f"{_file_stem(name)}.lock"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         f = open(path, "w")
@@ -209,16 +210,17 @@ def stores_cells(spec: Spec) -> bool:
     return driver(spec.study).stores_cells
 
 
-def open_cells(results, use_cache=True):
-    """The cell store of a results folder (a StoreFault line when it cannot be used), or NoStore."""
-    return cellstore.CellStore(results) if use_cache else cellstore.NoStore()
+def open_cells(results, use_cache=True, store_dir=None):
+    """The cell store of a results folder, or the one in folder `store_dir` (a StoreFault line when it cannot be
+    used), or NoStore."""
+    return cellstore.CellStore(results, store=store_dir) if use_cache else cellstore.NoStore()
 
 
-def cached_count(results, keys) -> int:
+def cached_count(results, keys, store_dir=None) -> int:
     """How many of `keys` a results folder's store holds and verifies, read-only (a dry run): 0 without one."""
-    if not keys or not (Path(results) / cellstore.FILE).exists():
+    if not keys or not cellstore.location(results, store_dir).exists():
         return 0
-    ro = cellstore.CellStore(results, readonly=True)
+    ro = cellstore.CellStore(results, readonly=True, store=store_dir)
     try:
         return len(ro.get(keys))
     finally:
@@ -226,7 +228,7 @@ def cached_count(results, keys) -> int:
 
 
 def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=False, say=print,
-             use_cache=True, results="results", explicit_out=False) -> Outcome | None:
+             use_cache=True, results="results", explicit_out=False, store_dir=None) -> Outcome | None:
     """Compute spec's dataset into `out` unless it is up to date. Returns the Outcome, or None when it was
     up to date. Everything that can be checked is checked before anything runs. Every run that computes
     is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
@@ -241,10 +243,10 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
         say(f"{out}: up to date (spec hash {spec.hash(version)}), nothing recomputed")
         return None
     use_cache = use_cache and stores_cells(spec)
-    cells = open_cells(results, use_cache)
+    cells = open_cells(results, use_cache, store_dir)
     log, say = _tee(results, spec.name, say)
     try:
-        return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells)
+        return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir)
     finally:
         cells.close()
         log.close()
@@ -268,13 +270,13 @@ def _check_space(out, cells):
                          f"{needed / 1e6:.1f} MB needed for {cells} cells); free some space and run again")
 
 
-def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells):
+def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir=None):
     from .runner import Executor
 
     t0 = time.perf_counter()
     record = run_record(spec, version, out, "cli")
     try:
-        with lock(results, spec.name) if use_cache else _nothing():
+        with lock(results, spec.name, store_dir) if use_cache else _nothing():
             if not force and dataset_state(spec, out) == "up to date":   # another drumflow just made it
                 say(f"{out}: up to date (spec hash {spec.hash(version)}), made by another run")
                 return None
@@ -389,7 +391,7 @@ def _record(results, **fields):
               f"({fault_reason(e)})", file=sys.stderr)
 
 
-def dry_run(experiments, results, say=print) -> list:
+def dry_run(experiments, results, say=print, store_dir=None) -> list:
     """What make would do and why, computing and writing nothing. Returns the stale (spec, path) pairs."""
     from . import figures
     todo = stale(specs_in(experiments), results)
@@ -398,7 +400,7 @@ def dry_run(experiments, results, say=print) -> list:
         reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
                                                                   numerics_version(spec.study), FORMAT_VERSION)
         plan = driver(spec.study).plan(spec)
-        cached = cached_count(results, [cellstore.key_of(w) for w in plan.what if w is not None])
+        cached = cached_count(results, [cellstore.key_of(w) for w in plan.what if w is not None], store_dir)
         per_cell = tracking.seconds_per_cell(results, spec.name)
         to_compute = len(plan.cells) - cached
         eta = f"~{per_cell * to_compute:.0f} s from the run history" if per_cell is not None else "no estimate"
@@ -419,7 +421,8 @@ def _nothing():
     yield
 
 
-def make(experiments, results, workers=None, scheduler=None, say=print, use_cache=True) -> tuple[list, list, int]:
+def make(experiments, results, workers=None, scheduler=None, say=print, use_cache=True,
+         store_dir=None) -> tuple[list, list, int]:
     """Run every stale spec, then regenerate the stale figures. Returns (specs run, figures written, cells
     failed). A dataset or figure path held by somebody's file is refused in one line (stderr) and the others
     go on; then MakeRefused (exit code 2) names how many were refused."""
@@ -431,7 +434,7 @@ def make(experiments, results, workers=None, scheduler=None, say=print, use_cach
     for spec, out in todo:
         try:
             outcome = run_spec(spec, out, workers=workers, scheduler=scheduler, say=say, use_cache=use_cache,
-                               results=results)
+                               results=results, store_dir=store_dir)
         except store.ForeignFile as e:
             print(f"drumflow: {e}", file=sys.stderr)
             refused.append(e.path)
@@ -463,12 +466,12 @@ class MakeRefused(UsageError):
         super().__init__(f"make: {len(paths)} output paths refused (above); everything else was made")
 
 
-def store_status(results) -> str:
+def store_status(results, store_dir=None) -> str:
     """One line on a results folder's cell store: its cells and size, or what is wrong with it (read-only)."""
-    path = Path(results) / cellstore.FILE
+    path = cellstore.location(results, store_dir)
     if not path.exists():
         return f"{path}: no cell store"
-    ro = cellstore.CellStore(results, readonly=True)
+    ro = cellstore.CellStore(results, readonly=True, store=store_dir)
     try:
         n, bad = ro.check()
         size = ro.size()
@@ -478,16 +481,16 @@ def store_status(results) -> str:
         f"; {bad} fail their check and will be recomputed" if bad else ", every one verified")
 
 
-def clean(experiments, results, dry_run=False) -> tuple[int, int]:
+def clean(experiments, results, dry_run=False, store_dir=None) -> tuple[int, int]:
     """Remove stored cells that no spec in `experiments` references. Returns (cells removed, bytes freed);
     dry_run: (cells that would be removed, 0), the store opened read-only."""
-    path = Path(results) / cellstore.FILE
-    if not path.exists():
+    if not cellstore.location(results, store_dir).exists():
         return 0, 0
     wanted = set()
     for spec in specs_in(experiments):
         wanted.update(cellstore.key_of(w) for w in driver(spec.study).plan(spec).what if w is not None)
-    cells = cellstore.CellStore(results, readonly=True) if dry_run else open_cells(results)
+    cells = (cellstore.CellStore(results, readonly=True, store=store_dir) if dry_run
+             else open_cells(results, store_dir=store_dir))
     try:
         if dry_run:
             return len(cells.keys() - wanted), 0

@@ -327,3 +327,49 @@ def test_a_large_sweep_is_cut_into_tasks_of_about_lanes_per_task():
             sizes = ex.map(_chunk_sizes, range(n), batched=True)
         tasks = max(2, -(-n // LANES_PER_TASK)) if n >= 2 else 1
         assert max(sizes) <= -(-n // tasks) and len(set(sizes)) <= 2 and sum(1 / s for s in sizes) == pytest.approx(min(n, tasks))
+
+
+def test_store_dir_keeps_the_cell_store_out_of_the_results_folder(project, capsys, tmp_path_factory):
+    """--store DIR (a local disk while results/ is on a shared one): the store and its locks live in DIR, and
+    the rerun takes every cell from there."""
+    local = tmp_path_factory.mktemp("node-local")
+    write_spec(project / "experiments", noisy(seeds=2), "noisy.toml")
+    assert main(["run", "experiments/noisy.toml", "--store", str(local)]) == 0
+    assert (local / "cells.sqlite").exists() and (local / "locks").is_dir()
+    assert not (project / "results" / cellstore.FILE).exists()
+    capsys.readouterr()
+    assert main(["run", "experiments/noisy.toml", "--store", str(local), "--force"]) == 0
+    assert cells_line(capsys.readouterr().out) == (4, 4, 0)
+    assert main(["status", "--store", str(local)]) == 0
+    assert f"{local / 'cells.sqlite'}: 4 cells" in capsys.readouterr().out
+
+
+MOUNTINFO = """22 1 8:1 / / rw,relatime shared:1 - ext4 /dev/sda1 rw
+40 22 0:35 / {nfs} rw,relatime shared:20 - nfs4 server:/export rw,vers=4.2
+41 40 0:36 / {nfs}/local rw - ext4 /dev/sdb1 rw
+42 22 0:37 / /my\\040data rw - lustre 10.0.0.1@tcp:/scratch rw
+"""
+
+
+def test_the_filesystem_type_is_that_of_the_innermost_mount():
+    text = MOUNTINFO.format(nfs="/shared")
+    assert cellstore.filesystem_type("/shared/me/results", text) == "nfs4"
+    assert cellstore.filesystem_type("/shared/local/x", text) == "ext4"   # a local disk mounted inside the share
+    assert cellstore.filesystem_type("/shared2", text) == "ext4"
+    assert cellstore.filesystem_type("/my data/results", text) == "lustre"   # mountinfo escapes the space
+
+
+def test_a_store_on_a_network_filesystem_is_refused_in_one_line_before_computing(project, capsys, monkeypatch,
+                                                                                 tmp_path_factory):
+    """SQLite's locks and its write-ahead log's shared memory are unsafe on NFS, Lustre & co.: refused, with
+    the remedy, before any cell is computed; --store on a local disk runs."""
+    fake = project / "mountinfo"
+    fake.write_text(MOUNTINFO.format(nfs=str(project.resolve())))
+    monkeypatch.setattr(cellstore, "MOUNTS", fake)
+    write_spec(project / "experiments", noisy(seeds=2), "noisy.toml")
+    assert main(["run", "experiments/noisy.toml"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "NFS filesystem (nfs4)" in err and "--store DIR" in err, err
+    assert not (project / "results" / "noisy.nc").exists()
+    assert main(["run", "experiments/noisy.toml", "--no-cache"]) == 0
+    assert main(["run", "experiments/noisy.toml", "--force", "--store", str(tmp_path_factory.mktemp("local"))]) == 0

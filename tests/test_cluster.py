@@ -182,3 +182,38 @@ def test_a_worker_holds_no_store(project, cluster):
     assert p.returncode == 0, err
     assert not any(workdir.rglob("*.sqlite*")) and not (workdir / "results").exists()
     assert os.path.exists(project / "results" / cellstore.FILE)
+
+
+def test_the_slurm_recipe_of_docs_cluster_md_runs_with_a_local_cluster_in_place_of_the_jobs(project, monkeypatch,
+                                                                                             tmp_path_factory):
+    """The recipe's code as written: its SLURMCluster is built for real (its job script checked, no job
+    submitted), and a LocalCluster takes the place of the jobs it would start."""
+    import re
+    from pathlib import Path
+
+    dask_jobqueue = pytest.importorskip("dask_jobqueue")
+    from distributed import LocalCluster
+
+    text = (Path(__file__).parents[1] / "docs" / "cluster.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    scripts, real_slurm = [], dask_jobqueue.SLURMCluster
+
+    class StandIn(LocalCluster):
+        def adapt(self, minimum_jobs=0, maximum_jobs=1, **kw):
+            return super().adapt(minimum=min(minimum_jobs, 1), maximum=min(maximum_jobs, 2), **kw)
+
+    def slurm(**kw):
+        real = real_slurm(**kw, scheduler_options={"dashboard_address": None})
+        scripts.append(real.job_script())
+        real.close()
+        return StandIn(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+
+    monkeypatch.setattr(dask_jobqueue, "SLURMCluster", slurm)
+    store_dir = tmp_path_factory.mktemp("node-local")
+    monkeypatch.setenv("DRUMFLOW_STORE", str(store_dir))
+    write_spec(project / "experiments", noisy(seeds=2).replace('name = "noisy"', 'name = "fig3"'), "fig3.toml")
+    exec(compile(code, "docs/cluster.md", "exec"), {"__name__": "recipe"})
+    assert len(scripts) == 1 and "#SBATCH -t 01:00:00" in scripts[0]
+    assert "--lifetime 55m --lifetime-stagger 4m" in scripts[0]
+    assert (project / "results" / "fig3.nc").exists() and (store_dir / "cells.sqlite").exists()
+    assert not (project / "results" / cellstore.FILE).exists()

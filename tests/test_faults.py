@@ -178,7 +178,7 @@ def test_random_bit_flips_are_recomputed_or_refused_never_served(stored, capsys,
             assert numbers(store.read(results / "tiny.nc")) == reference, f"bit {bit}: other numbers served"
             outcomes["recomputed" if "failed their check" in out.err or "0 cached" in out.out else "served"] += 1
         else:
-            assert code == 2 and "clean --store" in one_line(out.err), (bit, out.err)
+            assert code == 2 and "clean --aside" in one_line(out.err), (bit, out.err)
             outcomes["refused"] += 1
     assert sum(outcomes.values()) == 120 and outcomes["recomputed"] > 0, outcomes
 
@@ -201,8 +201,8 @@ def test_a_store_sqlite_cannot_read_gets_one_line_and_a_remedy(stored, capsys, d
         code = main(argv)
         err = capsys.readouterr().err
         if code != 0:
-            assert code == 2 and "clean --store" in one_line(err), (argv, err)
-    assert main(["clean", "--store"]) == 0
+            assert code == 2 and "clean --aside" in one_line(err), (argv, err)
+    assert main(["clean", "--aside"]) == 0
     assert "moved aside" in capsys.readouterr().out and not db.exists()
     assert main(["run", str(spec)]) == 0
     assert numbers(store.read(results / "tiny.nc")) == reference
