@@ -26,13 +26,13 @@ from numba import njit
 
 from . import ensemble as E
 from . import kernels as K
-from . import model, orchestration, overhead, trig
+from . import model, orchestration, overhead, simd, trig
 from .jitcache import track_sources
 from .model import Params
 from .runner import Executor
 from .studies import load
 from .studies import deterministic
-from .studies._paths import Paths, ReferencePath, stream_seeds, streams
+from .studies._paths import Paths, ReferencePath, streams
 
 P = Params(0.87, 0.77, 0.1)
 BAND, TAU_CF = 0.01, 50.0   # the canonical observables
@@ -378,18 +378,23 @@ def report(experiments: Path, full: bool, out=print):
         rows.append((what, value, target))
         out(f"  {what:<62s} {value:>16s}   {target}")
 
+    out(f"machine: {simd.describe(simd.machine())}")
+    widths = [("", None)]
+    other = simd.kernels_at_avx2()
+    if other is not None:
+        widths.append((" [compiled for AVX2]", other))
     out("noisy kernels side by side (dt = 1e-3, Delta = 0.05, one core; ns per path-step, best of 5 rounds;")
     out("  ratios: median over rounds, range in brackets)")
-    for omega, what, target in ((0.8, "continuous flow", "target <= 8 ns (issue 11, another machine)"),
-                                (0.1, "stick-slip", "target <= 12 ns (issue 11, another machine)")):
-        t = kernels_side_by_side(omega, 0.05)
-        row(f"lockstep ensemble, 256 lanes, {what} (omega = {omega:g})", f"{min(t['ensemble']):.1f} ns", target)
-        row(f"previous scalar kernel (Philox, libm), {what}", f"{min(t['scalar']):.1f} ns")
-        row("minimal loop (one normal per step, semi-implicit update)", f"{min(t['floor']):.1f} ns")
-        for name, other, want in (("previous kernel / ensemble", "scalar", "target >= 3.4" if omega > 0.5 else ""),
-                                  ("minimal loop / ensemble", "floor", "target >= 2")):
-            m, lo, hi = ratio(t[other], t["ensemble"])
-            row(f"  {name}", f"{m:.2f}x", f"[{lo:.2f} .. {hi:.2f}]  {want}")
+    for width, timings in widths:
+        for omega, what in ((0.8, "continuous flow"), (0.1, "stick-slip")):
+            t = timings[omega] if timings is not None else kernels_side_by_side(omega, 0.05)
+            row(f"lockstep ensemble, 256 lanes, {what} (omega = {omega:g}){width}", f"{min(t['ensemble']):.1f} ns")
+            row(f"previous scalar kernel (Philox, libm), {what}", f"{min(t['scalar']):.1f} ns")
+            row("minimal loop (one normal per step, semi-implicit update)", f"{min(t['floor']):.1f} ns")
+            for name, other_, want in (("previous kernel / ensemble", "scalar", ""),
+                                       ("minimal loop / ensemble", "floor", "target >= 3 (issue 18)")):
+                m, lo, hi = ratio(t[other_], t["ensemble"])
+                row(f"  {name}", f"{m:.2f}x", f"[{lo:.2f} .. {hi:.2f}]  {want}")
     out("where the lockstep kernel's time goes (continuous flow, 256 lanes)")
     for name, ns in where_the_time_goes().items():
         row(f"  {name}", f"{ns:.1f} ns/lane-step")
