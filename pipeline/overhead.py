@@ -96,8 +96,7 @@ def measure(fig3, n_omegas=200, n_seeds=1000, synthetic=None) -> dict:
         store.close()
         store_before.close()
     tracemalloc.start()
-    with paused():
-        assemble_s, ds = _timed(lambda: noisy.assemble(spec, plan, results))
+    assemble_s, ds = _timed(lambda: noisy.assemble(spec, plan, results))
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     return {"cells": n, "estimate": (est / n, None),
