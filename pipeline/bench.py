@@ -1,11 +1,14 @@
 """drumflow bench: kernel throughput against its floor, parallel speed-up, and the alternatives a user would write.
 
-Reports, in one run (figures, not pass/fail; the targets are printed beside them), also:
+Reports, in one run (figures, not pass/fail; the targets are printed beside them), after the machine (CPU,
+numba target, SIMD: simd.py), also:
   - the cell store's overhead per canonical cell against its compute, bytes per cell, and the time
     and peak memory of assembling 32,000 cells from a full store;
   - the lockstep ensemble kernel's nanoseconds per path-step in continuous flow and in stick-slip,
     timed round by round beside the previous scalar kernel and a minimal loop that does only the
     model arithmetic and one normal draw (targets: 3.4x and 2x faster), and where its time goes;
+  - on an AVX-512 machine, the same kernels compiled for AVX2, so that no change is tuned to one width;
+  - the pipeline's own cost per cell of a large sweep beside the code it replaced (overhead.py);
   - the speed-up from 1 to 2 workers on a full omega x seed sweep (target: at least 1.8x);
   - a numpy-vectorised ensemble of the same model (time-stepped, no bridge) and scipy's solve_ivp with
     events for the deterministic sweep, side by side with the kernels that replace them;
