@@ -46,7 +46,7 @@ def keys_before(spec, plan) -> list[str]:
     return keys
 
 
-def _encode_before(result) -> bytes:
+def encode_before(result) -> bytes:
     values = {k: np.asarray(v) for k, v in result.items()}
     record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
     for k, v in values.items():
@@ -58,7 +58,7 @@ def _encode_before(result) -> bytes:
 
 def _put_before(store, entries):
     rows = [(k, s, n, t, b, cellstore.checksum(k, t, b), 0.0)
-            for (k, s, n, t, r) in entries for b in (_encode_before(r),)]
+            for (k, s, n, t, r) in entries for b in (encode_before(r),)]
     with store.db:
         store.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
 

@@ -6,7 +6,6 @@ the store's fast paths (templated keys, chunked encoding, the checksum) against 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import string
 
@@ -17,6 +16,7 @@ from hypothesis import strategies as st
 
 from pipeline import cells as cellstore
 from pipeline import tracking
+from pipeline.overhead import encode_before
 from pipeline.errors import SpecError
 from pipeline.studies import parse
 
@@ -130,13 +130,7 @@ def test_encoding_a_chunk_of_results_gives_each_cells_own_npy_record(results):
     """The store encodes a chunk's results together (one record array per record type); each blob must be what
     np.save writes for that cell alone, and decode back to the same values."""
     for r, blob in zip(results, cellstore.encode_many(results)):
-        values = {k: np.asarray(v) for k, v in r.items()}
-        record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
-        for k, v in values.items():
-            record[k] = v
-        buf = io.BytesIO()
-        np.save(buf, record, allow_pickle=False)
-        assert blob == buf.getvalue()
+        assert blob == encode_before(r)   # np.save of the cell's record alone, as the store wrote it before
         back = cellstore.decode(blob)
         assert back.keys() == r.keys()
         for k in r:
