@@ -166,13 +166,15 @@ def encode(result: dict) -> bytes:
 def encode_many(results) -> list[bytes]:
     """encode() of each result, byte for byte, with one record array and one header per record type: the
     results of a chunk share their fields, and np.save of each cell alone took 30 us."""
-    out, groups = [None] * len(results), {}
+    out, groups, scalar = [None] * len(results), {}, {}
     for i, r in enumerate(results):
-        types = tuple(map(type, r.values()))
         # Python scalars of the same names and types make the same record type; anything else (an array, a
         # numpy scalar) is typed by its own values.
-        sig = (tuple(r), types) if all(t in _SCALARS for t in types) else _record_type(r)
-        groups.setdefault(sig, []).append(i)
+        sig = (tuple(r), tuple(map(type, r.values())))
+        if scalar.setdefault(sig, _SCALARS.issuperset(sig[1])):
+            groups.setdefault(sig, []).append(i)
+        else:
+            groups.setdefault(_record_type(r), []).append(i)
     for sig, members in groups.items():
         dtype = sig if isinstance(sig, np.dtype) else _record_type(results[members[0]])
         if _all_scalar(dtype):
@@ -187,7 +189,7 @@ def encode_many(results) -> list[bytes]:
     return out
 
 
-_SCALARS = (float, int, bool)
+_SCALARS = frozenset((float, int, bool))
 
 
 def _record_type(result) -> np.dtype:
