@@ -16,8 +16,32 @@ from .figures import MODEL_KEYS, figure
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 
+# The paper's units (docs/methods.md, "Units"): in its Eq. (2), dphi/dt = -a v + omega_bar, a is an inverse
+# length, so time is in 1/sqrt(ga), rates (omega, escape and stop rates) in sqrt(ga), and the surface
+# velocity v in sqrt(g/a); dimensionless, omega and v enter dphi/dt = omega - v alike. Angles in radians.
+TIME = "$1/\\sqrt{ga}$"
+RATE = "$\\sqrt{ga}$"
+VELOCITY = "$\\sqrt{g/a}$"
+# Figure text names symbols, never code: the model's parameters, the integrators, the observables.
+SYMBOLS = {"phi_s": "\\varphi_s", "phi_d": "\\varphi_d", "delta": "\\delta", "Omega0sq": "\\Omega_0^2"}
+SCHEMES = {"rk4": "RK4", "euler": "explicit Euler", "semi_implicit_euler": "semi-implicit Euler",
+           "siem": "semi-implicit Euler-Maruyama", "siem_nobridge": "semi-implicit Euler-Maruyama, no bridge"}
+OBSERVABLES = {"T_av": "$T_{av}$", "phi_r": "$\\varphi_r$", "phi_max": "$\\varphi_{max}$",
+               "phi_min": "$\\varphi_{min}$", "stop_time": "stop time", "stop_probability": "stop probability",
+               "stop_rate": "stop rate", "phi_mean": "$\\langle\\varphi\\rangle$",
+               "phi_strong": "$\\varphi$ (strong)", "v_strong": "$v$ (strong)",
+               "phi_var": "var $\\varphi$ (relative)"}
+
+
 def _omega_axis(ax, ds):
-    ax.set_xlabel(f"rotation rate $\\omega$ [{ds.omega.attrs.get('units', '1')}, units of $\\sqrt{{ga}}$]")
+    ax.set_xlabel(f"rotation rate $\\omega$ [{RATE}]")
+
+
+def _plain_log_ticks(axis, values):
+    """A log axis labelled at the plotted values, in plain numbers (not 3x10^1, 4x10^1, 6x10^1)."""
+    axis.set_major_locator(matplotlib.ticker.FixedLocator(sorted(set(float(v) for v in values))))
+    axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+    axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 def _mark_omega_T(ax, omega_T, label=True):
@@ -29,7 +53,7 @@ def _mark_omega_T(ax, omega_T, label=True):
 
 
 def _params_text(ds):
-    return ", ".join(f"{k}={float(ds[k]):.4g}" for k in MODEL_KEYS if k in ds.coords and ds[k].ndim == 0)
+    return ", ".join(f"${SYMBOLS[k]}$ = {float(ds[k]):.4g}" for k in MODEL_KEYS if k in ds.coords and ds[k].ndim == 0)
 
 
 @figure("fig1", "deterministic")
@@ -41,7 +65,7 @@ def fig1(data):
         a.plot(ds.omega, ds[name], style, label={"T": "$T = T_{av} + T_{rpr}$", "T_av": "$T_{av}$",
                                                  "T_rpr": "$T_{rpr}$"}[name])
     a.set_yscale("log")
-    a.set_ylabel("duration [units of $1/\\sqrt{ga}$]")
+    a.set_ylabel(f"duration [{TIME}]")
     a.legend()
     a.set_title("(a) durations of the stick-slip cycle")
     b.plot(ds.omega, ds.phi_r, "C3-", label="$\\varphi_r$")
@@ -93,7 +117,7 @@ def fig_omega_T_delta(data):
                     textcoords="offset points", fontsize=8)
     ax.set_xscale("log")
     ax.set_xlabel("friction nonlinearity $\\delta$ [1]")
-    ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
+    ax.set_ylabel(f"transition rotation rate $\\omega_T$ [{RATE}]")
     ax.legend(fontsize=8)
     ax.set_title(_params_text(ds), fontsize=9)
     return fig
@@ -192,13 +216,17 @@ def fig_stop_rate(data):
             bottom.plot(ds.omega, (rate / cell[name]).where(drawn), ls, marker=".", ms=3, color=color, lw=0.8)
     top.set_yscale("log")
     bottom.set_yscale("log")
+    # A ratio within about a decade: plain ticks at 1, 2, 5 times powers of ten (0.5, not 5x10^-1).
+    bottom.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    bottom.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+    bottom.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     bottom.axhline(1.0, color="k", lw=0.8)
-    top.set_ylabel("cf_hazard_rate: escapes per unit time in continuous flow")
+    top.set_ylabel(f"escape rate $h$ from continuous flow [{RATE}]")
     bottom.set_ylabel("measured / predicted")
     top.legend(fontsize=7, ncol=2)
     _omega_axis(bottom, ds)
-    top.set_title(f"Escapes from continuous flow (phases longer than {tau:g}): {ds.sizes['seed']} seeds of "
-                  f"{ds.attrs['measured_time']:g} pooled;\ndrawn where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes",
+    top.set_title(f"Escapes from continuous flow (phases longer than $\\tau_{{CF}}$ = {tau:g}): {ds.sizes['seed']} "
+                  f"seeds of {ds.attrs['measured_time']:g} pooled;\ndrawn where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes",
                   fontsize=8)
     return fig
 
@@ -211,7 +239,7 @@ def fig_phase_diagram(data):
     run length, measured and from the renewal model."""
     ds, det = data["phase"], data["deterministic"]
     tau = canonical_cf_duration(ds)
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(16, 6), constrained_layout=True)
     f_CF = ds.f_CF_pooled.sel(cf_duration=tau).transpose("Delta", "omega")
     mesh = a.pcolormesh(ds.omega, ds.Delta, f_CF, shading="nearest", cmap="Greys", vmin=0, vmax=1)
     fig.colorbar(mesh, ax=a, label="$f_{CF}$: fraction of time in continuous flow")
@@ -227,18 +255,18 @@ def fig_phase_diagram(data):
     full = float(ds.run_length.max())
     for k, N in enumerate(ds.criterion.values):
         omega_N = largest_avalanching_omega(frac.sel(cf_duration=tau, criterion=N, run_length=full))
-        a.plot(omega_N, ds.Delta, "o-", ms=3, lw=0.9, color=f"C{4 + k}", label=f"N = {N}, cf_duration {tau:g}")
+        a.plot(omega_N, ds.Delta, "o-", ms=3, lw=0.9, color=f"C{4 + k}", label=f"N = {N}, $\\tau_{{CF}}$ = {tau:g}")
     for ls, other in zip(("--", "-."), [t for t in ds.cf_duration.values if t != tau]):
         omega_N = largest_avalanching_omega(frac.sel(cf_duration=other, criterion=longest, run_length=full))
         a.plot(omega_N, ds.Delta, ls, color=f"C{4 + ds.sizes['criterion'] - 1}", lw=0.9,
-               label=f"N = {longest}, cf_duration {other:g}")
+               label=f"N = {longest}, $\\tau_{{CF}}$ = {other:g}")
     settled = ds.omega.where((f_CF > 0.99).all("Delta")).min()   # beyond it, continuous flow at every Delta
     if np.isfinite(float(settled)):
         a.set_xlim(float(ds.omega.min()) - 0.01, min(float(settled) + 0.1, float(ds.omega.max())))
     a.set_yscale("log")
     a.set_ylabel("noise strength $\\Delta$")
     _omega_axis(a, ds)
-    a.legend(fontsize=6, loc="lower right")
+    a.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
     a.set_title(f"runs of {full:g}: half the runs hold $\\geq$ N successive avalanches left of each line", fontsize=8)
     for k, D in enumerate(ds.Delta.values):
         cell = ds.sel(Delta=D, cf_duration=tau)
@@ -246,8 +274,8 @@ def fig_phase_diagram(data):
         b.plot(ds.omega, cell.renewal_f_CF, "-", color=f"C{k}", lw=1, label="renewal model" if k == 0 else None)
     b.set_ylabel("$f_{CF}$")
     _omega_axis(b, ds)
-    b.legend(fontsize=7)
-    b.set_title(f"renewal model from the measured p_short and cf_hazard_rate (cf_duration {tau:g})", fontsize=8)
+    b.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
+    b.set_title(f"renewal model from the measured $p_{{short}}$ and $h$ ($\\tau_{{CF}}$ = {tau:g})", fontsize=9)
     D = nearest(ds.Delta, 0.05)
     for k, N in enumerate(ds.criterion.values):
         sel = dict(Delta=D, cf_duration=tau, criterion=N)
@@ -258,10 +286,11 @@ def fig_phase_diagram(data):
     if det is not None:
         c.axhline(float(det.omega_T), color="C2", ls=":", lw=1.2)
     c.set_xscale("log")
-    c.set_xlabel("run length (time)")
+    _plain_log_ticks(c.xaxis, ds.run_length.values)
+    c.set_xlabel(f"run length [{TIME}]")
     c.set_ylabel("transition: largest $\\omega$ with half the runs avalanching")
-    c.legend(fontsize=7)
-    c.set_title(f"$\\Delta$ = {D:g}, cf_duration {tau:g}", fontsize=8)
+    c.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
+    c.set_title(f"$\\Delta$ = {D:g}, $\\tau_{{CF}}$ = {tau:g}", fontsize=9)
     return fig
 
 
@@ -282,13 +311,14 @@ def fig_criterion(data):
     a.set_ylabel("fraction of seeds with $\\geq N$ successive avalanches")
     _omega_axis(a, ds)
     a.legend(fontsize=8)
-    a.set_title(f"$\\Delta$ = {D:g}; 'successive': no flowing phase longer than {ds.attrs['cf_duration']:g}",
+    a.set_title(f"$\\Delta$ = {D:g}; 'successive': no flowing phase longer than {ds.attrs['cf_duration']:g} {TIME}",
                 fontsize=8)
     b.plot(crits, points, "ko-")
     b.set_xscale("log")
+    _plain_log_ticks(b.xaxis, crits)
     b.set_xlabel("criterion N (successive avalanches)")
     b.set_ylabel("transition: largest $\\omega$ with half the seeds avalanching")
-    b.set_title(f"measured time {ds.attrs['measured_time']:g} per path", fontsize=8)
+    b.set_title(f"measured time {ds.attrs['measured_time']:g} {TIME} per path", fontsize=8)
     return fig
 
 
@@ -306,11 +336,11 @@ def fig_trajectories(data):
         ax.axhline(float(ds.phi_s), color="0.6", ls="--", lw=0.7)
         ax2 = ax.twinx()
         ax2.plot(tr.traj_t, tr.traj_v, "C1-", lw=0.6, label="v")
-        ax2.set_ylabel("v [units of $\\sqrt{g/a}$]", color="C1")
+        ax2.set_ylabel(f"$v$ [{VELOCITY}]", color="C1")
         ax.set_ylabel("$\\varphi$ [rad]")
         ax.set_title(f"$\\omega$ = {float(tr.traj_omega):g}, $\\Delta$ = {float(tr.traj_Delta):g}, "
                      f"seed {int(tr.traj_seed)}", fontsize=8)
-    axes[-1, 0].set_xlabel("time [units of $1/\\sqrt{ga}$]")
+    axes[-1, 0].set_xlabel(f"time [{TIME}]")
     return fig
 
 
@@ -350,7 +380,7 @@ def fig4(data):
             ax.legend(fontsize=7)
         top.set_xlim(float(ramp.omega.min()) - 0.01, float(ramp.omega.max()) + 0.01)
         top.set_ylabel("$\\langle\\varphi\\rangle$ per step [rad]")
-        bottom.set_ylabel("stops per unit time")
+        bottom.set_ylabel(f"stop rate [{RATE}]")
         _omega_axis(bottom, ramp)
     fig.suptitle(f"Ramps: {tau:g} time units per step of {ramp.attrs['omega_step']:.4g}, "
                  f"{ramp.sizes['seed']} seeds; mean $\\pm$ s.e.", fontsize=9)
@@ -386,7 +416,7 @@ def fig_omega_T_scheme(data):
     fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
     for k, scheme in enumerate(ds.scheme.values):
         w = ds.omega_T.sel(scheme=scheme)
-        ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=str(scheme))
+        ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=SCHEMES.get(str(scheme), str(scheme)))
         at = crossing(ds.dt.values, w.values, PAPER_OMEGA_T, log_x=True)
         if at is not None:
             ax.axvline(at, color=f"C{k}", ls=":", lw=0.8)
@@ -394,8 +424,8 @@ def fig_omega_T_scheme(data):
                         fontsize=8, color=f"C{k}")
     ax.axhline(PAPER_OMEGA_T, color="0.4", ls="--", lw=0.8, label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
     ax.set_xscale("log")
-    ax.set_xlabel("time step dt [units of $1/\\sqrt{ga}$]")
-    ax.set_ylabel("transition rotation rate $\\omega_T$ [1]")
+    ax.set_xlabel(f"time step $dt$ [{TIME}]")
+    ax.set_ylabel(f"transition rotation rate $\\omega_T$ [{RATE}]")
     ax.legend(fontsize=8)
     ax.set_title(f"$\\omega_T$ of each integrator against its step; {_params_text(ds)}", fontsize=9)
     return fig
@@ -412,7 +442,7 @@ def fig_ramp_continuous(data):
         e = ds.epsilon.values
         slope, intercept = np.polyfit(np.log(e), np.log(ds.gap.values), 1)
         ax.loglog(e, np.exp(intercept) * e ** slope, "C3-", lw=0.9, label=f"fit: $\\propto \\epsilon^{{{power:.2f}}}$")
-    ax.set_xlabel("ramp rate $\\epsilon$ = d$\\omega$/dt")
+    ax.set_xlabel("ramp rate $\\epsilon = d\\omega/dt$ [$ga$]")
     ax.set_ylabel("$\\omega_T$ - switching point")
     ax.legend(fontsize=8)
     ax.set_title(f"$\\omega(t) = {ds.attrs['omega0']:g} + \\epsilon t$, $\\Delta$ = 0; $\\omega_T$ = "
@@ -431,10 +461,19 @@ def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
         if not ok.any():
             continue
         order = ds[f"error_{name}"].attrs.get(f"observed_order_{method}")
-        label = f"{name}{label_suffix}" + (f" (order {order:.2f})" if order is not None else " (unresolved)")
+        label = f"{OBSERVABLES.get(name, name)}{label_suffix}" + (f" (order {order:.2f})" if order is not None
+                                                                   else " (unresolved)")
         se = ds[f"stderr_{name}"].values[i] if f"stderr_{name}" in ds else None
-        ax.errorbar(ds[wall].values[i][ok], err[ok], yerr=None if se is None else se[ok], fmt=style,
-                    color=f"C{k}", ms=4, capsize=2, label=label)
+        x, y = ds[wall].values[i][ok], err[ok]
+        yerr = None
+        if se is not None:
+            # On a log axis a bar down to zero or below is no bar: it is clipped at a tenth of the error,
+            # and the clipped ones are marked (a triangle pointing down): consistent with zero there.
+            lower = np.minimum(se[ok], 0.9 * y)
+            yerr = np.vstack([lower, se[ok]])
+            clipped = se[ok] >= 0.9 * y
+            ax.plot(x[clipped], (y - lower)[clipped], "v", color=f"C{k}", ms=4)
+        ax.errorbar(x, y, yerr=yerr, fmt=style, color=f"C{k}", ms=4, capsize=2, label=label)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -445,6 +484,17 @@ def _work_precision(ax, ds, method, names, wall, style, label_suffix=""):
     ax.grid(True, which="major", lw=0.3)
 
 
+def _reference_text(note: str) -> str:
+    """The accuracy study's note on its RK4 reference ("kernels.avalanche, omega=0.15, reference dt=0.00025, ...")
+    in words and symbols."""
+    import re
+
+    omega, dt = re.search(r"omega=([0-9.eE+-]+)", note), re.search(r"reference dt=([0-9.eE+-]+)", note)
+    if omega is None or dt is None:
+        return "errors against a finer-step reference"
+    return f"errors at $\\omega$ = {float(omega.group(1)):g} against a reference at $dt$ = {float(dt.group(1)):g}"
+
+
 @figure("accuracy", "accuracy")
 def fig_accuracy(data):
     """Work-precision diagrams: error against run time for every integrator, with observed orders."""
@@ -452,17 +502,17 @@ def fig_accuracy(data):
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
     _work_precision(a, ds, "rk4", ("T_av", "phi_r", "phi_max", "phi_min"), "wall_time", "o-")
     a.set_xlabel("kernel time per avalanche [s]")
-    a.set_title(f"(a) deterministic RK4 + event location\n{ds.attrs['rk4']}", fontsize=8)
+    a.set_title(f"(a) deterministic RK4 with event location:\n{_reference_text(ds.attrs.get('rk4', ''))}", fontsize=8)
     stops = ("stop_time", "stop_probability", "stop_rate", "phi_mean")
     _work_precision(b, ds, "siem", stops, "wall_time", "o-")
     _work_precision(b, ds, "siem_nobridge", stops, "wall_time", "s--", " no bridge")
     b.set_xlabel("kernel time of the stop ensemble [s]")
-    b.set_title("(b) noisy kernel: first stop from (v0, phi_d), weak errors +- s.e.\n"
-                "Brownian-bridge stops (solid), without the bridge (dashed)", fontsize=8)
+    b.set_title("(b) noisy kernel: first stop from $(v_0, \\varphi_d)$, weak errors $\\pm$ s.e. ($\\triangledown$: "
+                "bar clipped)\nBrownian-bridge stops (solid), without the bridge (dashed)", fontsize=8)
     _work_precision(c, ds, "siem", ("phi_strong", "v_strong", "phi_var"), "wall_time_flow", "o-")
     c.set_xlabel("kernel time of the continuous-flow ensemble [s]")
     c.set_title("(c) noisy kernel in continuous flow: strong errors on a shared Brownian path;\n"
-                "phi_var: relative error against the Ornstein-Uhlenbeck variance", fontsize=8)
+                "var $\\varphi$: relative error against the Ornstein-Uhlenbeck variance", fontsize=8)
     for ax in (a, b, c):
         ax.legend(fontsize=7)
     return fig

@@ -145,7 +145,11 @@ def _save(fig, out: Path, fmt: str, dpi: int, stamp: str):
     figure is the same file."""
     metadata = {"png": {STAMP_KEY: stamp}, "pdf": {"Keywords": f"{STAMP_KEY}:{stamp}", "CreationDate": None},
                 "svg": {"Description": f"{STAMP_KEY}:{stamp}", "Date": None}}[fmt]
-    store.replace_atomically(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, metadata=metadata))
+    import matplotlib
+
+    # Fonts embedded as TrueType (journals refuse PDFs with Type 3 fonts), and SVG text kept as text.
+    with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42, "svg.fonttype": "none"}):
+        store.replace_atomically(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, metadata=metadata))
 
 
 def _datasets(results):

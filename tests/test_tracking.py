@@ -155,6 +155,12 @@ def test_figures_follow_the_study_and_go_stale_with_inputs_or_code(project, caps
     assert main(["figures", "fig2", "--format", "png,pdf,svg"]) == 0
     for fmt in ("png", "pdf", "svg"):
         assert (project / "results" / "figures" / "det" / f"fig2.{fmt}").exists()
+    # What a journal's checks look at: fonts embedded as TrueType, never Type 3; no creation date; SVG text
+    # kept as text, not outlined into paths.
+    pdf = (project / "results" / "figures" / "det" / "fig2.pdf").read_bytes()
+    assert b"/Type3" not in pdf and b"/FontFile2" in pdf and b"/CreationDate" not in pdf
+    svg = (project / "results" / "figures" / "det" / "fig2.svg").read_text()
+    assert "<text" in svg and "font-family" in svg
     assert main(["figures", "--format", "gif"]) == 2
 
 
