@@ -2,8 +2,8 @@
 
 The estimate (cells, steps, memory, core time) is printed before a run computes. A spec whose
 memory would exceed this machine's, or whose time or sample count is beyond any sensible run, is a
-SpecError naming the key to change. The per-step costs are ballpark figures of this machine
-(docs/benchmarks.md): the estimate is for planning, not a benchmark.
+SpecError naming the key to change. The time comes from this machine's own earlier runs of the study
+(the history's ns per step); before the first, from the ballpark per-step costs below, and says so.
 """
 from __future__ import annotations
 
@@ -33,10 +33,38 @@ class Estimate(NamedTuple):
     steps_key: str = "integrator.t_end"     # what sets steps_per_cell
     size_key: str | None = None             # what sets the memory (None: the largest sweep key)
     time_key: str | None = None             # what sets the core time (None: the largest sweep key)
+    kernel_steps: tuple = ()                # ((kernel, steps[, "serial"]), ...): which kernel makes the steps
+                                            # ("lanes", "few_lanes", "rk4"); "serial": one worker runs them
 
-    def describe(self, workers: int) -> str:
-        return (f"estimate: {self.cells} cells, {self.steps:.2g} steps, ~{_duration(self.core_seconds / workers)} "
-                f"on {workers} workers, ~{self.bytes / 1e6:.0f} MB")
+    def describe(self, workers: int, calibration=None, probe=None) -> str:
+        """One line. Its time, by what is known: calibration, (ns per step, runs) of this study's earlier runs on
+        this machine (tracking.ns_per_step); else probe(kernel) -> ns per step measured now (calibrate.py);
+        else the ballpark of this module's constants. The line says which."""
+        if calibration is not None:
+            ns, runs = calibration
+            wall, basis = self.steps * ns * 1e-9 / workers, f"from {runs} earlier run{'s' * (runs > 1)} here"
+        elif probe is not None and self.kernel_steps:
+            wall = sum(part[1] * probe(part[0]) * 1e-9 / (1 if "serial" in part[2:] else workers)
+                       for part in self.kernel_steps)
+            basis = "from this machine's kernels, measured now"
+        else:
+            wall, basis = self.core_seconds / workers, "ballpark: no run of this study recorded on this machine yet"
+        return (f"estimate: {self.cells} cells, {self.steps:.2g} steps, ~{_duration(wall)} "
+                f"on {workers} workers ({basis}), ~{self.bytes / 1e6:.0f} MB")
+
+
+FEW_LANES = 64   # a lane study of fewer cells than this runs them in narrow rounds (calibrate.py's few_lanes)
+
+
+def lanes(cells: int) -> str:
+    """The kernel name that prices a lane study of `cells` cells (calibrate.ns_per_step)."""
+    return "lanes" if cells >= FEW_LANES else "few_lanes"
+
+
+def scaled(est: Estimate, share: float) -> Estimate:
+    """The estimate of a share of its cells (those left to compute)."""
+    return est._replace(cells=round(est.cells * share), steps=est.steps * share, core_seconds=est.core_seconds * share,
+                        kernel_steps=tuple((part[0], part[1] * share, *part[2:]) for part in est.kernel_steps))
 
 
 def machine_memory() -> float:

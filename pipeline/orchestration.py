@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import xarray as xr
 
-from . import store, tracking
+from . import budget, simd, store, tracking
 from . import cells as cellstore
 from .errors import ClusterLost, DrumflowError, Fault, SpecError, UsageError, fault_reason
 from .gcpause import paused
@@ -46,6 +46,7 @@ class Outcome(NamedTuple):
     cached: int
     computed: int
     failed: dict          # Status -> labels of the cells that ended so
+    steps: float = 0.0    # the study's estimate of the steps of the computed cells
 
 
 def numerics_version(study: str) -> str:
@@ -81,17 +82,19 @@ def stale(specs, results) -> list[tuple[Spec, Path]]:
             if dataset_state(spec, dataset_path(results, spec)) != "up to date"]
 
 
-def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
+def compute(spec: Spec, executor, cells=None, say=print, calibration=None, probe=None) -> Outcome:
     """The dataset of `spec`, its provenance, and what was cached, computed and failed.
 
-    `cells` is the cell store (a CellStore or NoStore; default: none is used).
+    `cells` is the cell store (a CellStore or NoStore; default: none is used); calibration: this machine's
+    (ns per step, runs) for the study (tracking.ns_per_step), or probe(kernel) -> ns per step measured now
+    (calibrate.ns_per_step), for the estimate line.
     """
     study = driver(spec.study)
     cells = cells or cellstore.NoStore()
     t0 = time.perf_counter()
     whole = study.estimate(spec)
     if whole.cells >= LARGE_SWEEP:   # planning and looking up a large sweep takes a while: the estimate first
-        say(f"planning {whole.cells} cells; for the whole sweep, " + whole.describe(executor.workers))
+        say(f"planning {whole.cells} cells; for the whole sweep, " + whole.describe(executor.workers, calibration, probe))
     plan = study.plan(spec)
     with paused():
         keys = [cellstore.key_of(w) if w is not None else None for w in plan.what]
@@ -105,10 +108,9 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
         results = [stored[k] if k in stored and usable(stored[k], c) else None for k, c in zip(keys, plan.cells)]
     todo = [i for i, r in enumerate(results) if r is None]
     say(f"cells: {len(results)} total, {len(results) - len(todo)} cached, {len(todo)} to compute")
+    share = len(todo) / len(results) if results else 0.0
     if todo:
-        share = len(todo) / len(results)
-        say(whole._replace(cells=len(todo), steps=whole.steps * share, core_seconds=whole.core_seconds * share)
-            .describe(executor.workers))
+        say(budget.scaled(whole, share)._replace(cells=len(todo)).describe(executor.workers, calibration, probe))
     pending = _Pending(cells)
 
     def finished(positions, outs):
@@ -141,7 +143,7 @@ def compute(spec: Spec, executor, cells=None, say=print) -> Outcome:
     ds = study.assemble(spec, plan, results, executor)   # not with the collector paused: xarray makes cycles
     wall = time.perf_counter() - t0
     ds.attrs.update(store.provenance(spec, study.version, wall))
-    return Outcome(ds, wall, len(results), len(results) - len(todo), len(todo), failed)
+    return Outcome(ds, wall, len(results), len(results) - len(todo), len(todo), failed, whole.steps * share)
 
 
 COMMIT_CELLS = 8192     # finished cells committed to the store together (_Pending)
@@ -245,7 +247,8 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     cells = open_cells(results, use_cache, store_dir)
     log, say = _tee(results, spec.name, say)
     try:
-        return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir)
+        return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir,
+                    log)
     finally:
         cells.close()
         log.close()
@@ -269,7 +272,9 @@ def _check_space(out, cells):
                          f"{needed / 1e6:.1f} MB needed for {cells} cells); free some space and run again")
 
 
-def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir=None):
+def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir=None,
+         log=None):
+    from . import calibrate
     from .runner import Executor
 
     t0 = time.perf_counter()
@@ -280,19 +285,25 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
                 say(f"{out}: up to date (spec hash {spec.hash(version)}), made by another run")
                 return None
             say(f"{out}: computing {spec.study} study '{spec.name}' from {spec.path}")
-            with Executor(workers=workers, scheduler=scheduler, progress=not quiet) as ex:
+            with Executor(workers=workers, scheduler=scheduler, progress=not quiet,
+                          log=log.write if log is not None else None) as ex:
                 record.update(workers=ex.workers, scheduler=ex.scheduler)
-                outcome = compute(spec, ex, cells, say)
+                calibration = tracking.ns_per_step(results, spec.study, record["machine"])
+                outcome = compute(spec, ex, cells, say, calibration, None if calibration else calibrate.ns_per_step)
             try:
                 store.write(outcome.dataset, out)
             except Fault:
                 record_outcome(results, record, outcome, exit_status=1)
                 raise
     except Interrupted as e:
+        if log is not None:
+            log.write(f"drumflow: {e}")
         _record(results, **record, cells_total=e.total, cells_cached=e.cached, cells_computed=e.kept,
                 cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=130)
         raise
     except ClusterLost as e:
+        if log is not None:
+            log.write(f"drumflow: {e}")
         total, cached = getattr(e, "cells", (e.total, 0))
         _record(results, **record, cells_total=total, cells_cached=cached, cells_computed=e.kept or 0,
                 cells_failed=0, wall_time_s=round(time.perf_counter() - t0, 3), exit_status=1)
@@ -369,14 +380,15 @@ def run_record(spec, version, out, caller) -> dict:
     executor is up): the spec, the code, who ran it and where it wrote."""
     return dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
                 numerics_version=version, overrides=list(spec.overrides), caller=caller,
-                out_path=str(Path(out).resolve()) if out is not None else None)   # absolute: where it ran
+                out_path=str(Path(out).resolve()) if out is not None else None,   # absolute: where it ran
+                study=spec.study, machine=simd.describe(simd.machine()))
 
 
 def record_outcome(results, record, outcome, exit_status=None):
     """Append a finished run to the history (a warning where it cannot be written)."""
     n_failed = sum(map(len, outcome.failed.values()))
     _record(results, **record, cells_total=outcome.total, cells_cached=outcome.cached, cells_computed=outcome.computed,
-            cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3),
+            cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3), steps=outcome.steps,
             exit_status=exit_status if exit_status is not None else (3 if n_failed else 0))
 
 

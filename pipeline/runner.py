@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from contextlib import contextmanager
 
@@ -37,25 +38,61 @@ def _run_chunk(func, chunk, const, batched=False):
 
 class Progress:
     """Cells done of total, elapsed time and an estimate of the time left, on stderr: a live line on a
-    terminal, a line per 10 % otherwise (logs, CI)."""
+    terminal, a line per 10 % otherwise (logs, CI). While tasks run, a line also comes FIRST_LINE seconds
+    after the start and then at least every HEARTBEAT seconds, finished tasks or not: a long task (the
+    accuracy study's timings, the phase study's first round) is not silence. Each line also goes to
+    `log`, if given (the run's log file)."""
 
-    def __init__(self, label, total, show=True):
+    FIRST_LINE = 10.0
+    HEARTBEAT = 30.0
+
+    def __init__(self, label, total, show=True, log=None):
         self.label, self.total, self.done, self.shown, self.show = label, total, 0, -1, show
         self.tty = sys.stderr.isatty()
-        self.t0 = time.perf_counter()
+        self.log = log
+        self.t0 = self.last = time.perf_counter()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._beat = None
+
+    def __enter__(self):
+        if self.show or self.log is not None:
+            self._beat = threading.Thread(target=self._heartbeat, daemon=True, name="drumflow-progress")
+            self._beat.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if self._beat is not None:
+            self._beat.join()
+
+    def _heartbeat(self):
+        while not self._stop.wait(1.0):
+            now = time.perf_counter()
+            due = self.FIRST_LINE if self.last == self.t0 else self.HEARTBEAT
+            if now - self.last >= due and self.done < self.total:
+                self._line(", running")
 
     def advance(self, n):
         self.done += n
-        if not self.show:
-            return
         pct = 100 * self.done // max(self.total, 1)
         if self.tty or pct // 10 > self.shown // 10 or self.done == self.total:
             self.shown = pct
-            elapsed = time.perf_counter() - self.t0
-            left = f", ~{elapsed * (self.total - self.done) / self.done:.0f} s left" if 0 < self.done < self.total else ""
-            end = "\n" if not self.tty or self.done == self.total else ""
-            print(f"\r  {self.label}: {self.done}/{self.total} ({pct:3d}%), {elapsed:.1f} s{left}   ",
-                  end=end, file=sys.stderr, flush=True)
+            self._line()
+
+    def _line(self, note=""):
+        with self._lock:
+            self.last = now = time.perf_counter()
+            elapsed = now - self.t0
+            left = (f", ~{elapsed * (self.total - self.done) / self.done:.0f} s left"
+                    if 0 < self.done < self.total else "")
+            text = f"  {self.label}: {self.done}/{self.total} ({100 * self.done // max(self.total, 1):3d}%), " \
+                   f"{elapsed:.1f} s{left}{note}"
+            if self.log is not None:
+                self.log(text)
+            if self.show:
+                end = "\n" if not self.tty or self.done == self.total else ""
+                print(f"\r{text}   ", end=end, file=sys.stderr, flush=True)
 
 
 def _chunk_callbacks(on_chunk):
@@ -77,10 +114,11 @@ class Executor:
     """Where cells run: `workers` local threads, or the dask scheduler at `scheduler`."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None,
-                 progress: bool = True, tasks_per_worker: int = 16, client=None):
+                 progress: bool = True, tasks_per_worker: int = 16, client=None, log=None):
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler or (client.scheduler.address if client is not None else None)
         self.progress = progress
+        self.log = log   # a callable that keeps each progress line (the run's log file), or None
         self.tasks_per_worker = tasks_per_worker
         self._client, self._own_client = client, False   # a client handed in is the caller's to close
 
@@ -127,7 +165,7 @@ class Executor:
         # Either way, results do not depend on the chunking.
         chunks = [[cells[i] for i in pos] for pos in positions]
         ordered = [None] * len(cells)
-        progress = Progress(label, len(cells), self.progress)
+        progress = Progress(label, len(cells), self.progress, self.log)
 
         def finished(k, results):
             for i, r in zip(positions[k], results):
@@ -136,9 +174,17 @@ class Executor:
             if on_result is not None:
                 on_result(positions[k], results)
 
+        where = f"{self.workers} workers at {self.scheduler}" if self._client else f"{self.workers} threads"
+        header = f"  {label}: {len(cells)} in {len(chunks)} tasks on {where}"
         if self.progress:
-            where = f"{self.workers} workers at {self.scheduler}" if self._client else f"{self.workers} threads"
-            print(f"  {label}: {len(cells)} in {len(chunks)} tasks on {where}", file=sys.stderr, flush=True)
+            print(header, file=sys.stderr, flush=True)
+        if self.log is not None:
+            self.log(header)
+        with progress:
+            self._map(chunks, func, const, batched, serial, progress, finished)
+        return ordered
+
+    def _map(self, chunks, func, const, batched, serial, progress, finished):
         if self._client is not None:
             from distributed import as_completed
 
@@ -150,7 +196,7 @@ class Executor:
                 if serial:
                     for k, c in enumerate(chunks):
                         finished(k, submit(k, c).result())
-                    return ordered
+                    return
                 futures = [submit(k, c) for k, c in enumerate(chunks)]
                 index = {f.key: k for k, f in enumerate(futures)}
                 try:
@@ -164,8 +210,6 @@ class Executor:
             tasks = {f"chunk-{k}": (_run_chunk, func, c, const, batched) for k, c in enumerate(chunks)}
             dask.threaded.get(tasks, list(tasks), num_workers=1 if serial else self.workers,
                               callbacks=_chunk_callbacks(finished))
-        return ordered
-
 
     @contextmanager
     def _lost(self, progress):

@@ -19,7 +19,7 @@ import xarray as xr
 HISTORY = "runs.jsonl"
 RECORD_KEYS = ("time", "name", "spec_path", "spec_hash", "git_commit", "numerics_version", "cells_total",
                "cells_cached", "cells_computed", "cells_failed", "wall_time_s", "workers", "scheduler",
-               "exit_status", "overrides", "caller", "out_path")
+               "exit_status", "overrides", "caller", "out_path", "study", "steps", "machine")
 
 
 def record_run(results, **fields) -> dict:
@@ -38,7 +38,7 @@ def record_run(results, **fields) -> dict:
 _FIELD_TYPES = {"time": str, "name": str, "exit_status": int, "spec_path": str, "spec_hash": str, "git_commit": str,
                 "numerics_version": str, "cells_total": int, "cells_cached": int, "cells_computed": int,
                 "cells_failed": int, "wall_time_s": (int, float), "workers": int, "scheduler": str, "overrides": list,
-                "caller": str, "out_path": str}
+                "caller": str, "out_path": str, "study": str, "steps": (int, float), "machine": str}
 _REQUIRED = ("time", "name", "exit_status")
 
 
@@ -108,6 +108,23 @@ def seconds_per_cell(results, name) -> float | None:
     if not runs:
         return None
     return sum(r["wall_time_s"] for r in runs) / sum(r["cells_computed"] for r in runs)
+
+
+CALIBRATION_RUNS = 5   # the latest finished runs of a study that calibrate its estimates
+
+
+def ns_per_step(results, study, machine) -> tuple[float, int] | None:
+    """From the history: (wall nanoseconds x workers per estimated step, runs it comes from) of the latest
+    finished runs of `study` on `machine` (its CPU and numba target), their median; None: no such run.
+    The study's own count of steps is what it is divided by, so a study that counts them low is
+    calibrated with the rest (planning, assembly and all)."""
+    runs = [r for r in history(results) if r["study"] == study and r["machine"] == machine and r["exit_status"] in (0, 3)
+            and (r["steps"] or 0) > 0 and r["wall_time_s"] and r["workers"]]
+    rates = sorted(1e9 * r["wall_time_s"] * r["workers"] / r["steps"] for r in runs[-CALIBRATION_RUNS:])
+    if not rates:
+        return None
+    mid = len(rates) // 2
+    return (rates[mid] if len(rates) % 2 else (rates[mid - 1] + rates[mid]) / 2), len(rates)
 
 
 def flatten(tree, prefix="") -> dict:

@@ -81,6 +81,9 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
     assert p.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL), err
     if sig == signal.SIGINT:
         assert time.time() - t0 < 10 and "kept" in err   # promptly: the tasks that run finish, no new ones start
+        (log,) = (project / "results" / "logs").glob("noisy-*.log")   # the run's log: its progress, its end
+        text = log.read_text()
+        assert "paths: 256 in 2 tasks" in text and "paths: 128/256" in text and "drumflow: interrupted" in text
     kept = _stored(db)
     assert kept > 0 and not list((project / "results").glob("*.nc"))
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=project)
@@ -373,3 +376,18 @@ def test_a_store_on_a_network_filesystem_is_refused_in_one_line_before_computing
     assert not (project / "results" / "noisy.nc").exists()
     assert main(["run", "experiments/noisy.toml", "--no-cache"]) == 0
     assert main(["run", "experiments/noisy.toml", "--force", "--store", str(tmp_path_factory.mktemp("local"))]) == 0
+
+
+def test_progress_speaks_while_long_tasks_run(monkeypatch):
+    """A task of minutes is not silence: a line FIRST_LINE seconds in, then every HEARTBEAT seconds."""
+    from pipeline.runner import Progress
+
+    monkeypatch.setattr(Progress, "FIRST_LINE", 0.5)
+    monkeypatch.setattr(Progress, "HEARTBEAT", 1.0)
+    lines = []
+    with Progress("paths", 4, show=False, log=lines.append) as p:
+        time.sleep(3.2)
+        p.advance(4)
+    running = [line for line in lines if line.endswith(", running")]
+    assert 2 <= len(running) <= 4 and all("paths: 0/4 (  0%)" in line for line in running), lines
+    assert lines[-1].startswith("  paths: 4/4 (100%)")

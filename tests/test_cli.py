@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline import store
+from pipeline import store, tracking
 from pipeline.cli import main
 
 from .helpers import MODEL, SMALL_DETERMINISTIC, write_spec
@@ -188,3 +188,24 @@ def test_a_figure_with_nothing_to_draw_leaves_no_stale_file(project, capsys, sta
     out = capsys.readouterr().out
     assert old.exists() != stamped
     assert (f"{old.relative_to(project)}: removed" in out) == stamped
+
+
+def test_the_time_estimate_comes_from_this_machines_earlier_runs(project, capsys):
+    """The in-run estimate was fixed ns-per-step constants, 5-16x low on another machine. After one run of a
+    study here it is that run's own rate (the study's steps, this machine's wall time and workers)."""
+    import re
+
+    from .helpers import noisy
+
+    spec = write_spec(project / "experiments", noisy(omega="[0.2, 0.6]", seeds=16, t_end=120, dt=1e-3), "noisy.toml")
+    assert main(["run", str(spec), "--workers", "2", "--no-cache"]) == 0
+    first = capsys.readouterr().out
+    assert "(from this machine's kernels, measured now)" in first
+    wall = float(re.search(r"written in ([0-9.]+) s", first).group(1))
+    assert main(["run", str(spec), "--workers", "2", "--no-cache", "--force"]) == 0
+    second = capsys.readouterr().out
+    m = re.search(r"estimate: 32 cells, [^,]+, ~(\d+) s on 2 workers \(from 1 earlier run here\)", second)
+    assert m, second
+    assert abs(int(m.group(1)) - wall) <= max(1.0, 0.5 * wall)   # the first run's time, to the second it is printed in
+    record = tracking.history(project / "results")[0]
+    assert record["study"] == "noisy" and record["steps"] == 32 * 120 / 1e-3 and "cores" in record["machine"]

@@ -13,7 +13,7 @@ LAYERS = [
     {"spec", "kernels", "reference", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase"},
-    {"analysis"},
+    {"analysis", "calibrate"},
     {"figures", "drawings", "report", "tracking"},
     {"orchestration"},
     {"bench", "api", "overhead"},

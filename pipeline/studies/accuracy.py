@@ -380,15 +380,20 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
 
 def estimate(spec) -> budget.Estimate:
     rk4, siem = spec.rk4, spec.siem
-    rk4_steps = sum(100.0 / dt for dt in rk4.dt) * (rk4.repeats * 3 + 1)          # 3 timing rounds
+    rk4_run = sum(100.0 / dt for dt in rk4.dt)
+    rk4_steps = rk4_run * (rk4.repeats * 3 + 1)          # the error run, then 3 timing rounds of `repeats`
     per_level = (siem.flow_seeds * siem.flow_t + siem.stop_trials * siem.stop_t
                  + siem.variance_seeds * 1.1 * siem.variance_t)
-    siem_steps = sum(per_level / (m * siem.fine_dt) * (m + 3) for m in siem.levels) + per_level / siem.fine_dt
+    siem_timed = sum(per_level / (m * siem.fine_dt) * 3 for m in siem.levels)   # 3 timing rounds a level
+    siem_steps = sum(per_level / (m * siem.fine_dt) * m for m in siem.levels) + per_level / siem.fine_dt + siem_timed
     cells = len(rk4.dt) + 2 * len(siem.levels) + 2
     return budget.Estimate(cells, rk4_steps + siem_steps,
                            rk4_steps * budget.NS_PER_RK4_STEP * 1e-9 + siem_steps * budget.NS_PER_NOISY_STEP * 1e-9,
                            siem.stop_trials * 24 * 2 * len(siem.levels) + cells * budget.BYTES_PER_CELL,
-                           size_key="siem.stop_trials", time_key="rk4.repeats")
+                           size_key="siem.stop_trials", time_key="rk4.repeats",
+                           # the timings run one at a time, on one worker (assemble)
+                           kernel_steps=(("rk4", rk4_run), ("rk4", rk4_steps - rk4_run, "serial"),
+                                         ("lanes", siem_steps - siem_timed), ("lanes", siem_timed, "serial")))
 
 
 def check(spec) -> None:

@@ -80,7 +80,8 @@ def estimate(spec) -> budget.Estimate:
     cells = len(spec.ramp.epsilon)
     steps = float(np.sum(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
         / spec.integrator.dt
-    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL,
+                           kernel_steps=(("rk4", steps),))
 
 
 def check(spec) -> None:

@@ -142,7 +142,8 @@ def assemble(spec, plan: Plan, results, executor) -> xr.Dataset:
 def estimate(spec) -> budget.Estimate:
     cells = budget.param_sets(spec) * len(spec.sweep.omega)
     steps = cells * min(spec.integrator.t_max, 100.0) / spec.integrator.dt   # an avalanche ends within ~100
-    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL,
+                           kernel_steps=(("rk4", steps),))
 
 
 def check(spec) -> None:

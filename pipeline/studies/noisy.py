@@ -225,7 +225,7 @@ def estimate(spec) -> budget.Estimate:
     samples = spec.output.trajectory_t / spec.output.trajectory_dt
     memory = cells * budget.BYTES_PER_CELL + len(spec.output.trajectories) * 2 * samples * 3 * 8 * 3
     return budget.Estimate(cells, cells * per_cell, cells * per_cell * budget.NS_PER_NOISY_STEP * 1e-9, memory,
-                           steps_per_cell=per_cell)
+                           steps_per_cell=per_cell, kernel_steps=((budget.lanes(cells), cells * per_cell),))
 
 
 def check(spec) -> None:

@@ -210,7 +210,8 @@ def estimate(spec) -> budget.Estimate:
     cells = budget.param_sets(spec) * len(spec.sweep.omega) * len(spec.sweep.Delta) * spec.sweep.seeds
     per_cell = spec.integrator.t_end / spec.integrator.dt
     return budget.Estimate(cells, cells * per_cell, cells * per_cell * budget.NS_PER_NOISY_STEP * 1e-9,
-                           cells * budget.BYTES_PER_CELL, steps_per_cell=per_cell)
+                           cells * budget.BYTES_PER_CELL, steps_per_cell=per_cell,
+                           kernel_steps=((budget.lanes(cells), cells * per_cell),))
 
 
 def check(spec) -> None:

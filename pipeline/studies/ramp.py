@@ -126,7 +126,8 @@ def estimate(spec) -> budget.Estimate:
     per_cell = 2 * len(spec.ramp.omega) * float(np.max(tps)) / spec.integrator.dt
     return budget.Estimate(cells, steps, steps * budget.NS_PER_NOISY_STEP * 1e-9,
                            cells * (budget.BYTES_PER_CELL + 2 * len(spec.ramp.omega) * 7 * 8 * 3),
-                           steps_per_cell=per_cell, steps_key="ramp.time_per_step")
+                           steps_per_cell=per_cell, steps_key="ramp.time_per_step",
+                           kernel_steps=((budget.lanes(cells), steps),))
 
 
 STUDY = Study(

@@ -62,7 +62,8 @@ def estimate(spec) -> budget.Estimate:
     params, integ = budget.param_sets(spec), spec.integrator
     cells = params * len(integ.schemes) * len(integ.dt)
     steps = params * len(integ.schemes) * (len(spec.sweep.omega) + 40) * float(np.sum(min(integ.t_max, 100.0) / integ.dt))
-    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL)
+    return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL,
+                           kernel_steps=(("rk4", steps),))
 
 
 def check(spec) -> None:

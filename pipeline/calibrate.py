@@ -1,0 +1,62 @@
+"""This machine's cost per step of each kernel, measured in a fraction of a second, for a run's first time
+estimate: before the run history has a run of the study on this machine (tracking.ns_per_step), the
+estimate is the study's steps of each kernel times these, not constants measured on another machine.
+
+Measured once per process, after the kernels are loaded (a run loads them anyway):
+  lanes      the lockstep ensemble (ensemble.evolve_lanes): 256 lanes at dt = 1e-3, half in continuous
+             flow (omega = 0.8), half in stick-slip (omega = 0.1), 2000 steps each after a warm-up;
+  few_lanes  the same with 8 lanes, as a study of a few cells runs them (a round's fixed cost is shared
+             by fewer lanes: 3-4x the cost per lane-step of 256, docs/benchmarks.md);
+  rk4    the deterministic kernel: one stick-slip avalanche at omega = 0.1, dt = 1e-3, per estimated
+         step of the deterministic studies (their estimates count min(t_max, 100) / dt a cell).
+"""
+from __future__ import annotations
+
+import functools
+import time
+
+import numpy as np
+
+from .model import Params
+
+P = Params(0.87, 0.77, 0.1)
+LANES, STEPS, DT = 256, 2000, 1e-3
+
+
+@functools.lru_cache(maxsize=None)
+def ns_per_step(kernel: str) -> float:
+    """Wall nanoseconds per step of `kernel` ("lanes" or "rk4") on one core of this machine."""
+    return {"lanes": lambda: _lanes(LANES), "few_lanes": lambda: _lanes(FEW), "rk4": _rk4}[kernel]()
+
+
+FEW = 8
+ROUNDS = 3
+
+
+def _lanes(n) -> float:
+    from .studies._paths import Paths
+
+    omega = np.where(np.arange(n) < n // 2, 0.8, 0.1)
+    paths = Paths(P, 0.05, DT, 0.01, 50.0, [(1, (float(w), 0.05, k)) for k, w in enumerate(omega)])
+    level = np.array([float(P.phi_CF(w)) for w in omega])
+    paths.run(omega, 0.2, level)   # compile or load, and leave the start behind
+    best = float("inf")
+    for k in range(1, ROUNDS + 1):   # the best of a few rounds: a shared machine disturbs single ones
+        start = time.perf_counter()
+        paths.run(omega, 0.2 + k * STEPS * DT, level)
+        best = min(best, time.perf_counter() - start)
+    return 1e9 * best / (n * STEPS)
+
+
+def _rk4() -> float:
+    from .studies import deterministic as D
+
+    cfg = D.rk4_config(DT, 1000.0, "rk4")
+    cell = (P.coefficients(), 0.1)
+    D.avalanche_result(cell, cfg)
+    best = float("inf")
+    for _ in range(ROUNDS):
+        start = time.perf_counter()
+        D.avalanche_result(cell, cfg)
+        best = min(best, time.perf_counter() - start)
+    return 1e9 * best / (100.0 / DT)
