@@ -127,6 +127,7 @@ def run(spec_or_path, *, set=None, out=None, workers=None, client=None, results=
         datasets.check_writable(out, create_parent=False)
         datasets.check_replaceable_by(out, spec, force)
     orchestration.driver(spec.study).precheck(spec)
+    orchestration.advise(spec)
     scheduler = client if isinstance(client, str) else None
     client = None if isinstance(client, str) else client
     _path("store", store)

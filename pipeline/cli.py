@@ -111,6 +111,11 @@ def cmd_status(args) -> int:
             for line in tracking.why_stale(store.read(out).attrs, spec, orch.numerics_version(spec.study),
                                            FORMAT_VERSION):
                 print(f"    {line}")
+    from . import figures
+
+    for path in figures.make(Path(args.results), only_stale=True, dry_run=True):
+        behind += 1
+        print(f"{path}: {'stale' if path.exists() else 'missing'} (drumflow make draws it)")
     print(orch.store_status(args.results, args.store))
     return 1 if args.check and behind else 0
 
@@ -200,7 +205,8 @@ def parser() -> argparse.ArgumentParser:
                    help="override a spec key (dotted, TOML value), e.g. --set integrator.dt=5e-4; repeatable")
     r.add_argument("--name", help="the dataset's name (default: the spec's; NAME-set-HASH with --set)")
     f = verb("figures", "regenerate figures from stored datasets (no simulation)", cmd_figures)
-    f.add_argument("names", nargs="*", help="figure names (default: every figure whose datasets exist)")
+    f.add_argument("names", nargs="*", help="figure names, or dataset names for all of a dataset's figures "
+                                            "(default: every figure whose datasets exist)")
     f.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: png)")
     s = verb("status", "each spec: up to date, stale, missing or corrupt", cmd_status)
     s.add_argument("-v", "--verbose", action="store_true", help="for a stale dataset, the keys that changed")

@@ -130,7 +130,7 @@ def _band(ax, x, mean, se, style, label, **kw):
     ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.25, lw=0)
 
 
-@figure("fig3", "fig3", "deterministic")
+@figure("fig3", "fig3", "deterministic", per=("Delta",))
 def fig3(data):
     """Paper Fig. 3: <phi_max>, <phi_min>, <phi> against omega with noise; deterministic curves beside."""
     ds, det = data["fig3"], data["deterministic"]
@@ -177,6 +177,12 @@ def fig_phi_shift(data):
     bottom.axhline(1.0, color="k", lw=0.8)
     for y in (0.98, 1.02):
         bottom.axhline(y, color="k", lw=0.6, ls=":")
+    # The measurements set the range: the prediction grows like 1/omega where nothing flowed to measure it.
+    measured = [seed_mean(ds.sel(Delta=D).phi_mean_cv - ds.sel(Delta=D).phi_CF) for D in noisy_Deltas(ds)]
+    lo = min(float((m - e.fillna(0)).min()) for m, e in measured)
+    hi = max(float((m + e.fillna(0)).max()) for m, e in measured)
+    if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+        top.set_ylim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
     top.set_ylabel("$\\langle\\varphi\\rangle - \\varphi_{CF}$ [rad]")
     bottom.set_ylabel("measured / predicted")
     top.legend(fontsize=7)
@@ -294,7 +300,7 @@ def fig_phase_diagram(data):
     return fig
 
 
-@figure("criterion", "fig3")
+@figure("criterion", "fig3", per=("Delta",))
 def fig_criterion(data):
     """How the noisy transition point moves with the avalanching criterion."""
     ds = data["fig3"]
@@ -313,7 +319,21 @@ def fig_criterion(data):
     a.legend(fontsize=8)
     a.set_title(f"$\\Delta$ = {D:g}; 'successive': no flowing phase longer than {ds.attrs['cf_duration']:g} {TIME}",
                 fontsize=8)
-    b.plot(crits, points, "ko-")
+    # The transition lies between the omega found and the next one of the sweep: drawn as that interval.
+    # At the sweep's last omega it is only a lower bound (a triangle up), below the first none is found.
+    omegas = np.sort(ds.omega.values)
+    for N, w in zip(crits, points):
+        if not np.isfinite(w):
+            b.plot([N], [omegas[0]], "kv", ms=7)
+            continue
+        above = omegas[omegas > w + 1e-12]
+        if above.size:
+            b.errorbar([N], [w], yerr=[[0.0], [above[0] - w]], fmt="ko", capsize=3)
+        else:
+            b.plot([N], [w], "k^", ms=7)
+    b.plot(crits, points, "k-", lw=0.8)
+    b.text(0.02, 0.02, "bar: up to the next omega of the sweep; $\\blacktriangle$: at its last omega (a lower bound); "
+                       "$\\blacktriangledown$: below its first", transform=b.transAxes, fontsize=6, va="bottom")
     b.set_xscale("log")
     _plain_log_ticks(b.xaxis, crits)
     b.set_xlabel("criterion N (successive avalanches)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import sys
 import zlib
 from pathlib import Path
@@ -41,6 +42,7 @@ def study_of() -> dict:
 
 
 REQUIRES = {}          # name -> dimensions a dataset needs for the figure to apply
+PER = {}               # name -> dimensions it is drawn once per value of (figure(..., per=...))
 FORMATS = ("png", "pdf", "svg")
 STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from (inputs and code)
 
@@ -48,12 +50,15 @@ STAMP_KEY = "drumflow-stamp"   # PNG text chunk: what the figure was drawn from 
 WANTS = {}             # name -> predicate on a Spec: False where the figure would have nothing to draw
 
 
-def figure(name, *inputs, along=(), requires=(), wants=None):
+def figure(name, *inputs, along=(), per=(), requires=(), wants=None):
     """Register fn(datasets) -> matplotlib Figure (or None: nothing to draw) under `name`; `inputs` are
     canonical dataset names, the first the one the figure is drawn for. wants(spec): whether a dataset
-    about to be made from `spec` gives the figure something to draw (make -n lists only those)."""
+    about to be made from `spec` gives the figure something to draw (make -n lists only those).
+    along: swept model parameters drawn inside one figure (others get a figure each); per: other dimensions
+    that get a figure per value when a dataset holds several (a figure of one Delta, drawn for each)."""
     def register(fn):
         FIGURES[name] = (inputs, along, fn)
+        PER[name] = per
         REQUIRES[name] = requires
         if wants is not None:
             WANTS[name] = wants
@@ -61,9 +66,10 @@ def figure(name, *inputs, along=(), requires=(), wants=None):
     return register
 
 
-def parameter_sets(ds, along=()) -> list[dict]:
-    """One {parameter: value} per combination of the swept model parameters (not those in `along`)."""
-    dims = [k for k in MODEL_KEYS if k in ds.dims and k not in along]
+def parameter_sets(ds, along=(), per=()) -> list[dict]:
+    """One {parameter: value} per combination of the swept model parameters (not those in `along`) and of
+    the `per` dimensions that hold more than one value."""
+    dims = [k for k in MODEL_KEYS if k in ds.dims and k not in along] + [d for d in per if ds.sizes.get(d, 1) > 1]
     return [dict(zip(dims, values)) for values in np.array(np.meshgrid(*(ds[d].values for d in dims),
                                                                        indexing="ij")).reshape(len(dims), -1).T] \
         if dims else [{}]
@@ -75,15 +81,34 @@ def select(ds, params: dict):
         if k in ds.dims:
             if not np.isclose(ds[k].values, value, rtol=0, atol=1e-12).any():
                 return None
-            ds = ds.sel({k: value}, method="nearest")
+            # A model parameter becomes a scalar coordinate; a `per` dimension keeps its length-1 axis.
+            ds = ds.sel({k: value} if k in MODEL_KEYS else {k: [value]}, method="nearest")
         elif k in ds.coords and not np.isclose(float(ds[k]), value, rtol=0, atol=1e-12):
             return None
     return ds
 
 
 def _as(stem: Path, fmt: str) -> Path:
-    """stem.fmt (not with_suffix: a stem like fig1-phi_s=0.85 has a dot of its own)."""
-    return stem.parent / f"{stem.name}.{fmt}"
+    """stem.png beside the others; stem.pdf and stem.svg in a folder of their format (pdf/, svg/), so that
+    `figures --format pdf,svg` leaves the PNGs' folder as it was (not with_suffix: a stem like
+    fig1-phi_s=0.85 has a dot of its own)."""
+    if fmt == "png":
+        return stem.parent / f"{stem.name}.png"
+    return stem.parent / fmt / f"{stem.name}.{fmt}"
+
+
+def stamp_of(path) -> str | None:
+    """The drumflow stamp a figure file carries, by its format (png_stamp for a PNG; a PDF's Keywords, an
+    SVG's description), or None."""
+    path = Path(path)
+    if path.suffix == ".png":
+        return png_stamp(path)
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    m = re.search(re.escape(STAMP_KEY).encode() + rb":([0-9a-f]{16})", data)
+    return m.group(1).decode() if m else None
 
 
 def _file_name(name, params):
@@ -175,17 +200,21 @@ def registered() -> dict:
 def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     """(figure, dataset, output folder) for every figure a dataset in results/ gets: the canonical dataset of
     a figure gets it in results/figures/; any other dataset of the figure's study in results/figures/NAME/.
+    names: figure names, or names of datasets (every figure of those).
     planned: {name: study} of datasets about to be made (a dry run), counted as if they were there."""
     results = Path(results)
     found = {**{n: (store.dataset_path(results, n), st) for n, st in (planned or {}).items()}, **_datasets(results)}
     out, canonical = [], study_of()
+    # A name is a figure's (all its datasets) or, if no figure has it, a dataset's (all its figures).
+    datasets_named = {n for n in (names or ()) if n not in registered()}
     for name, (inputs, _, _) in registered().items():
-        if names and name not in names:
+        if names and name not in names and not datasets_named:
             continue
-        if inputs[0] in found:
+        wanted = (lambda dname: True) if not names or name in names else (lambda dname: dname in datasets_named)
+        if inputs[0] in found and wanted(inputs[0]):
             out.append((name, inputs[0], results / "figures"))
         for dname, (path, study) in found.items():
-            if dname in canonical or study != canonical.get(inputs[0]):
+            if dname in canonical or study != canonical.get(inputs[0]) or not wanted(dname):
                 continue
             if REQUIRES[name] and path.exists():
                 with xr.open_dataset(path, engine="netcdf4") as ds:
@@ -208,16 +237,17 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
     counting the datasets named in `changing` ({name: Spec}) as about to change.
     """
     results = Path(results)
-    unknown = [n for n in (names or ()) if n not in registered()]
+    unknown = [n for n in (names or ()) if n not in registered() and n not in _datasets(results)]
     if unknown:
-        raise UsageError(f"unknown figure {unknown[0]!r} (known: {', '.join(FIGURES)})")
+        raise UsageError(f"unknown figure or dataset {unknown[0]!r} (figures: {', '.join(FIGURES)}; or the name of "
+                         f"a dataset in {results})")
     bad = [f for f in formats if f not in FORMATS]
     if bad:
         raise UsageError(f"--format {bad[0]}: must be one of {', '.join(FORMATS)}")
     changing = dict(changing)   # dataset name -> the Spec it is about to be made from (a dry run)
     chosen = targets(results, names, {n: s.study for n, s in changing.items()} if dry_run else None)
     if names:
-        for name in names:
+        for name in (n for n in names if n in FIGURES):
             if not any(t[0] == name for t in chosen):
                 needed = store.dataset_path(results, FIGURES[name][0][0])
                 if needed.exists():
@@ -237,10 +267,12 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
             data[secondary] = store.read(path) if path.exists() else None
         stamp = hashlib.sha256(json.dumps([code, name, *(ds.attrs.get("spec_hash") if ds is not None else None
                                                           for ds in data.values())]).encode()).hexdigest()[:16]
-        sets = parameter_sets(data[inputs[0]], along)
+        sets = parameter_sets(data[inputs[0]], along, PER.get(name, ()))
         stems = [outdir / (name if len(sets) == 1 else _file_name(name, params)[:-4]) for params in sets]
+        # Every format asked for, and every one drawn before (a PDF for a paper is kept fresh by make too).
+        kinds = [f for f in FORMATS if f in formats or any(_as(stem, f).exists() for stem in stems)]
         if only_stale and not (set(inputs) & set(changing)) and dname not in changing and all(
-                png_stamp(_as(stem, "png")) == stamp for stem in stems):
+                stamp_of(_as(stem, f)) == stamp for stem in stems for f in kinds):
             continue
         for params, stem in zip(sets, stems):
             view = {d: (select(ds, params) if ds is not None else None) for d, ds in data.items()}
@@ -248,19 +280,20 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
             if dry_run:   # drawn and dropped: make -n lists exactly what make would write
                 if fig is not None:
                     plt.close(fig)
-                    written += [_as(stem, f) for f in formats]
+                    written += [_as(stem, f) for f in kinds]
                 continue
             if fig is None:
-                old = _as(stem, "png")
-                if not old.is_symlink() and png_stamp(old) is not None:
-                    old.unlink()
-                    if removed is not None:
-                        removed.append(old)
+                for f in FORMATS:
+                    old = _as(stem, f)
+                    if not old.is_symlink() and old.is_file() and stamp_of(old) is not None:
+                        old.unlink()
+                        if removed is not None:
+                            removed.append(old)
                 continue
-            outdir.mkdir(parents=True, exist_ok=True)
-            store.remove_stale_temporaries(outdir)
-            for f in formats:
+            for f in kinds:
                 out = _as(stem, f)
+                out.parent.mkdir(parents=True, exist_ok=True)
+                store.remove_stale_temporaries(out.parent)
                 if not owned(out):
                     refused.append(out)
                     continue

@@ -238,6 +238,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     store.check_replaceable_by(out, spec, force)
     _check_space(out, driver(spec.study).estimate(spec).cells)
     driver(spec.study).precheck(spec)
+    advise(spec)
     store.remove_stale_temporaries(out.parent)
     version = numerics_version(spec.study)
     if not force and dataset_state(spec, out) == "up to date":
@@ -252,6 +253,13 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     finally:
         cells.close()
         log.close()
+
+
+def advise(spec, out=None):
+    """The study's warnings for a spec that runs but not as accurately as it may think, one line each."""
+    advice = driver(spec.study).advice
+    for line in (advice(spec) if advice is not None else ()):
+        print(f"drumflow: warning: {line}", file=out or sys.stderr)
 
 
 MIN_BYTES_PER_CELL = 256   # a lower bound of a cell's share of its dataset on disk (20 float64s and labels)

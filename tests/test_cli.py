@@ -209,3 +209,16 @@ def test_the_time_estimate_comes_from_this_machines_earlier_runs(project, capsys
     assert abs(int(m.group(1)) - wall) <= max(1.0, 0.5 * wall)   # the first run's time, to the second it is printed in
     record = tracking.history(project / "results")[0]
     assert record["study"] == "noisy" and record["steps"] == 32 * 120 / 1e-3 and "cores" in record["machine"]
+
+
+def test_a_step_beyond_the_measured_bias_runs_with_a_warning_naming_the_key(project, capsys):
+    """--set integrator.dt=0.5 once ran without a word (26 % fewer stops at omega = 0.2); a stable step beyond the
+    measured bias now runs with one warning line naming the file and the key."""
+    from .helpers import noisy
+
+    spec = write_spec(project / "experiments", noisy(omega="[0.6]", seeds=2, t_end=20), "noisy.toml")
+    assert main(["run", str(spec), "--no-cache", "--set", "integrator.dt=0.01"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("drumflow:")]
+    assert len(err) == 1 and err[0].startswith(f"drumflow: warning: {spec}: integrator.dt: 0.01 is beyond 0.002")
+    assert main(["run", str(spec), "--no-cache", "--force"]) == 0   # the step the test specs use: no warning
+    assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("drumflow:")]

@@ -67,6 +67,9 @@ def test_status_says_why_stale_and_check_exits_1(project, noisy_spec, capsys):
     assert main(["status", "--check"]) == 1          # missing
     main(["run", str(noisy_spec)])
     capsys.readouterr()
+    assert main(["status", "--check"]) == 1 and "figures/noisy/fig3.png: missing" in capsys.readouterr().out
+    main(["make"])   # the dataset is up to date; make draws its figures
+    capsys.readouterr()
     assert main(["status", "--check"]) == 0
     noisy_spec.write_text(noisy(seeds=3, t_end=50))
     assert main(["status", "-v", "--check"]) == 1
@@ -153,13 +156,23 @@ def test_figures_follow_the_study_and_go_stale_with_inputs_or_code(project, caps
     monkeypatch.setattr(figures, "code_hash", lambda: "edited")     # the figure code changed
     assert main(["make"]) == 0 and "det/fig1.png: written" in capsys.readouterr().out
     assert main(["figures", "fig2", "--format", "png,pdf,svg"]) == 0
-    for fmt in ("png", "pdf", "svg"):
-        assert (project / "results" / "figures" / "det" / f"fig2.{fmt}").exists()
+    det = project / "results" / "figures" / "det"
+    for path in (det / "fig2.png", det / "pdf" / "fig2.pdf", det / "svg" / "fig2.svg"):   # each format in its folder
+        assert path.exists(), path
+    assert not list(det.glob("*.pdf")) and not list(det.glob("*.svg"))
+    capsys.readouterr()
+    monkeypatch.setattr(figures, "code_hash", lambda: "edited again")   # make keeps the PDF and SVG fresh too
+    assert main(["make"]) == 0
+    out = capsys.readouterr().out
+    assert "det/pdf/fig2.pdf: written" in out and "det/svg/fig2.svg: written" in out
+    assert main(["status", "--check"]) == 0
+    (det / "fig1.png").unlink()   # a deleted figure is something make would do
+    assert main(["status", "--check"]) == 1 and "det/fig1.png: missing" in capsys.readouterr().out
     # What a journal's checks look at: fonts embedded as TrueType, never Type 3; no creation date; SVG text
     # kept as text, not outlined into paths.
-    pdf = (project / "results" / "figures" / "det" / "fig2.pdf").read_bytes()
+    pdf = (det / "pdf" / "fig2.pdf").read_bytes()
     assert b"/Type3" not in pdf and b"/FontFile2" in pdf and b"/CreationDate" not in pdf
-    svg = (project / "results" / "figures" / "det" / "fig2.svg").read_text()
+    svg = (det / "svg" / "fig2.svg").read_text()
     assert "<text" in svg and "font-family" in svg
     assert main(["figures", "--format", "gif"]) == 2
 
@@ -209,3 +222,21 @@ def test_the_history_as_json_and_as_a_dataframe(project, noisy_spec, capsys):
     frame = drumflow.log(results=project / "results")
     assert list(frame["name"]) == ["noisy"] and int(frame["cells_computed"][0]) == 4
     assert len(drumflow.log("other", results=project / "results")) == 0
+
+
+def test_a_dataset_of_several_Deltas_gets_its_one_Delta_figures_once_per_Delta(project, capsys):
+    """extremes_offset/fig3.png once showed one Delta of five, silently. Now each Delta gets its figure, and
+    `figures NAME` takes a dataset's name for all of that dataset's figures."""
+    write_spec(project / "experiments", noisy(seeds=2).replace("Delta = [0.05]", "Delta = [0.03, 0.05]")
+               .replace('name = "noisy"', 'name = "two"'), "two.toml")
+    write_spec(project / "experiments", noisy(seeds=2).replace('name = "noisy"', 'name = "one"'), "one.toml")
+    assert main(["run", "experiments/two.toml"]) == 0 and main(["run", "experiments/one.toml"]) == 0
+    capsys.readouterr()
+    assert main(["figures", "two"]) == 0
+    out = capsys.readouterr().out
+    for D in ("0.03", "0.05"):
+        assert f"figures/two/fig3-Delta={D}.png: written" in out and f"figures/two/criterion-Delta={D}.png" in out
+    assert "figures/one/" not in out   # only the dataset named
+    assert main(["figures", "one"]) == 0
+    assert "figures/one/fig3.png: written" in capsys.readouterr().out   # one Delta: one figure, its usual name
+    assert main(["figures", "nothing-of-that-name"]) == 2

@@ -18,6 +18,8 @@ A study is one module, studies/NAME.py, that declares everything about itself in
                                             model, stability-independent and size checks are generic)
     precheck(spec)                          optional: checks that need the kernels (so not run when a spec is
                                             only read), made before a run opens a file or computes a cell
+    advice(spec) -> [str]                   optional: warnings for a spec that runs but will be inaccurate (a
+                                            step beyond the measured bias), printed before it runs
     datasets          canonical dataset names it makes, as the figure registry names them (figures.py)
     usable(result, cell) -> bool            optional: a stored result that serves only some requests of its
                                             cell (a noisy cell stored without the trajectory a spec now asks for)
@@ -80,6 +82,7 @@ class Study:
     estimate: Callable
     check: Callable = _no_check
     precheck: Callable = _no_check   # checks that need the kernels: before a run opens or computes anything
+    advice: Callable = None   # spec -> [warning lines]: a spec that runs, but not as accurately as it may think
     datasets: tuple = ()
     usable: Callable = _always
     cell: type | None = None

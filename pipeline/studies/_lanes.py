@@ -19,6 +19,22 @@ from ..status import Status
 from . import Plan
 
 
+# The largest step of the lane kernels whose bias was measured (bench.step_bias, docs/benchmarks.md): at
+# 2e-3 the bias of <phi> and <phi_max> in Fig. 3's cells is at most 1.2 seed-to-seed standard errors. A
+# larger step runs (if stable), but its bias is unmeasured and grows like dt: at dt = 0.5 the paths at
+# omega = 0.2 stop 26 % less often.
+MEASURED_DT = 2e-3
+
+
+def step_advice(spec) -> list[str]:
+    """A warning line when the spec's step is beyond the measured bias."""
+    dt = spec.integrator.dt
+    if dt <= MEASURED_DT * (1 + 1e-9):
+        return []
+    return [f"{spec.path}: integrator.dt: {dt:g} is beyond {MEASURED_DT:g}, the largest step whose bias was measured "
+            f"(below 1.2 standard errors of Fig. 3's statistics, docs/benchmarks.md); the bias grows like dt"]
+
+
 def integrator_note(dt) -> str:
     return f"{SIEM.summary} (strong order {SIEM.order:g}), dt={dt:g}, lockstep lanes, SFC64 streams"
 

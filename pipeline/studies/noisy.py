@@ -19,7 +19,8 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study
-from ._lanes import STAT_ATTRS, Reads, integrator_note, lane_plan, stat_outputs, statistics_variables
+from ._lanes import (STAT_ATTRS, Reads, integrator_note, lane_plan, stat_outputs, statistics_variables,
+                     step_advice)
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
 STORES_CELLS = True   # its cells go through the cell store
@@ -253,5 +254,5 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "observables": (S.Observables, False), "output": (S.Output, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, usable=usable, datasets=("fig3", "phi_shift"), cell=NoisyCell,
-    outputs=OUTPUTS)
+    estimate=estimate, advice=step_advice, check=check, usable=usable, datasets=("fig3", "phi_shift"),
+    cell=NoisyCell, outputs=OUTPUTS)

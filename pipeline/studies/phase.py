@@ -20,7 +20,7 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study, noisy
-from ._lanes import PathCell, Reads, integrator_note, lane_plan, statistics_variables
+from ._lanes import PathCell, Reads, integrator_note, lane_plan, statistics_variables, step_advice
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -229,4 +229,4 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "phases": (S.Phases, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("phase",), cell=PhaseCell, outputs=OUTPUTS)
+    estimate=estimate, advice=step_advice, check=check, datasets=("phase",), cell=PhaseCell, outputs=OUTPUTS)

@@ -17,7 +17,7 @@ from ..labels import Variable, declare, label_model, status_output, status_varia
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
-from ._lanes import Reads, integrator_note, lane_plan, stat_outputs, statistics_variables
+from ._lanes import Reads, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
 
 NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
@@ -135,5 +135,5 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.RampSweep, False), "ramp": (S.Ramp, True),
               "integrator": (S.RampIntegrator, False), "observables": (S.Observables, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell,
+    estimate=estimate, advice=step_advice, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell,
     outputs=OUTPUTS)
