@@ -393,11 +393,26 @@ def run_record(spec, version, out, caller) -> dict:
 
 
 def record_outcome(results, record, outcome, exit_status=None):
-    """Append a finished run to the history (a warning where it cannot be written)."""
+    """Append a finished run to the history (a warning where it cannot be written), with its study's headline
+    numbers."""
     n_failed = sum(map(len, outcome.failed.values()))
     _record(results, **record, cells_total=outcome.total, cells_cached=outcome.cached, cells_computed=outcome.computed,
             cells_failed=n_failed, wall_time_s=round(outcome.wall_time, 3), steps=outcome.steps,
-            exit_status=exit_status if exit_status is not None else (3 if n_failed else 0))
+            exit_status=exit_status if exit_status is not None else (3 if n_failed else 0),
+            headline=headline(record.get("study"), outcome.dataset))
+
+
+def headline(study, ds) -> dict | None:
+    """The study's headline numbers of a dataset, to 10 significant digits (NaN: None). None where the study
+    declares none, or where they cannot be had from this dataset: the history never fails a run."""
+    fn = driver(study).headline if study else None
+    if fn is None:
+        return None
+    try:
+        numbers = fn(ds)
+    except Exception:   # a dataset of a shape the study's headline does not cover (a swept parameter)
+        return None
+    return {k: (float(f"{v:.10g}") if math.isfinite(v) else None) for k, v in numbers.items()}
 
 
 def _record(results, **fields):

@@ -19,7 +19,7 @@ import xarray as xr
 HISTORY = "runs.jsonl"
 RECORD_KEYS = ("time", "name", "spec_path", "spec_hash", "git_commit", "numerics_version", "cells_total",
                "cells_cached", "cells_computed", "cells_failed", "wall_time_s", "workers", "scheduler",
-               "exit_status", "overrides", "caller", "out_path", "study", "steps", "machine")
+               "exit_status", "overrides", "caller", "out_path", "study", "steps", "machine", "headline")
 
 
 def record_run(results, **fields) -> dict:
@@ -38,7 +38,7 @@ def record_run(results, **fields) -> dict:
 _FIELD_TYPES = {"time": str, "name": str, "exit_status": int, "spec_path": str, "spec_hash": str, "git_commit": str,
                 "numerics_version": str, "cells_total": int, "cells_cached": int, "cells_computed": int,
                 "cells_failed": int, "wall_time_s": (int, float), "workers": int, "scheduler": str, "overrides": list,
-                "caller": str, "out_path": str, "study": str, "steps": (int, float), "machine": str}
+                "caller": str, "out_path": str, "study": str, "steps": (int, float), "machine": str, "headline": dict}
 _REQUIRED = ("time", "name", "exit_status")
 
 
@@ -91,13 +91,15 @@ def history(results, name=None, warn=True) -> list[dict]:
 def log_table(runs) -> str:
     """The history as a table, oldest first, one line per run."""
     head = f"{'time (UTC)':<25} {'name':<18} {'exit':>4} {'cells':>7} {'cached':>7} {'computed':>8} {'failed':>6} " \
-           f"{'wall s':>8} {'workers':>7}  {'commit':<12} {'by':<4} {'output':<24} overrides"
+           f"{'wall s':>8} {'workers':>7}  {'commit':<12} {'by':<4} {'output':<24} overrides | headline numbers"
     lines = [head]
     for r in runs:
         lines.append(f"{r['time']:<25} {str(r['name']):<18} {r['exit_status']:>4} {r['cells_total'] or 0:>7} "
                      f"{r['cells_cached'] or 0:>7} {r['cells_computed'] or 0:>8} {r['cells_failed'] or 0:>6} "
                      f"{r['wall_time_s'] or 0:>8.1f} {r['workers'] or 0:>7}  {str(r['git_commit'])[:12]:<12} "
-                     f"{r['caller'] or '-':<4} {r['out_path'] or '-':<24} {'; '.join(r['overrides'] or [])}")
+                     f"{r['caller'] or '-':<4} {r['out_path'] or '-':<24} {'; '.join(r['overrides'] or [])}"
+                     + (" | " + ", ".join(f"{k} {v:.6g}" if isinstance(v, (int, float)) else f"{k} -"
+                                          for k, v in r["headline"].items()) if r["headline"] else ""))
     return "\n".join(lines)
 
 

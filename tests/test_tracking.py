@@ -8,7 +8,7 @@ import pytest
 import xarray as xr
 
 import drumflow
-from pipeline import figures
+from pipeline import figures, store, tracking
 from pipeline.cli import main
 
 from .helpers import SMALL_DETERMINISTIC, write_spec
@@ -240,3 +240,19 @@ def test_a_dataset_of_several_Deltas_gets_its_one_Delta_figures_once_per_Delta(p
     assert main(["figures", "one"]) == 0
     assert "figures/one/fig3.png: written" in capsys.readouterr().out   # one Delta: one figure, its usual name
     assert main(["figures", "nothing-of-that-name"]) == 2
+
+
+def test_the_history_keeps_each_runs_headline_numbers_as_its_study_declares_them(project, noisy_spec, capsys):
+    """A history you can cite: each run with the few numbers its study declares (omega_T, a transition)."""
+    from pipeline.studies import noisy as noisy_study
+
+    write_spec(project / "experiments", SMALL_DETERMINISTIC, "det.toml")
+    assert main(["run", "experiments/det.toml"]) == 0 and main(["run", str(noisy_spec)]) == 0
+    det, nz = tracking.history(project / "results")
+    ds = store.read(project / "results" / "det_small.nc")
+    assert det["headline"] == {"omega_T": float(f"{float(ds.omega_T):.10g}")}
+    data = store.read(project / "results" / "noisy.nc")
+    assert set(nz["headline"]) == set(noisy_study.headline(data)) == {"transition_N200_Delta0.05"}
+    capsys.readouterr()
+    assert main(["log"]) == 0
+    assert "| omega_T 0.2" in capsys.readouterr().out

@@ -20,6 +20,8 @@ A study is one module, studies/NAME.py, that declares everything about itself in
                                             only read), made before a run opens a file or computes a cell
     advice(spec) -> [str]                   optional: warnings for a spec that runs but will be inaccurate (a
                                             step beyond the measured bias), printed before it runs
+    headline(dataset) -> {name: float}      optional: the study's few headline numbers (omega_T, a transition,
+                                            an observed order), kept with each run in the history
     datasets          canonical dataset names it makes, as the figure registry names them (figures.py)
     usable(result, cell) -> bool            optional: a stored result that serves only some requests of its
                                             cell (a noisy cell stored without the trajectory a spec now asks for)
@@ -83,6 +85,7 @@ class Study:
     check: Callable = _no_check
     precheck: Callable = _no_check   # checks that need the kernels: before a run opens or computes anything
     advice: Callable = None   # spec -> [warning lines]: a spec that runs, but not as accurately as it may think
+    headline: Callable = None   # dataset -> {name: number}: the few numbers the run history keeps of a run
     datasets: tuple = ()
     usable: Callable = _always
     cell: type | None = None

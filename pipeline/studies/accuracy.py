@@ -428,9 +428,23 @@ def check(spec) -> None:
                                                       f"{span:g} / ({m} * fine_dt) = {n:g}")
 
 
+HEADLINE = (("rk4", "T_av"), ("siem", "phi_strong"), ("siem", "phi_mean"), ("siem", "stop_probability"),
+            ("siem_nobridge", "stop_probability"))
+
+
+def headline(ds) -> dict:
+    """The observed orders that say what each integrator is (those resolved): RK4's, the noisy kernel's
+    strong and weak ones, and the stop probability's with the bridge and without."""
+    out = {}
+    for scheme, name in HEADLINE:
+        value = ds[f"error_{name}"].attrs.get(f"observed_order_{scheme}") if f"error_{name}" in ds else None
+        if value is not None:
+            out[f"order_{scheme}_{name}"] = float(value)
+    return out
+
 STUDY = Study(
     name="accuracy", doc="error against run time of every integrator: work-precision ladders",
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "rk4": (S.RK4Ladder, True),
               "siem": (S.SiemLadder, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, precheck=precheck, datasets=("accuracy",), layout="2", outputs=OUTPUTS)   # 2: dimension method -> scheme
+    estimate=estimate, headline=headline, check=check, precheck=precheck, datasets=("accuracy",), layout="2", outputs=OUTPUTS)   # 2: dimension method -> scheme

@@ -95,9 +95,15 @@ def check(spec) -> None:
                                                     f"step is {S.round_down(stable):g} here")
 
 
+def headline(ds) -> dict:
+    """The fitted power of omega_T - switch point against the ramp rate."""
+    power = ds.gap.attrs.get("fitted_power")
+    return {"gap_power": float(power)} if power is not None else {}
+
+
 STUDY = Study(
     name="continuous_ramp", doc="a deterministic up-ramp omega(t) = omega0 + epsilon t, and its switch point",
     sections={"model": (S.Model, False), "sweep": (S.ModelAxes, False), "ramp": (S.ContinuousRamp, True),
               "integrator": (S.ContinuousRampIntegrator, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("ramp_continuous",), outputs=OUTPUTS)
+    estimate=estimate, headline=headline, check=check, datasets=("ramp_continuous",), outputs=OUTPUTS)

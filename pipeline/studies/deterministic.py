@@ -150,9 +150,14 @@ def check(spec) -> None:
     S.check_deterministic_step(spec, spec.integrator.scheme, spec.integrator.dt, "integrator.dt")
 
 
+def headline(ds) -> dict:
+    """omega_T, where the model's parameters are not swept."""
+    return {"omega_T": float(ds.omega_T)} if ds.omega_T.ndim == 0 else {}
+
+
 STUDY = Study(
     name="deterministic", doc="Figs. 1 and 2 and omega_T: one avalanche per (parameters, omega)",
     sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
               "integrator": (S.DeterministicIntegrator, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("deterministic", "omega_T_delta"), outputs=OUTPUTS)
+    estimate=estimate, headline=headline, check=check, datasets=("deterministic", "omega_T_delta"), outputs=OUTPUTS)

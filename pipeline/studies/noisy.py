@@ -249,10 +249,21 @@ def check(spec) -> None:
             raise SpecError(spec.path, f"output.trajectories[{i}].seed", f"must be < seeds ({spec.sweep.seeds})")
 
 
+def headline(ds) -> dict:
+    """The transition by the spec's avalanching criterion N, per Delta > 0: the largest omega at which at least
+    half the seeds hold N successive avalanches (analysis.transition_by_criterion)."""
+    if any(d in ds.dims for d in ("phi_s", "phi_d", "delta", "Omega0sq")):
+        return {}
+    N = int(ds.attrs["avalanche_criterion"])
+    half = (ds.longest_streak >= N).mean("seed") >= 0.5
+    return {f"transition_N{N}_Delta{float(D):g}": float(ds.omega.where(half.sel(Delta=D)).max())
+            for D in ds.Delta.values if D > 0}
+
+
 STUDY = Study(
     name="noisy", doc="Fig. 3: noisy paths over (omega, Delta, seed), their time averages and extremes",
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "observables": (S.Observables, False), "output": (S.Output, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, advice=step_advice, check=check, usable=usable, datasets=("fig3", "phi_shift"),
+    estimate=estimate, headline=headline, advice=step_advice, check=check, usable=usable, datasets=("fig3", "phi_shift"),
     cell=NoisyCell, outputs=OUTPUTS)

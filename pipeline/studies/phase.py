@@ -224,9 +224,19 @@ def check(spec) -> None:
         raise SpecError(spec.path, "sweep.Delta", "must be > 0: without noise no path changes regime")
 
 
+def headline(ds) -> dict:
+    """Per Delta, the largest omega where continuous flow holds under half the time (f_CF pooled over seeds,
+    at the cf_duration nearest 50)."""
+    if any(d in ds.dims for d in ("phi_s", "phi_d", "delta", "Omega0sq")):
+        return {}
+    tau = float(ds.cf_duration.values[abs(ds.cf_duration.values - 50.0).argmin()])
+    f = ds.f_CF_pooled.sel(cf_duration=tau)
+    return {f"f_CF_half_Delta{float(D):g}": float(ds.omega.where(f.sel(Delta=D) < 0.5).max()) for D in ds.Delta.values}
+
+
 STUDY = Study(
     name="phase", doc="escapes from continuous flow and the (omega, Delta) phase diagram",
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "phases": (S.Phases, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, advice=step_advice, check=check, datasets=("phase",), cell=PhaseCell, outputs=OUTPUTS)
+    estimate=estimate, headline=headline, advice=step_advice, check=check, datasets=("phase",), cell=PhaseCell, outputs=OUTPUTS)

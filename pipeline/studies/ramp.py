@@ -130,10 +130,18 @@ def estimate(spec) -> budget.Estimate:
                            kernel_steps=((budget.lanes(cells), steps),))
 
 
+def headline(ds) -> dict:
+    """The up-ramp switch point, mean over seeds, per Delta: the largest ramp omega whose step holds a stop."""
+    if any(d in ds.dims for d in ("phi_s", "phi_d", "delta", "Omega0sq", "time_per_step")):
+        return {}
+    up = ds.omega.where(ds.n_avalanches.sel(direction="up") >= 1).max("omega").mean("seed")
+    return {f"switch_up_Delta{float(D):g}": float(up.sel(Delta=D)) for D in ds.Delta.values}
+
+
 STUDY = Study(
     name="ramp", doc="Fig. 4: staircase ramps of omega up and down, statistics per step",
     sections={"model": (S.Model, False), "sweep": (S.RampSweep, False), "ramp": (S.Ramp, True),
               "integrator": (S.RampIntegrator, False), "observables": (S.Observables, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, advice=step_advice, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell,
+    estimate=estimate, headline=headline, advice=step_advice, check=S.check_stable, datasets=("ramp", "ramp_rate"), cell=RampCell,
     outputs=OUTPUTS)

@@ -71,9 +71,17 @@ def check(spec) -> None:
         S.check_deterministic_step(spec, name, float(np.max(spec.integrator.dt)), "integrator.dt")
 
 
+def headline(ds) -> dict:
+    """omega_T of each scheme at its smallest step."""
+    if ds.omega_T.ndim != 2:
+        return {}
+    smallest = ds.omega_T.sel(dt=ds.dt.min())
+    return {f"omega_T_{s}_dt{float(ds.dt.min()):g}": float(smallest.sel(scheme=s)) for s in ds.scheme.values}
+
+
 STUDY = Study(
     name="schemes", doc="omega_T against the step of each deterministic integrator",
     sections={"model": (S.Model, False), "sweep": (S.DeterministicSweep, False),
               "integrator": (S.SchemesIntegrator, True)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, check=check, datasets=("omega_T_scheme",), outputs=OUTPUTS)
+    estimate=estimate, headline=headline, check=check, datasets=("omega_T_scheme",), outputs=OUTPUTS)
