@@ -151,6 +151,11 @@ def cmd_make(args) -> int:
 def cmd_report(args) -> int:
     from . import report
 
+    if args.html:
+        from . import browser
+
+        print(f"{browser.write(Path(args.results))}: written (open it in a browser; no server needed)")
+        return 0
     if args.check:
         stale = report.check(args.check, Path(args.results))
         for name in stale:
@@ -229,6 +234,8 @@ def parser() -> argparse.ArgumentParser:
     rp = verb("report", "result tables from the stored datasets, as markdown (no simulation)", cmd_report)
     rp.add_argument("names", nargs="*", help="report names (default: every report whose datasets exist)")
     rp.add_argument("--check", metavar="FILE", help="exit 1 when a report block in FILE differs from the datasets")
+    rp.add_argument("--html", action="store_true",
+                    help="write RESULTS/index.html: the run browser, one static page (runs, provenance, figures)")
     b = verb("bench", "kernel throughput, parallel speed-up and the usual alternatives (figures, not pass/fail)",
              cmd_bench)
     b.add_argument("--full", action="store_true",
