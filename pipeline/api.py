@@ -165,6 +165,19 @@ def log(name=None, results="results"):
     return frame
 
 
+def compare(runs=None, *, group=None, metrics=None, results="results", force=False) -> xr.Dataset:
+    """Runs side by side, as `drumflow compare` prints them: a Dataset over `run` with the spec keys that
+    differ as coordinates and each metric with its standard error (NAME, NAME_se). runs: dataset names or
+    paths; group: a multirun group's members instead; metrics: headline numbers or variable names
+    (default: the study's headline numbers)."""
+    from . import compare as cmp
+
+    if (runs is None) == (group is None):
+        raise TypeError("compare: give runs (dataset names or paths) or group=, not both")
+    names = cmp.members(_path("results", results, optional=False), group) if group is not None else list(runs)
+    return cmp.compare(cmp.load(results, names), None if metrics is None else list(metrics), force=force)
+
+
 def open(name_or_path, results="results") -> xr.Dataset:   # noqa: A001 (drumflow.open, as xarray's)
     """A stored dataset by name (RESULTS/NAME.nc) or path, loaded into memory."""
     path = Path(_path("name_or_path", name_or_path, optional=False))

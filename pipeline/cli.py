@@ -30,6 +30,8 @@ def _say(line):
 
 
 def cmd_run(args) -> int:
+    if args.multirun:
+        return _multirun(args)
     spec = named(load(args.spec, tuple(args.set)), args.name)
     out = Path(args.out) if args.out else orch.dataset_path(args.results, spec)
     outcome = orch.run_spec(spec, out, force=args.force, workers=args.workers, scheduler=args.scheduler, say=_say,
@@ -38,10 +40,45 @@ def cmd_run(args) -> int:
     return EXIT_CELLS_FAILED if outcome is not None and outcome.failed else 0
 
 
+def _multirun(args) -> int:
+    """-m KEY=A,B,C [-m KEY2=...]: the product of the values, one run each, as the group GROUP (default
+    NAME-m-HASH) named GROUP-1, GROUP-2, ...; every member's spec is read and checked before any runs."""
+    import hashlib
+    import itertools
+    import json
+
+    from .spec import split_values
+
+    if args.out:
+        raise DrumflowError("--out: a multirun writes one dataset per member, RESULTS/GROUP-N.nc; give --group")
+    axes = []
+    for item in args.multirun:
+        key, sep, values = item.partition("=")
+        if not sep or not split_values(values):
+            raise DrumflowError(f"-m {item}: must be KEY=A,B,C (values in TOML syntax, split at top-level commas)")
+        axes.append([f"{key.strip()}={v}" for v in split_values(values)])
+    combos = list(itertools.product(*axes))
+    base = load(args.spec, (*args.set, *combos[0]))   # a key deleted by --set may be given by -m alone
+    group = args.group or args.name or \
+        f"{base.name}-m-{hashlib.sha256(json.dumps([args.set, args.multirun]).encode()).hexdigest()[:8]}"
+    members = [named(load(args.spec, (*args.set, *combo)), f"{group}-{i}") for i, combo in enumerate(combos, start=1)]
+    _say(f"group {group}: {len(members)} runs ({' x '.join(str(len(a)) for a in axes)})")
+    failed = False
+    for spec in members:
+        outcome = orch.run_spec(spec, orch.dataset_path(args.results, spec), force=args.force, workers=args.workers,
+                                scheduler=args.scheduler, say=_say, use_cache=not args.no_cache, results=args.results,
+                                store_dir=args.store, group=group)
+        failed |= outcome is not None and bool(outcome.failed)
+    _say(f"group {group}: done; drumflow log --group {group}, drumflow compare --group {group}")
+    return EXIT_CELLS_FAILED if failed else 0
+
+
 def cmd_log(args) -> int:
     from . import tracking
 
     runs = tracking.history(args.results, args.name)
+    if args.group:
+        runs = [r for r in runs if r["group"] == args.group]
     if args.json:
         import json
 
@@ -78,6 +115,33 @@ def cmd_diff(args) -> int:
                             f"--force compares them anyway")
     print(f"A = {args.a}, B = {args.b}")
     print("\n".join(tracking.diff(a, b)))
+    return 0
+
+
+def _compared(args):
+    from . import compare
+
+    if bool(args.group) == bool(args.runs):
+        raise DrumflowError(f"{args.command}: give the runs (dataset names or paths), or --group G, not both")
+    names = compare.members(args.results, args.group) if args.group else args.runs
+    return compare.compare(compare.load(args.results, names), args.metric or None, force=args.force)
+
+
+def cmd_compare(args) -> int:
+    from . import compare
+
+    print(compare.table(_compared(args)))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from . import compare
+
+    args.metric = [args.metric_name]
+    cmp = _compared(args)
+    out = Path(args.out) if args.out else \
+        Path(args.results) / "figures" / "plots" / f"{args.metric_name}-over-{args.over}.png"
+    print(f"{compare.plot(cmp, args.metric_name, args.over, out)}: written")
     return 0
 
 
@@ -209,6 +273,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec key (dotted, TOML value), e.g. --set integrator.dt=5e-4; repeatable")
     r.add_argument("--name", help="the dataset's name (default: the spec's; NAME-set-HASH with --set)")
+    r.add_argument("-m", "--multirun", action="append", default=[], metavar="KEY=A,B,C",
+                   help="run once per value (the product over several -m), as one group; ~KEY and +KEY=V in --set")
+    r.add_argument("--group", help="the multirun's group name (default: NAME-m-HASH); members are GROUP-1, ...")
     f = verb("figures", "regenerate figures from stored datasets (no simulation)", cmd_figures)
     f.add_argument("names", nargs="*", help="figure names, or dataset names for all of a dataset's figures "
                                             "(default: every figure whose datasets exist)")
@@ -225,6 +292,20 @@ def parser() -> argparse.ArgumentParser:
     lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
     lg.add_argument("name", nargs="?", help="only the runs of this dataset")
     lg.add_argument("--json", action="store_true", help="the records as a JSON list (every field, oldest first)")
+    lg.add_argument("--group", help="only the runs of this multirun group")
+    cp = verb("compare", "runs side by side: the spec keys that differ, and metrics with their errors", cmd_compare)
+    cp.add_argument("runs", nargs="*", help="dataset names (RESULTS/NAME.nc) or paths")
+    cp.add_argument("--group", help="the members of this multirun group instead")
+    cp.add_argument("--metric", action="append", help="a headline number or a variable (default: the headline "
+                                                      "numbers); repeatable")
+    cp.add_argument("--force", action="store_true", help="compare datasets of different studies too")
+    pl = verb("plot", "one metric against a spec key that differs between runs, with error bars", cmd_plot)
+    pl.add_argument("metric_name", metavar="METRIC", help="a headline number or a variable")
+    pl.add_argument("--over", required=True, metavar="KEY", help="the varied spec key, e.g. integrator.dt")
+    pl.add_argument("runs", nargs="*", help="dataset names or paths")
+    pl.add_argument("--group", help="the members of this multirun group instead")
+    pl.add_argument("--out", help="the PNG (default: RESULTS/figures/plots/METRIC-over-KEY.png)")
+    pl.add_argument("--force", action="store_true", help="compare datasets of different studies too")
     sh = verb("show", "a dataset's provenance, effective spec, dimensions and variables", cmd_show)
     sh.add_argument("dataset", help="a dataset name (results/NAME.nc) or path")
     df = verb("diff", "spec keys and largest differences between two datasets", cmd_diff)

@@ -229,7 +229,7 @@ def cached_count(results, keys, store_dir=None) -> int:
 
 
 def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=False, say=print,
-             use_cache=True, results="results", explicit_out=False, store_dir=None) -> Outcome | None:
+             use_cache=True, results="results", explicit_out=False, store_dir=None, group=None) -> Outcome | None:
     """Compute spec's dataset into `out` unless it is up to date. Returns the Outcome, or None when it was
     up to date. Everything that can be checked is checked before anything runs. Every run that computes
     is recorded in RESULTS/runs.jsonl and its lines kept in RESULTS/logs/NAME-TIME.log."""
@@ -249,7 +249,7 @@ def run_spec(spec: Spec, out, force=False, workers=None, scheduler=None, quiet=F
     log, say = _tee(results, spec.name, say)
     try:
         return _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir,
-                    log)
+                    log, group)
     finally:
         cells.close()
         log.close()
@@ -281,12 +281,12 @@ def _check_space(out, cells):
 
 
 def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, version, cells, store_dir=None,
-         log=None):
+         log=None, group=None):
     from . import calibrate
     from .runner import Executor
 
     t0 = time.perf_counter()
-    record = run_record(spec, version, out, "cli")
+    record = run_record(spec, version, out, "cli", group)
     try:
         with lock(results, spec.name, store_dir) if use_cache else _nothing():
             if not force and dataset_state(spec, out) == "up to date":   # another drumflow just made it
@@ -383,13 +383,13 @@ def _file_stem(name: str) -> str:
     return name[:60] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
 
 
-def run_record(spec, version, out, caller) -> dict:
+def run_record(spec, version, out, caller, group=None) -> dict:
     """What the history keeps of a run besides its counts and where it ran (workers, scheduler: set once the
     executor is up): the spec, the code, who ran it and where it wrote."""
     return dict(name=spec.name, spec_path=spec.path, spec_hash=spec.hash(version), git_commit=store.git_commit(),
                 numerics_version=version, overrides=list(spec.overrides), caller=caller,
                 out_path=str(Path(out).resolve()) if out is not None else None,   # absolute: where it ran
-                study=spec.study, machine=simd.describe(simd.machine()))
+                study=spec.study, machine=simd.describe(simd.machine()), group=group)
 
 
 def record_outcome(results, record, outcome, exit_status=None):

@@ -434,13 +434,20 @@ def apply_overrides(doc: dict, overrides, path) -> dict:
 
     doc = copy.deepcopy(doc)
     for item in overrides:
-        key, sep, value = item.partition("=")
+        if item.startswith("~"):   # hydra's ~KEY: delete a key (a model key that is to move into the sweep)
+            _delete(doc, item[1:].partition("=")[0].strip(), path)
+            continue
+        adding = item.startswith("+")   # hydra's +KEY=VALUE: add a key the file does not have
+        key, sep, value = item[adding:].partition("=")
         key = key.strip()
         if "\n" in item or "\r" in item:
             raise SpecError(path, f"--set {key}", "a value on one line: a newline in --set would be dropped or read "
                                                  "as a second key")
         if not sep or not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*", key):
-            raise SpecError(path, f"--set {item}", "must be KEY=VALUE with a dotted key, e.g. integrator.dt=5e-4")
+            raise SpecError(path, f"--set {item}", "must be KEY=VALUE with a dotted key, e.g. integrator.dt=5e-4 "
+                                                   "(+KEY=VALUE adds a key, ~KEY deletes one)")
+        if adding and _lookup(doc, key) is not None:
+            raise SpecError(path, f"--set +{key}", "is already set; KEY=VALUE changes it, +KEY=VALUE only adds")
         try:
             parsed = tomllib.loads(f"value = {value.strip()}")["value"]
         except tomllib.TOMLDecodeError as e:
@@ -453,6 +460,43 @@ def apply_overrides(doc: dict, overrides, path) -> dict:
                 raise SpecError(path, f"--set {key}", f"{t} is not a table")
         target[last] = parsed
     return doc
+
+
+def _lookup(doc: dict, key: str):
+    target = doc
+    for part in key.split("."):
+        if not isinstance(target, dict) or part not in target:
+            return None
+        target = target[part]
+    return target
+
+
+def _delete(doc: dict, key: str, path) -> None:
+    *tables, last = key.split(".")
+    parent = _lookup(doc, ".".join(tables)) if tables else doc
+    if not re.fullmatch(r"[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*", key) or not isinstance(parent, dict) or last not in parent:
+        raise SpecError(path, f"--set ~{key}", "is not in the spec: nothing to delete")
+    del parent[last]
+
+
+def split_values(text: str) -> list[str]:
+    """A multirun's VALUES, "A,B,C", split at the commas outside brackets, braces and quotes (a value may be a
+    TOML list: "[0.01, 0.02],[0.05]")."""
+    out, depth, quote, start = [], 0, None, 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(text[start:i].strip())
+            start = i + 1
+    out.append(text[start:].strip())
+    return [v for v in out if v]
 
 
 def named(spec: Spec, name: str | None = None) -> Spec:

@@ -19,7 +19,7 @@ import xarray as xr
 HISTORY = "runs.jsonl"
 RECORD_KEYS = ("time", "name", "spec_path", "spec_hash", "git_commit", "numerics_version", "cells_total",
                "cells_cached", "cells_computed", "cells_failed", "wall_time_s", "workers", "scheduler",
-               "exit_status", "overrides", "caller", "out_path", "study", "steps", "machine", "headline")
+               "exit_status", "overrides", "caller", "out_path", "study", "steps", "machine", "headline", "group")
 
 
 def record_run(results, **fields) -> dict:
@@ -38,7 +38,7 @@ def record_run(results, **fields) -> dict:
 _FIELD_TYPES = {"time": str, "name": str, "exit_status": int, "spec_path": str, "spec_hash": str, "git_commit": str,
                 "numerics_version": str, "cells_total": int, "cells_cached": int, "cells_computed": int,
                 "cells_failed": int, "wall_time_s": (int, float), "workers": int, "scheduler": str, "overrides": list,
-                "caller": str, "out_path": str, "study": str, "steps": (int, float), "machine": str, "headline": dict}
+                "caller": str, "out_path": str, "study": str, "steps": (int, float), "machine": str, "headline": dict, "group": str}
 _REQUIRED = ("time", "name", "exit_status")
 
 

@@ -14,7 +14,7 @@ LAYERS = [
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase"},
     {"analysis", "calibrate"},
-    {"figures", "drawings", "report", "tracking", "browser"},
+    {"figures", "drawings", "report", "tracking", "browser", "compare"},
     {"orchestration"},
     {"bench", "api", "overhead"},
     {"cli"},
