@@ -189,8 +189,9 @@ def cmd_figures(args) -> int:
 
     formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
     removed, refused = [], None
+    names = [*args.names, *args.dataset]
     try:
-        made = figures.make(Path(args.results), names=args.names or None, only_stale=False, formats=formats,
+        made = figures.make(Path(args.results), names=names or None, only_stale=False, formats=formats,
                             removed=removed)
     except figures.NotOurs as e:
         made, refused = e.written, e
@@ -280,6 +281,8 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("names", nargs="*", help="figure names, or dataset names for all of a dataset's figures "
                                             "(default: every figure whose datasets exist)")
     f.add_argument("--format", default="png", help="comma-separated: png, pdf, svg (default: png)")
+    f.add_argument("--dataset", action="append", default=[], metavar="NAME",
+                   help="every figure of this dataset (as a NAME that no figure has); repeatable")
     s = verb("status", "each spec: up to date, stale, missing or corrupt", cmd_status)
     s.add_argument("-v", "--verbose", action="store_true", help="for a stale dataset, the keys that changed")
     s.add_argument("--check", action="store_true", help="exit 1 when any dataset is not up to date")

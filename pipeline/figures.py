@@ -173,7 +173,10 @@ def _save(fig, out: Path, fmt: str, dpi: int, stamp: str):
     import matplotlib
 
     # Fonts embedded as TrueType (journals refuse PDFs with Type 3 fonts), and SVG text kept as text.
-    with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42, "svg.fonttype": "none"}):
+    # svg.hashsalt: the SVG's element ids from a fixed salt, not a random one, so that the same figure is the
+    # same file.
+    with matplotlib.rc_context({"pdf.fonttype": 42, "ps.fonttype": 42, "svg.fonttype": "none",
+                                "svg.hashsalt": "drumflow"}):
         store.replace_atomically(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, metadata=metadata))
 
 

@@ -219,6 +219,7 @@ def test_a_step_beyond_the_measured_bias_runs_with_a_warning_naming_the_key(proj
     spec = write_spec(project / "experiments", noisy(omega="[0.6]", seeds=2, t_end=20), "noisy.toml")
     assert main(["run", str(spec), "--no-cache", "--set", "integrator.dt=0.01"]) == 0
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("drumflow:")]
-    assert len(err) == 1 and err[0].startswith(f"drumflow: warning: {spec}: integrator.dt: 0.01 is beyond 0.002")
+    assert len(err) == 1 and err[0].startswith(f"drumflow: warning: {spec}: integrator.dt: 0.01 is 10x the canonical")
+    assert "expect a bias of ~0.001 rad on <phi>, ~0.003 rad on <phi_max>" in err[0]
     assert main(["run", str(spec), "--no-cache", "--force"]) == 0   # the step the test specs use: no warning
     assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("drumflow:")]

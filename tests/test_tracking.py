@@ -174,6 +174,9 @@ def test_figures_follow_the_study_and_go_stale_with_inputs_or_code(project, caps
     assert b"/Type3" not in pdf and b"/FontFile2" in pdf and b"/CreationDate" not in pdf
     svg = (det / "svg" / "fig2.svg").read_text()
     assert "<text" in svg and "font-family" in svg
+    before = {p: p.read_bytes() for p in (det / "pdf" / "fig2.pdf", det / "svg" / "fig2.svg")}
+    assert main(["figures", "--dataset", "det", "--format", "pdf,svg"]) == 0   # drawn again: the same bytes
+    assert all(p.read_bytes() == b for p, b in before.items())
     assert main(["figures", "--format", "gif"]) == 2
 
 

@@ -19,20 +19,24 @@ from ..status import Status
 from . import Plan
 
 
-# The largest step of the lane kernels whose bias was measured (bench.step_bias, docs/benchmarks.md): at
-# 2e-3 the bias of <phi> and <phi_max> in Fig. 3's cells is at most 1.2 seed-to-seed standard errors. A
-# larger step runs (if stable), but its bias is unmeasured and grows like dt: at dt = 0.5 the paths at
-# omega = 0.2 stop 26 % less often.
-MEASURED_DT = 2e-3
+# The lane studies' canonical step, and the factor beyond which a step is accepted only with a warning.
+# bench.step_bias measured the bias of Fig. 3's cells at the canonical step (docs/benchmarks.md, run D):
+# up to 1.3e-4 rad on <phi> and 2.5e-4 rad on <phi_max>, under one seed-to-seed standard error; at twice
+# the step, up to 1.2 standard errors. The scheme is first order, so the bias grows like dt: at dt = 0.5
+# the paths at omega = 0.2 stop 26 % less often.
+CANONICAL_DT, DT_FACTOR = 1e-3, 2.0
+BIAS_AT_CANONICAL = {"<phi>": 1.3e-4, "<phi_max>": 2.5e-4}   # rad, the largest measured
 
 
 def step_advice(spec) -> list[str]:
-    """A warning line when the spec's step is beyond the measured bias."""
+    """A warning line, naming the expected bias, when the spec's step is beyond DT_FACTOR times the canonical."""
     dt = spec.integrator.dt
-    if dt <= MEASURED_DT * (1 + 1e-9):
+    if dt <= CANONICAL_DT * DT_FACTOR * (1 + 1e-9):
         return []
-    return [f"{spec.path}: integrator.dt: {dt:g} is beyond {MEASURED_DT:g}, the largest step whose bias was measured "
-            f"(below 1.2 standard errors of Fig. 3's statistics, docs/benchmarks.md); the bias grows like dt"]
+    scale = dt / CANONICAL_DT
+    bias = ", ".join(f"~{b * scale:.1g} rad on {name}" for name, b in BIAS_AT_CANONICAL.items())
+    return [f"{spec.path}: integrator.dt: {dt:g} is {scale:.3g}x the canonical {CANONICAL_DT:g} (warned beyond "
+            f"{DT_FACTOR:g}x): expect a bias of {bias}, first order in dt (docs/benchmarks.md, step bias)"]
 
 
 def integrator_note(dt) -> str:

@@ -382,19 +382,23 @@ def estimate(spec) -> budget.Estimate:
     rk4, siem = spec.rk4, spec.siem
     rk4_run = sum(100.0 / dt for dt in rk4.dt)
     rk4_steps = rk4_run * (rk4.repeats * 3 + 1)          # the error run, then 3 timing rounds of `repeats`
-    per_level = (siem.flow_seeds * siem.flow_t + siem.stop_trials * siem.stop_t
-                 + siem.variance_seeds * 1.1 * siem.variance_t)
-    siem_timed = sum(per_level / (m * siem.fine_dt) * 3 for m in siem.levels)   # 3 timing rounds a level
-    siem_steps = sum(per_level / (m * siem.fine_dt) * m for m in siem.levels) + per_level / siem.fine_dt + siem_timed
+    # Each ensemble in time units per level (its lanes decide the lane kernel's cost per step: calibrate.py).
+    ensembles = ((siem.flow_seeds, siem.flow_seeds * siem.flow_t), (siem.stop_trials, siem.stop_trials * siem.stop_t),
+                 (siem.variance_seeds, siem.variance_seeds * 1.1 * siem.variance_t))
+    kernel_steps = [("rk4", rk4_run), ("rk4", rk4_steps - rk4_run, "serial")]
+    siem_steps = 0.0
+    for lanes, time_units in ensembles:
+        # the error runs, with the bridge and without, and the reference; then 3 timing rounds of each level
+        runs = (2 * len(siem.levels) + 1) * time_units / siem.fine_dt
+        timed = 2 * sum(time_units / (m * siem.fine_dt) * 3 for m in siem.levels)
+        kernel_steps += [(budget.lanes(lanes), runs), (budget.lanes(lanes), timed, "serial")]
+        siem_steps += runs + timed
     cells = len(rk4.dt) + 2 * len(siem.levels) + 2
     return budget.Estimate(cells, rk4_steps + siem_steps,
                            rk4_steps * budget.NS_PER_RK4_STEP * 1e-9 + siem_steps * budget.NS_PER_NOISY_STEP * 1e-9,
                            siem.stop_trials * 24 * 2 * len(siem.levels) + cells * budget.BYTES_PER_CELL,
                            size_key="siem.stop_trials", time_key="rk4.repeats",
-                           # the timings run one at a time, on one worker (assemble)
-                           kernel_steps=(("rk4", rk4_run), ("rk4", rk4_steps - rk4_run, "serial"),
-                                         ("lanes", siem_steps - siem_timed), ("lanes", siem_timed, "serial")))
-
+                           kernel_steps=tuple(kernel_steps))   # the timings run one at a time (assemble)
 
 def check(spec) -> None:
     path, rk4, siem = spec.path, spec.rk4, spec.siem
