@@ -227,6 +227,17 @@ def targets(results, names=None, planned=None) -> list[tuple[str, str, Path]]:
     return out
 
 
+def inputs_of(results, name, dname) -> dict:
+    """{input name: Dataset or None} a figure is drawn from for dataset `dname`: that dataset, and the
+    canonical dataset of each other input, when there is one."""
+    inputs = FIGURES[name][0]
+    data = {inputs[0]: store.read(store.dataset_path(results, dname))}
+    for secondary in inputs[1:]:
+        path = store.dataset_path(results, secondary)
+        data[secondary] = store.read(path) if path.exists() else None
+    return data
+
+
 def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=False, changing=(),
          removed=None) -> list[Path]:
     """Write the figures of every dataset in results/ (or the named figures). Returns the paths written.
@@ -264,10 +275,7 @@ def make(results: Path, names=None, only_stale=True, formats=("png",), dry_run=F
         if dry_run and not store.dataset_path(results, dname).exists():   # about to be made
             written.append(outdir / f"{name}.png")
             continue
-        data = {inputs[0]: store.read(store.dataset_path(results, dname))}
-        for secondary in inputs[1:]:   # the canonical dataset of the other study, when there is one
-            path = store.dataset_path(results, secondary)
-            data[secondary] = store.read(path) if path.exists() else None
+        data = inputs_of(results, name, dname)
         stamp = hashlib.sha256(json.dumps([code, name, *(ds.attrs.get("spec_hash") if ds is not None else None
                                                           for ds in data.values())]).encode()).hexdigest()[:16]
         sets = parameter_sets(data[inputs[0]], along, PER.get(name, ()))
