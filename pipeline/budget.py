@@ -37,8 +37,8 @@ class Estimate(NamedTuple):
                                             # ("lanes", "few_lanes", "rk4"); "serial": one worker runs them
 
     def describe(self, workers: int, calibration=None, probe=None) -> str:
-        """One line. Its time, by what is known: calibration, (ns per step, runs) of this study's earlier runs on
-        this machine (tracking.ns_per_step); else probe(kernel) -> ns per step measured now (calibrate.py);
+        """One line. Its time, by what is known: calibration, (ns per step, runs) of this dataset's earlier runs
+        on this machine (tracking.ns_per_step); else probe(kernel) -> ns per step measured now (calibrate.py);
         else the ballpark of this module's constants. The line says which."""
         if calibration is not None:
             ns, runs = calibration

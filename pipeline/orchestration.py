@@ -86,7 +86,7 @@ def compute(spec: Spec, executor, cells=None, say=print, calibration=None, probe
     """The dataset of `spec`, its provenance, and what was cached, computed and failed.
 
     `cells` is the cell store (a CellStore or NoStore; default: none is used); calibration: this machine's
-    (ns per step, runs) for the study (tracking.ns_per_step), or probe(kernel) -> ns per step measured now
+    (ns per step, runs) of the dataset's earlier runs (tracking.ns_per_step), or probe(kernel) -> ns per step measured now
     (calibrate.ns_per_step), for the estimate line.
     """
     study = driver(spec.study)
@@ -296,7 +296,7 @@ def _run(spec, out, force, workers, scheduler, quiet, say, use_cache, results, v
             with Executor(workers=workers, scheduler=scheduler, progress=not quiet,
                           log=log.write if log is not None else None) as ex:
                 record.update(workers=ex.workers, scheduler=ex.scheduler)
-                calibration = tracking.ns_per_step(results, spec.study, record["machine"])
+                calibration = tracking.ns_per_step(results, spec.name, spec.study, record["machine"])
                 outcome = compute(spec, ex, cells, say, calibration, None if calibration else calibrate.ns_per_step)
             try:
                 store.write(outcome.dataset, out)

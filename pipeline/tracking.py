@@ -115,13 +115,14 @@ def seconds_per_cell(results, name) -> float | None:
 CALIBRATION_RUNS = 5   # the latest finished runs of a study that calibrate its estimates
 
 
-def ns_per_step(results, study, machine) -> tuple[float, int] | None:
+def ns_per_step(results, name, study, machine) -> tuple[float, int] | None:
     """From the history: (wall nanoseconds x workers per estimated step, runs it comes from) of the latest
-    finished runs of `study` on `machine` (its CPU and numba target), their median; None: no such run.
-    The study's own count of steps is what it is divided by, so a study that counts them low is
-    calibrated with the rest (planning, assembly and all)."""
-    runs = [r for r in history(results) if r["study"] == study and r["machine"] == machine and r["exit_status"] in (0, 3)
-            and (r["steps"] or 0) > 0 and r["wall_time_s"] and r["workers"]]
+    finished runs of dataset `name` (its study's) on `machine` (its CPU and numba target), their median;
+    None: no such run. The study's own count of steps is what it is divided by, so a study that counts
+    them low is calibrated with the rest (planning, assembly and all). Only the dataset's own runs: one
+    study's specs differ in what a step costs (16 ramp paths of 15-unit steps, or 8 of 1-unit steps)."""
+    runs = [r for r in history(results, name) if r["study"] == study and r["machine"] == machine
+            and r["exit_status"] in (0, 3) and (r["steps"] or 0) > 0 and r["wall_time_s"] and r["workers"]]
     rates = sorted(1e9 * r["wall_time_s"] * r["workers"] / r["steps"] for r in runs[-CALIBRATION_RUNS:])
     if not rates:
         return None
