@@ -49,6 +49,24 @@ def _words(seed_sequence):
     return words
 
 
+def test_the_lanes_streams_seeded_together_are_numpys_seed_sequences_word_for_word():
+    """Paths seeds all its lanes at once (seeding.py, numpy's SeedSequence and SFC64 seeding written out over
+    the cells); each lane's words must be those of numpy's own objects for that cell's key: zeros (a key
+    word of 0), subnormals, seeds and base seeds beyond 32 bits, one base seed or several in one call."""
+    from pipeline.studies._paths import stream_words
+
+    rng_keys = np.random.default_rng(7)
+    keys = [(1, (0.1, 0.05, 0)), (20261213, (0.8, 0.0, 7)), (3, (1e-3, 0.05, 123)), (0, (0.0, 0.0, 0)),
+            (2**40 + 5, (5e-324, 1e308, 2**33)), (2**64 + 1, (0.060000000000000005, 0.05, 1))]
+    keys += [(20261212, (float(w), float(D), int(s))) for w, D, s in
+             zip(rng_keys.random(300), rng_keys.choice([0.0, 0.01, 0.05], 300), rng_keys.integers(0, 2**40, 300))]
+    words = stream_words(keys)
+    for (base, values), got in zip(keys, words):
+        gauss, unif = stream_seeds(base, *values)
+        np.testing.assert_array_equal(got[0], rng.sfc64_state(gauss))
+        np.testing.assert_array_equal(got[1], rng.sfc64_state(unif))
+
+
 @pytest.mark.parametrize("key", [(1, (0.1, 0.05, 0)), (20261213, (0.8, 0.0, 7)), (3, (1e-3, 0.05, 123))])
 def test_lane_streams_are_numpys_sfc64_bit_for_bit(key):
     """Raw words, uniforms and normals (the ziggurat's slow path and tail included) of a lane's stream

@@ -13,6 +13,7 @@ import numpy as np
 from .. import ensemble as E
 from .. import kernels as K
 from .. import reference as R
+from .. import rng, seeding
 from ..model import PHI_BOUND
 from ..status import Status
 
@@ -31,6 +32,19 @@ def stream_seeds(base_seed: int, *values):
     key = tuple(value_key(v) if isinstance(v, float) else int(v) for v in values)
     gauss, unif = np.random.SeedSequence(base_seed, spawn_key=key).spawn(2)
     return gauss, unif
+
+
+def stream_words(keys) -> np.ndarray:
+    """(n, 2, 4): the SFC64 state words of stream_seeds(base_seed, *values) for each (base_seed, values) of
+    `keys`, made over all of them at once (seeding.py; the same words, 4x faster than one by one)."""
+    out = np.empty((len(keys), 2, rng.WORDS), dtype=np.uint64)
+    by_base = {}
+    for i, (base_seed, values) in enumerate(keys):
+        by_base.setdefault(int(base_seed), []).append(i)
+    for base_seed, rows in by_base.items():
+        out[rows] = seeding.stream_states(base_seed, [tuple(value_key(v) if isinstance(v, float) else int(v)
+                                                            for v in keys[i][1]) for i in rows])
+    return out
 
 
 def streams(base_seed: int, *values):
@@ -54,10 +68,12 @@ class Paths:
         self.cfg = E.EnsembleConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
         self.states, self.accs, self.lanes, self.words = E.new_lanes(n)
         self.lanes["traj_row"] = self.lanes["phase_row"] = -1
-        for i, (p, D, key) in enumerate(zip(params, Delta, keys)):
+        for i, (p, D) in enumerate(zip(params, Delta)):
             E.lane_constants(self.lanes, i, p, float(D), dt, m_sub)
-            E.seed_lane(self.words, i, *stream_seeds(key[0], *key[1]))
             self.states[i]["phi"] = p.phi_s
+        states = stream_words(keys)   # the streams of stream_seeds, for all lanes at once
+        self.words[E.GAUSS:E.GAUSS + rng.WORDS] = states[:, 0, :].T
+        self.words[E.UNIF:E.UNIF + rng.WORDS] = states[:, 1, :].T
         self.traj, self.sample_dt = np.zeros((0, 0, 3)), 1.0
         self.phases = np.zeros((0, 0, 2))
 
