@@ -168,12 +168,18 @@ def fig_phi_shift(data):
     for k, D in enumerate(noisy_Deltas(ds)):
         cell = ds.sel(Delta=D)
         mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
+        seeds = cell.phi_mean_cv.notnull().sum("seed")
         theory_line = cell.phi_shift_theory
         color = f"C{k}"
-        top.errorbar(ds.omega, mean, se, fmt="o", ms=3, color=color, capsize=2,
-                     label=f"measured (control variate), $\\Delta$ = {D:g}")
-        top.plot(ds.omega, theory_line, "-", color=color, lw=1, label=f"$\\Delta^2/(4\\omega k)$, $\\Delta$ = {D:g}")
-        bottom.errorbar(ds.omega, mean / theory_line, se / theory_line, fmt="o", ms=3, color=color, capsize=2)
+        top.errorbar(ds.omega, mean, se, fmt="none", color=color, capsize=2, lw=0.8)
+        top.scatter(ds.omega, mean, s=_sized(seeds.where(mean.notnull())), color=color, zorder=3,
+                    label=f"measured (control variate), $\\Delta$ = {D:g}")
+        # The prediction where there is a measurement to hold it against; no extrapolation.
+        top.plot(ds.omega, theory_line.where(mean.notnull()), "-", color=color, lw=1,
+                 label=f"$\\Delta^2/(4\\omega k)$, $\\Delta$ = {D:g}")
+        ratio = (mean / theory_line).where(se.notnull())   # a ratio is drawn with its error, or not at all
+        bottom.errorbar(ds.omega, ratio, se / theory_line, fmt="none", color=color, capsize=2)
+        bottom.scatter(ds.omega, ratio, s=_sized(seeds.where(ratio.notnull())), color=color, zorder=3)
     bottom.axhline(1.0, color="k", lw=0.8)
     for y in (0.98, 1.02):
         bottom.axhline(y, color="k", lw=0.6, ls=":")
@@ -187,15 +193,21 @@ def fig_phi_shift(data):
     bottom.set_ylabel("measured / predicted")
     top.legend(fontsize=7)
     _omega_axis(bottom, ds)
-    top.set_title(f"Noise-induced shift of $\\langle\\varphi\\rangle$ in continuous flow: {ds.sizes['seed']} seeds of "
-                  f"{ds.attrs['measured_time']:g} time units; paths that stop are left out", fontsize=8)
+    top.set_title(f"Noise-induced shift of $\\langle\\varphi\\rangle$ in continuous flow: up to {ds.sizes['seed']} seeds "
+                  f"of {ds.attrs['measured_time']:g} {TIME}; paths that stop are left out\n(marker area grows with the "
+                  f"seeds behind it; the prediction is drawn only where there is a measurement)", fontsize=8)
     return fig
 
 
 def _escape_Deltas(ds, tau):
-    """The Deltas with at least three omegas whose pooled escapes number MIN_ESCAPES or more."""
+    """The Deltas with an omega whose pooled escapes number MIN_ESCAPES or more (all that the table shows)."""
     enough = enough_escapes(ds.n_escapes.sel(cf_duration=tau))
-    return [float(D) for D in ds.Delta.values if int(enough.sel(Delta=D).sum()) >= 3]
+    return [float(D) for D in ds.Delta.values if int(enough.sel(Delta=D).sum()) >= 1]
+
+
+def _sized(n, smallest=4.0):
+    """Marker areas that grow with the events or seeds behind each point (sqrt: the error's inverse)."""
+    return smallest + 3.0 * np.sqrt(np.nan_to_num(np.asarray(n, dtype=float)))
 
 
 @figure("stop_rate", "phase")
@@ -215,11 +227,16 @@ def fig_stop_rate(data):
         cell, color = ds.sel(Delta=D, cf_duration=tau), f"C{k}"
         enough = enough_escapes(cell.n_escapes)
         rate, se = cell.cf_hazard_rate_pooled.where(enough), cell.cf_hazard_rate_se_pooled.where(enough)
-        top.errorbar(ds.omega, rate, se, fmt="o", ms=3, color=color, capsize=2, label=f"measured, $\\Delta$ = {D:g}")
+        top.errorbar(ds.omega, rate, se, fmt="none", color=color, capsize=2, lw=0.8)
+        top.scatter(ds.omega, rate, s=_sized(cell.n_escapes.sum("seed").where(enough)), color=color, zorder=3,
+                    label=f"measured, $\\Delta$ = {D:g}")
         drawn = enough & (cell.escape_barrier > 1)   # the theories beside the measurement only
-        for name, ls, label in styles:
+        for j, (name, ls, label) in enumerate(styles):
             top.plot(ds.omega, cell[name].where(drawn), ls, color=color, lw=1, label=f"{label}" if k == 0 else None)
-            bottom.plot(ds.omega, (rate / cell[name]).where(drawn), ls, marker=".", ms=3, color=color, lw=0.8)
+            # Each ratio with the measurement's error (the theories have none); nudged apart to be read.
+            shift = (j - 1) * 0.002
+            bottom.errorbar(ds.omega + shift, (rate / cell[name]).where(drawn), (se / cell[name]).where(drawn),
+                            fmt=ls, marker=".", ms=3, color=color, lw=0.8, elinewidth=0.6, capsize=1.5)
     top.set_yscale("log")
     bottom.set_yscale("log")
     # A ratio within about a decade: plain ticks at 1, 2, 5 times powers of ten (0.5, not 5x10^-1).
@@ -232,8 +249,9 @@ def fig_stop_rate(data):
     top.legend(fontsize=7, ncol=2)
     _omega_axis(bottom, ds)
     top.set_title(f"Escapes from continuous flow (phases longer than $\\tau_{{CF}}$ = {tau:g}): {ds.sizes['seed']} "
-                  f"seeds of {ds.attrs['measured_time']:g} pooled;\ndrawn where $E_b/T$ > 1 and $\\geq${MIN_ESCAPES} escapes",
-                  fontsize=8)
+                  f"seeds of {ds.attrs['measured_time']:g} pooled;\nmarker area grows with the escapes behind it; "
+                  f"drawn where $\\geq${MIN_ESCAPES} escapes,\nthe theories where also $E_b/T$ > 1; ratios $\\pm$ the "
+                  f"measurement's s.e.", fontsize=8)
     return fig
 
 
@@ -281,7 +299,8 @@ def fig_phase_diagram(data):
     b.set_ylabel("$f_{CF}$")
     _omega_axis(b, ds)
     b.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
-    b.set_title(f"renewal model from the measured $p_{{short}}$ and $h$ ($\\tau_{{CF}}$ = {tau:g})", fontsize=9)
+    b.set_title(f"renewal model from the measured $p_{{short}}$, $h$ and phase times ($\\tau_{{CF}}$ = {tau:g}):\n"
+                f"an identity of the time shares, not a test of the model (docs/results.md)", fontsize=9)
     D = nearest(ds.Delta, 0.05)
     for k, N in enumerate(ds.criterion.values):
         sel = dict(Delta=D, cf_duration=tau, criterion=N)

@@ -125,3 +125,38 @@ def test_no_text_of_any_figure_overlaps_or_leaves_the_figure(small_results):
 def test_the_canonical_figures_of_this_checkout_too():
     drawn, bad = _check(ROOT / "results")
     assert drawn > 0 and not bad, "\n".join(bad)
+
+
+def unbarred_ratios(fig) -> list[str]:
+    """Points on an axis of ratios ('measured / predicted') that carry no error bar: each line of markers must
+    be an errorbar's, and each scattered point must sit on one of the errorbars' vertical bars."""
+    from matplotlib.collections import PathCollection
+    from matplotlib.container import ErrorbarContainer
+
+    out = []
+    for ax in fig.axes:
+        if "measured / predicted" not in ax.get_ylabel():
+            continue
+        bars = [c for c in ax.containers if isinstance(c, ErrorbarContainer) and c.has_yerr]
+        parts = {id(line) for c in bars for line in (c.lines[0], *c.lines[1]) if line is not None}
+        segments = [seg for c in bars for coll in c.lines[2] for seg in coll.get_segments() if len(seg) == 2]
+        for line in ax.get_lines():
+            if line.get_marker() not in (None, "None", "", " ") and id(line) not in parts:
+                out.append(f"a line of markers without error bars ({line.get_label()})")
+        for coll in ax.collections:
+            if not isinstance(coll, PathCollection):
+                continue
+            for x, y in coll.get_offsets():
+                on_a_bar = any(abs(seg[0][0] - x) < 1e-9 and min(seg[0][1], seg[1][1]) - 1e-12 <= y
+                               <= max(seg[0][1], seg[1][1]) + 1e-12 for seg in segments)
+                if y == y and not on_a_bar:
+                    out.append(f"a point at ({x:.3g}, {y:.3g}) without an error bar")
+    return out
+
+
+def test_every_plotted_ratio_carries_its_error(small_results):
+    bad = []
+    for label, fig in itertools.chain(every_figure(small_results), every_figure(ROOT / "results")):
+        bad += [f"{label}: {p}" for p in unbarred_ratios(fig)]
+        plt.close(fig)
+    assert not bad, "\n".join(bad[:20])
