@@ -25,7 +25,8 @@ from .errors import ParameterError, SpecError
 from .model import Params
 from .schemes import RK4, SIEM
 
-FORMAT_VERSION = "3"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
+FORMAT_VERSION = "4"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
+# 4: range axes are their decimal values (spec._axis), so a range's cells and their numbers changed
 
 
 # ---------------------------------------------------------------- kinds of value and their readers
@@ -75,7 +76,10 @@ def _axis(path, key, value, **bounds):
             raise SpecError(path, f"{key}.num", f"at most {budget.MAX_AXIS:,} values in one axis, got {num:,}")
         if num > 1 and stop <= start:
             raise SpecError(path, f"{key}.stop", f"must be > start ({start}), got {stop}")
-        values = np.linspace(start, stop, num)
+        # The decimal values a person types: 0.06, not linspace's 0.060000000000000005, so that
+        # ds.sel(omega=0.06) selects. Twelve significant digits keep every step of a range that is not
+        # written in decimals (1/3, ...) distinct; a value's stream is keyed by the value itself.
+        values = np.array([float(f"{v:.12g}") for v in np.linspace(start, stop, num)])
     elif isinstance(value, list):
         if not value:
             raise SpecError(path, key, "must not be an empty list")

@@ -1,12 +1,17 @@
 """Datasets labelled the xarray way: model parameters are coordinates, omega_T a variable, attribute
 types fixed, and every figure drawn when a model parameter is swept."""
+from pathlib import Path
+
 import numpy as np
 import pytest
+import xarray as xr
 
 from pipeline import store
 from pipeline.cli import main
 
-from .helpers import SMALL_DETERMINISTIC, write_spec
+from pipeline.studies import load
+
+from .helpers import MODEL, SMALL_DETERMINISTIC, write_spec
 
 MODEL_SWEPT = "[model]\nphi_d = 0.77\ndelta = 0.1\n"
 NOISY = """name = "fig3"
@@ -112,3 +117,49 @@ TEXT = ("integrator", "Conventions", "title", "institution", "source", "history"
         "spec_effective", "spec_overrides", "spec_canonical", "integrator_scheme", "spec_name", "spec_path", "spec_text", "spec_hash",
         "numerics_version", "drumflow_version", "git_commit", "created")
 REFERENCE_TYPES = {**dict.fromkeys(TEXT, "U"), **dict.fromkeys(("wall_time_s", "integrator_dt", "integrator_t_max"), "f")}
+
+
+# ------------------------------------------------ coordinates that select (issue 19 item 3)
+
+def _ranges(doc, prefix=""):
+    """(dotted key, start, stop, num) of every range table {start, stop, num} in a spec's TOML."""
+    for key, value in doc.items():
+        if isinstance(value, dict) and {"start", "stop", "num"} <= set(value):
+            yield f"{prefix}{key}", value["start"], value["stop"], value["num"]
+        elif isinstance(value, dict):
+            yield from _ranges(value, f"{prefix}{key}.")
+
+
+def test_a_range_axis_is_the_decimal_values_a_person_types(tmp_path):
+    from pipeline.studies import parse
+
+    text = ('name = "r"\nstudy = "deterministic"\n' + MODEL
+            + "[sweep]\nomega = { start = 0.05, stop = 1.0, num = 20 }\n[integrator]\ndt = 0.005\n")
+    spec = parse(text, tmp_path / "r.toml")
+    assert list(spec.sweep.omega) == [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7,
+                                      0.75, 0.8, 0.85, 0.9, 0.95, 1.0]   # linspace gave 0.15000000000000002, ...
+
+
+def test_every_range_axis_of_every_canonical_dataset_selects_by_its_decimal_values():
+    """`xr.open_dataset("results/fig3.nc").phi_mean.sel(omega=0.06)` raised KeyError: the stored value was
+    0.060000000000000005. Each range of each canonical spec, at each of its values written in decimals
+    (round(start + i step, 10)), selects in the dataset where this checkout has it."""
+    import tomllib
+
+    root = Path(__file__).parents[1]
+    checked = 0
+    for path in sorted((root / "experiments").glob("*.toml")):
+        doc = tomllib.loads(path.read_text())
+        dataset = root / "results" / f"{doc['name']}.nc"
+        for key, start, stop, num in _ranges(doc):
+            typed = [round(start + i * (stop - start) / (num - 1), 10) for i in range(num)] if num > 1 else [start]
+            assert list(load(path).sweep.omega if key == "sweep.omega" else typed) == typed, key
+            if dataset.exists():
+                with xr.open_dataset(dataset) as ds:
+                    dim = key.rsplit(".", 1)[1]
+                    if dim not in ds.dims:   # a grid the study reduces (omega_T_scheme's root brackets)
+                        continue
+                    for value in typed:
+                        ds.sel({dim: value})   # a KeyError fails the test
+                    checked += 1
+    assert checked >= 2   # a clone has deterministic.nc and omega_T_delta.nc

@@ -19,7 +19,8 @@ from .. import spec as S
 from . import Plan, Study
 from ._lanes import Reads, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
 
-NUMERICS_VERSION = "ramp-lanes-3"   # 3: lockstep lanes, SFC64 streams, polynomial sin/cos
+NUMERICS_VERSION = "ramp-lanes-4"   # 4: range axes at their decimal values (spec FORMAT_VERSION 4): a range's
+# omegas, and with them the streams, changed; the kernel did not. 3: lockstep lanes, SFC64 streams, polynomial sin/cos
 STORES_CELLS = True   # its cells go through the cell store
 STATS = ("n_avalanches", "phi_mean", "stuck_fraction", "phi_max_mean", "phi_min_mean", "v_mean",
          "longest_flow")

@@ -17,7 +17,8 @@ from .. import spec as S
 from . import Plan, Study
 from .deterministic import OMEGA_T_XTOL, omega_T_of_sweep, rk4_config
 
-NUMERICS_VERSION = "schemes-1"
+NUMERICS_VERSION = "schemes-2"   # 2: range axes at their decimal values (spec FORMAT_VERSION 4): the omega grid
+# that brackets each root moved by an ulp here and there; the kernels did not change
 STORES_CELLS = False   # a cell is a few deterministic sweeps, cheaper than a run's bookkeeping
 
 
