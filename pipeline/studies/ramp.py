@@ -128,7 +128,9 @@ def estimate(spec) -> budget.Estimate:
     return budget.Estimate(cells, steps, steps * budget.NS_PER_NOISY_STEP * 1e-9,
                            cells * (budget.BYTES_PER_CELL + 2 * len(spec.ramp.omega) * 7 * 8 * 3),
                            steps_per_cell=per_cell, steps_key="ramp.time_per_step",
-                           kernel_steps=((budget.lanes(cells), steps),))
+                           # Lockstep lanes run until their task's longest path ends: price every lane as the
+                           # longest (ramp_rate: time_per_step from 1 to 200 in one task).
+                           kernel_steps=((budget.lanes(cells), cells * per_cell),))
 
 
 def headline(ds) -> dict:
