@@ -34,7 +34,8 @@ class Estimate(NamedTuple):
     size_key: str | None = None             # what sets the memory (None: the largest sweep key)
     time_key: str | None = None             # what sets the core time (None: the largest sweep key)
     kernel_steps: tuple = ()                # ((kernel, steps[, "serial"]), ...): which kernel makes the steps
-                                            # ("lanes", "few_lanes", "rk4"); "serial": one worker runs them
+                                            # ("lanes", "few_lanes", "rk4", "ramp"); "serial": one worker
+                                            # runs them
 
     def describe(self, workers: int, calibration=None, probe=None) -> str:
         """One line. Its time, by what is known: calibration, (ns per step, runs) of this dataset's earlier runs

@@ -8,7 +8,9 @@ Measured once per process, after the kernels are loaded (a run loads them anyway
   few_lanes  the same with 8 lanes, as a study of a few cells runs them (a round's fixed cost is shared
              by fewer lanes: 3-4x the cost per lane-step of 256, docs/benchmarks.md);
   rk4    the deterministic kernel: one stick-slip avalanche at omega = 0.1, dt = 1e-3, per estimated
-         step of the deterministic studies (their estimates count min(t_max, 100) / dt a cell).
+         step of the deterministic studies (their estimates count min(t_max, 100) / dt a cell);
+  ramp   a continuous deterministic up-ramp (epsilon = 1e-3 from omega 0.15, dt = 5e-3) per step its study
+         estimates (to omega_max = 0.5: the ramp stops at its switch point, about a fifth of the way).
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ LANES, STEPS, DT = 256, 2000, 1e-3
 @functools.lru_cache(maxsize=None)
 def ns_per_step(kernel: str) -> float:
     """Wall nanoseconds per step of `kernel` ("lanes" or "rk4") on one core of this machine."""
-    return {"lanes": lambda: _lanes(LANES), "few_lanes": lambda: _lanes(FEW), "rk4": _rk4}[kernel]()
+    return {"lanes": lambda: _lanes(LANES), "few_lanes": lambda: _lanes(FEW), "rk4": _rk4, "ramp": _ramp}[kernel]()
 
 
 FEW = 8
@@ -60,3 +62,17 @@ def _rk4() -> float:
         D.avalanche_result(cell, cfg)
         best = min(best, time.perf_counter() - start)
     return 1e9 * best / (100.0 / DT)
+
+
+def _ramp() -> float:
+    from .studies import continuous_ramp as C
+
+    omega0, eps, dt, omega_max = 0.15, 1e-3, 5e-3, 0.5
+    cell, const = (P.coefficients(), eps), (omega0, omega_max, dt, 1e7)
+    C.ramp_cell(cell, *const)
+    best = float("inf")
+    for _ in range(ROUNDS):
+        start = time.perf_counter()
+        C.ramp_cell(cell, *const)
+        best = min(best, time.perf_counter() - start)
+    return 1e9 * best / (omega_max / eps / dt)

@@ -80,8 +80,11 @@ def estimate(spec) -> budget.Estimate:
     cells = len(spec.ramp.epsilon)
     steps = float(np.sum(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
         / spec.integrator.dt
+    # The slowest ramp runs alone at the end (rates span decades): its steps are priced as on one worker.
+    longest = float(np.max(np.minimum(spec.integrator.t_max, spec.ramp.omega_max / spec.ramp.epsilon))) \
+        / spec.integrator.dt
     return budget.Estimate(cells, steps, steps * budget.NS_PER_RK4_STEP * 1e-9, cells * budget.BYTES_PER_CELL,
-                           kernel_steps=(("rk4", steps),))
+                           kernel_steps=(("ramp", steps - longest), ("ramp", longest, "serial")))
 
 
 def check(spec) -> None:
