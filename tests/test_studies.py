@@ -16,8 +16,9 @@ from .helpers import MODEL
 from .helpers import CASES, run_case
 
 # The store keys of the regression cases' first cells: value-keyed, so a refactoring of the plans that keeps
-# them keeps every stored cell valid (recorded before the lane plans were shared, at noisy-lanes-7).
-FIRST_KEYS = {"noisy": "61da61a8acedec3b79f52d23476e8476", "ramp": "0c8746f19e3a288b1af295e7551c5f9f", "phase": "d89a4b5136c6f61e8dac62606bdf36f8"}
+# them keeps every stored cell valid (recorded before the lane plans were shared, at noisy-lanes-7; ramp anew at
+# ramp-lanes-4, whose numerics version is in the key).
+FIRST_KEYS = {"noisy": "61da61a8acedec3b79f52d23476e8476", "ramp": "4064b7c713a19af8d8c3a4cf3228bdaf", "phase": "d89a4b5136c6f61e8dac62606bdf36f8"}
 
 
 def case_spec(case, *overrides):
