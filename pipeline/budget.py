@@ -50,7 +50,9 @@ class Estimate(NamedTuple):
             basis = "from this machine's kernels, measured now"
         else:
             wall, basis = self.core_seconds / workers, "ballpark: no run of this study recorded on this machine yet"
-        return (f"estimate: {self.cells} cells, {self.steps:.2g} steps, ~{_duration(wall)} "
+        # Under a second the run is its fixed costs (loading kernels, planning, assembly): no number is honest.
+        time_text = f"~{_duration(wall)}" if wall >= 0.95 else "under 1 s"
+        return (f"estimate: {self.cells} cells, {self.steps:.2g} steps, {time_text} "
                 f"on {workers} workers ({basis}), ~{self.bytes / 1e6:.0f} MB")
 
 

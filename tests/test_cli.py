@@ -204,9 +204,12 @@ def test_the_time_estimate_comes_from_this_machines_earlier_runs(project, capsys
     wall = float(re.search(r"written in ([0-9.]+) s", first).group(1))
     assert main(["run", str(spec), "--workers", "2", "--no-cache", "--force"]) == 0
     second = capsys.readouterr().out
-    m = re.search(r"estimate: 32 cells, [^,]+, ~(\d+) s on 2 workers \(from 1 earlier run here\)", second)
+    m = re.search(r"estimate: 32 cells, [^,]+, (~(\d+) s|under 1 s) on 2 workers \(from 1 earlier run here\)", second)
     assert m, second
-    assert abs(int(m.group(1)) - wall) <= max(1.0, 0.5 * wall)   # the first run's time, to the second it is printed in
+    if m.group(2) is None:   # "under 1 s": a run of fixed costs, for which no number is honest
+        assert wall < 1.5
+    else:
+        assert abs(int(m.group(2)) - wall) <= max(1.0, 0.5 * wall)   # the first run's time, to the second printed
     record = tracking.history(project / "results")[0]
     assert record["study"] == "noisy" and record["steps"] == 32 * 120 / 1e-3 and "cores" in record["machine"]
 
