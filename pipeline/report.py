@@ -135,6 +135,25 @@ def ramp_continuous_table(data):
                     if power is not None else "no power fitted"]
 
 
+@report("phi_CF_shape", "deterministic", "fig3")
+def phi_CF_shape_table(data):
+    """The slope of phi_CF (Eq. 6) and of the noisy <phi> over omega: the paper's "close to linearly first,
+    then much more weakly" (section 3) against the model's own curve."""
+    det, noisy = data["deterministic"], data["fig3"]
+    D = first_noisy_Delta(noisy)
+    mean, se = seed_mean(noisy.phi_mean.sel(Delta=D))
+    lines = [_source(noisy), "",
+             f"Slope over each interval, rad per unit omega: phi_CF from Eq. (6), and <phi> at Delta = {D:g} "
+             f"(mean over {noisy.sizes['seed']} seeds, ± the s.e. of the difference).", "",
+             "| omega | d phi_CF / d omega | d <phi> / d omega |", "|---|---|---|"]
+    for a, b in ((0.1, 0.2), (0.3, 0.4), (0.5, 0.6), (0.7, 0.8), (0.9, 1.0)):
+        slope = (float(det.phi_CF.sel(omega=b)) - float(det.phi_CF.sel(omega=a))) / (b - a)
+        noisy_slope = (float(mean.sel(omega=b)) - float(mean.sel(omega=a))) / (b - a)
+        noisy_se = math.hypot(float(se.sel(omega=a)), float(se.sel(omega=b))) / (b - a)
+        lines.append(f"| {a:.1f}–{b:.1f} | {slope:.4f} | {_pm(noisy_slope, noisy_se)} |")
+    return lines
+
+
 @report("criterion", "fig3")
 def criterion_table(data):
     ds = data["fig3"]
