@@ -193,9 +193,18 @@ def fig3_table(data):
 def hysteresis_table(data):
     ramp = data["ramp"]
     width, width_se, sw = hysteresis_width(ramp)
+    # The loop area of the stop rate: the switch point is set by the rare-escape tail, the area by the whole
+    # intermittent band where a loop would sit (issue 20).
+    rate = ramp.n_avalanches / float(ramp.time_per_step)
+    step = float(ramp.attrs["omega_step"])
+    area = ((rate.sel(direction="up") - rate.sel(direction="down")).sum("omega") * step)
+    total = rate.sel(direction="up").sum("omega") * step
     lines = [f"{ramp.sizes['omega']} steps of {ramp.attrs['omega_step']:.4g}, {float(ramp.time_per_step):g} time "
-             f"units each, {ramp.sizes['seed']} seeds; switch point: the largest omega of a step with a stop.", "",
-             "| Delta | up switch | down switch | width up - down |", "|---|---|---|---|"]
+             f"units each, {ramp.sizes['seed']} seeds; switch point: the largest omega of a step with a stop; loop "
+             f"area: the integral over omega of the stop rate up minus down, mean ± s.e. over seeds, and over the "
+             f"integral of the up ramp's stop rate.", "",
+             "| Delta | up switch | down switch | width up - down | loop area of the stop rate | of its integral |",
+             "|---|---|---|---|---|---|"]
     for D in ramp.Delta.values:
         up, up_se = seed_mean(sw.sel(direction="up", Delta=D))
         down, down_se = seed_mean(sw.sel(direction="down", Delta=D))
@@ -203,7 +212,10 @@ def hysteresis_table(data):
         down_text = _pm(down, down_se, 3) if math.isfinite(float(down)) else "never (stays in continuous flow)"
         width_text = _pm(w, w_se, 3) if math.isfinite(float(w)) else \
             f"> {float(up) - float(ramp.omega.min()):.3f}"
-        lines.append(f"| {D:g} | {_pm(up, up_se, 3)} | {down_text} | {width_text} |")
+        a, a_se = seed_mean(area.sel(Delta=D))
+        mean_total = float(total.sel(Delta=D).mean("seed"))
+        share = f"{100 * float(a) / mean_total:+.2f} ± {100 * float(a_se) / mean_total:.2f} %" if mean_total > 0 else "—"
+        lines.append(f"| {D:g} | {_pm(up, up_se, 3)} | {down_text} | {width_text} | {_pm(a, a_se, 5)} | {share} |")
     return lines
 
 
