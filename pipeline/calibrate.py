@@ -15,6 +15,7 @@ Measured once per process, after the kernels are loaded (a run loads them anyway
 from __future__ import annotations
 
 import functools
+import itertools
 import time
 
 import numpy as np
@@ -35,6 +36,17 @@ FEW = 8
 ROUNDS = 3
 
 
+def best_of(fn, rounds=ROUNDS):
+    """Smallest wall time of `rounds` calls of fn(), and its last result: a shared machine disturbs single
+    rounds (drumflow bench times with it too)."""
+    best, out = float("inf"), None
+    for _ in range(rounds):
+        start = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, out
+
+
 def _lanes(n) -> float:
     from .studies._paths import Paths
 
@@ -42,12 +54,9 @@ def _lanes(n) -> float:
     paths = Paths(P, 0.05, DT, 0.01, 50.0, [(1, (float(w), 0.05, k)) for k, w in enumerate(omega)])
     level = np.array([float(P.phi_CF(w)) for w in omega])
     paths.run(omega, 0.2, level)   # compile or load, and leave the start behind
-    best = float("inf")
-    for k in range(1, ROUNDS + 1):   # the best of a few rounds: a shared machine disturbs single ones
-        start = time.perf_counter()
-        paths.run(omega, 0.2 + k * STEPS * DT, level)
-        best = min(best, time.perf_counter() - start)
-    return 1e9 * best / (n * STEPS)
+    ends = itertools.count(1)       # each round runs STEPS more steps
+    seconds, _ = best_of(lambda: paths.run(omega, 0.2 + next(ends) * STEPS * DT, level))
+    return 1e9 * seconds / (n * STEPS)
 
 
 def _rk4() -> float:
@@ -56,12 +65,8 @@ def _rk4() -> float:
     cfg = D.rk4_config(DT, 1000.0, "rk4")
     cell = (P.coefficients(), 0.1)
     D.avalanche_result(cell, cfg)
-    best = float("inf")
-    for _ in range(ROUNDS):
-        start = time.perf_counter()
-        D.avalanche_result(cell, cfg)
-        best = min(best, time.perf_counter() - start)
-    return 1e9 * best / (100.0 / DT)
+    seconds, _ = best_of(lambda: D.avalanche_result(cell, cfg))
+    return 1e9 * seconds / (100.0 / DT)
 
 
 def _ramp() -> float:
@@ -70,9 +75,5 @@ def _ramp() -> float:
     omega0, eps, dt, omega_max = 0.15, 1e-3, 5e-3, 0.5
     cell, const = (P.coefficients(), eps), (omega0, omega_max, dt, 1e7)
     C.ramp_cell(cell, *const)
-    best = float("inf")
-    for _ in range(ROUNDS):
-        start = time.perf_counter()
-        C.ramp_cell(cell, *const)
-        best = min(best, time.perf_counter() - start)
-    return 1e9 * best / (omega_max / eps / dt)
+    seconds, _ = best_of(lambda: C.ramp_cell(cell, *const))
+    return 1e9 * seconds / (omega_max / eps / dt)

@@ -127,9 +127,8 @@ def _short(v) -> str:
 
 def plot(cmp: xr.Dataset, name: str, over: str, out) -> Path:
     """Metric `name` against the varied key `over`, with its error bars, to a PNG at `out`."""
-    import matplotlib
+    from . import figures   # first: it sets the Agg backend; and it owns the stamp that marks drumflow's files
 
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     if name not in cmp:
@@ -149,8 +148,6 @@ def plot(cmp: xr.Dataset, name: str, over: str, out) -> Path:
     ax.set_xlabel(over)
     ax.set_ylabel(name + (" (mean +- s.e. over seeds)" if np.isfinite(e).any() else ""))
     ax.set_title(f"{name} against {over}: {cmp.sizes['run']} runs", fontsize=9)
-    from . import figures
-
     out = Path(out)
     if not figures.owned(out):
         plt.close(fig)

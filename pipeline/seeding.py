@@ -32,14 +32,6 @@ def words32(n: int) -> list[int]:
     return out
 
 
-def _hash_consts(count: int, init, mult) -> list:
-    consts, h = [], init
-    for _ in range(count):
-        consts.append(h)
-        h = np.uint32(h * mult)
-    return consts, h
-
-
 def _hashmix(value, h):
     value = value ^ h
     value = value * np.uint32(h * MULT_A)   # the constant is advanced before the multiply, as in numpy
@@ -87,7 +79,8 @@ def generate_state(pool: np.ndarray, n_words64: int) -> np.ndarray:
             h = np.uint32(h * MULT_B)
             data = data * h
             out[:, i] = data ^ (data >> XSHIFT)
-        return out.astype(np.uint64)[:, 0::2] | (out.astype(np.uint64)[:, 1::2] << np.uint64(32))
+        wide = out.astype(np.uint64)   # little-endian pairs of 32-bit words, as numpy views them
+        return wide[:, 0::2] | (wide[:, 1::2] << np.uint64(32))
 
 
 def sfc64_states(seed: np.ndarray) -> np.ndarray:

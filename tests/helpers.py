@@ -67,6 +67,19 @@ def noisy_lanes(omega, Delta, seeds, dt, p=PAPER, base_seed=1, m_sub=1, band=BAN
     return Paths(p, Delta, dt, band, tau_cf, [(base_seed, (omega, Delta, s)) for s in seeds], m_sub=m_sub)
 
 
+def stored_cells(db) -> int:
+    """Rows in a cell store file, read by SQLite directly (a process may be writing it): 0 before it exists."""
+    import sqlite3
+
+    if not Path(db).exists():
+        return 0
+    with sqlite3.connect(db, timeout=30) as c:
+        try:
+            return c.execute("SELECT COUNT(*) FROM cells").fetchone()[0]
+        except sqlite3.OperationalError:
+            return 0
+
+
 def write_spec(folder, text, name="spec.toml"):
     path = folder / name
     path.write_text(textwrap.dedent(text))

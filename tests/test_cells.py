@@ -2,7 +2,6 @@
 import os
 import re
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
@@ -18,7 +17,7 @@ from pipeline.cli import main
 from pipeline.runner import LANES_PER_TASK
 from pipeline.status import Status
 
-from .helpers import noisy, write_spec
+from .helpers import noisy, stored_cells, write_spec
 
 def cells_line(out: str):
     m = re.search(r"^cells: (\d+) total, (\d+) cached, (\d+) to compute$", out, re.M)
@@ -72,7 +71,7 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
     db = project / "results" / cellstore.FILE
     deadline = time.time() + 60
     while time.time() < deadline and p.poll() is None:   # until at least one chunk is stored
-        if db.exists() and _stored(db) > 0:
+        if db.exists() and stored_cells(db) > 0:
             break
         time.sleep(0.02)
     t0 = time.time()
@@ -84,20 +83,12 @@ def test_a_killed_run_keeps_its_finished_cells(project, sig):
         (log,) = (project / "results" / "logs").glob("noisy-*.log")   # the run's log: its progress, its end
         text = log.read_text()
         assert "paths: 256 in 2 tasks" in text and "paths: 128/256" in text and "drumflow: interrupted" in text
-    kept = _stored(db)
+    kept = stored_cells(db)
     assert kept > 0 and not list((project / "results").glob("*.nc"))
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=project)
     assert again.returncode == 0, again.stderr
     total, cached, todo = cells_line(again.stdout)
     assert total == 2 * LANES_PER_TASK and cached == kept and todo == 2 * LANES_PER_TASK - kept
-
-
-def _stored(db):
-    with sqlite3.connect(db, timeout=30) as c:
-        try:
-            return c.execute("SELECT COUNT(*) FROM cells").fetchone()[0]
-        except sqlite3.OperationalError:
-            return 0
 
 
 def test_extending_computes_only_the_new_cells_and_equals_a_fresh_run(project, capsys):
@@ -160,7 +151,7 @@ def test_clean_removes_cells_no_spec_references(project, capsys):
     assert main(["clean"]) == 0
     out = capsys.readouterr().out
     assert re.search(r"removed 4 stored cells .* freed \d+\.\d\d MB", out), out
-    assert _stored(project / "results" / cellstore.FILE) == 2
+    assert stored_cells(project / "results" / cellstore.FILE) == 2
 
 
 def test_no_cache_neither_reads_nor_writes_the_store(project, capsys):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ import xarray as xr
 from pipeline import cells as cellstore
 from pipeline.runner import CONNECT_TIMEOUT, LANES_PER_TASK
 
-from .helpers import noisy, write_spec
+from .helpers import noisy, stored_cells, write_spec
 
 DASK = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
 WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
@@ -81,16 +80,6 @@ def cluster(project):
         c.close()
 
 
-def _stored(db):
-    if not db.exists():
-        return 0
-    with sqlite3.connect(db, timeout=30) as c:
-        try:
-            return c.execute("SELECT COUNT(*) FROM cells").fetchone()[0]
-        except sqlite3.OperationalError:
-            return 0
-
-
 def _run(project, address, **kw):
     cmd = [sys.executable, "-m", "pipeline", "run", "experiments/c.toml", "--scheduler", address]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project, **kw)
@@ -99,10 +88,10 @@ def _run(project, address, **kw):
 def _until_stored(project, p, n=1, timeout=120):
     db = project / "results" / cellstore.FILE
     deadline = time.time() + timeout
-    while time.time() < deadline and p.poll() is None and _stored(db) < n:
+    while time.time() < deadline and p.poll() is None and stored_cells(db) < n:
         time.sleep(0.05)
     assert p.poll() is None, "the run ended before a cell was stored: make its tasks longer"
-    return _stored(db)
+    return stored_cells(db)
 
 
 def _local(project):
@@ -151,7 +140,7 @@ def test_a_lost_scheduler_stops_the_run_in_one_line_and_the_rerun_computes_only_
     lines = [line for line in err.splitlines() if line.startswith("drumflow:")]
     assert p.returncode == 1 and "Traceback" not in err, err
     assert len(lines) == 1 and "the dask scheduler went away" in lines[0] and "run again" in lines[0], err
-    kept = _stored(project / "results" / cellstore.FILE)
+    kept = stored_cells(project / "results" / cellstore.FILE)
     assert 0 < kept < CELLS and f"{kept} cells finished in this run are kept" in lines[0]
     assert not (project / "results" / "c.nc").exists()
 
