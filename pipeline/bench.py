@@ -30,6 +30,7 @@ from numba import njit
 from . import ensemble as E
 from . import kernels as K
 from . import model, orchestration, overhead, simd, trig
+from .calibrate import best_of
 from .jitcache import track_sources
 from .model import Params
 from .runner import Executor
@@ -41,16 +42,6 @@ P = Params(0.87, 0.77, 0.1)
 BAND, TAU_CF = 0.01, 50.0   # the canonical observables
 DT = 1e-3
 ROUNDS = 3
-
-
-def best_of(fn, rounds=ROUNDS):
-    """Smallest wall time of `rounds` calls of fn(), and its last result."""
-    best, out = math.inf, None
-    for _ in range(rounds):
-        start = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - start)
-    return best, out
 
 
 @njit(**K.JIT)
@@ -336,8 +327,14 @@ for i in range(0, len(plan.cells), 1000):
 start = time.perf_counter()
 with Executor(workers=1, progress=False) as ex:
     out = orchestration.compute(spec, ex, cells, say=lambda line: None)
+# VmHWM, not ru_maxrss: on Linux ru_maxrss counts the forking parent's memory too (drumflow bench's own,
+# about 900 MB by then, which this line once reported as the assembly's).
+try:
+    peak_kb = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps({"cells": out.total, "cached": out.cached, "seconds": time.perf_counter() - start,
-                  "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+                  "peak_mb": peak_kb / 1024}))
 """
 
 

@@ -140,7 +140,7 @@ def compute(spec: Spec, executor, cells=None, say=print, calibration=None, probe
     for i, r in enumerate(results):
         if r["status"] != Status.OK:
             failed.setdefault(Status(r["status"]), []).append(plan.labels[i])
-    ds = study.assemble(spec, plan, results, executor)   # not with the collector paused: xarray makes cycles
+    ds = study.assemble(spec, plan, results, executor)   # the collector on: xarray's objects hold cycles
     wall = time.perf_counter() - t0
     ds.attrs.update(store.provenance(spec, study.version, wall))
     return Outcome(ds, wall, len(results), len(results) - len(todo), len(todo), failed, whole.steps * share)
