@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from .observables import crossing, seed_mean  # noqa: F401  (analysis names them for the figures and reports)
+
 
 def noisy_Deltas(ds: xr.Dataset) -> list[float]:
     """The dataset's noise strengths above zero, in order (Delta = 0 is the deterministic reference)."""
@@ -19,14 +21,6 @@ def first_noisy_Delta(ds: xr.Dataset) -> float:
     """The Delta a single-noise figure or table shows: the first above zero, else the only one there is."""
     positive = noisy_Deltas(ds)
     return positive[0] if positive else float(ds.Delta.values[0])
-
-
-def seed_mean(da: xr.DataArray) -> tuple[xr.DataArray, xr.DataArray]:
-    """Mean over seeds and its standard error, NaN-aware: a seed without a value (no extremes) is left out."""
-    n = da.notnull().sum("seed")
-    mean = da.mean("seed")
-    se = da.std("seed", ddof=1) / np.sqrt(n.where(n > 1))
-    return mean, se
 
 
 def avalanching(ds: xr.Dataset, criterion: int) -> xr.DataArray:
@@ -61,19 +55,6 @@ def hysteresis_width(ramp: xr.Dataset):
     width = sw.sel(direction="up") - sw.sel(direction="down")
     mean, se = seed_mean(width)
     return mean, se, sw
-
-
-def crossing(x, y, level, log_x=False) -> float | None:
-    """x where y first crosses `level`, by linear interpolation (in log x if asked); None without a crossing."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    s = np.sign(y - level)
-    idx = np.nonzero(s[:-1] * s[1:] <= 0)[0]
-    if not idx.size:
-        return None
-    i = idx[0]
-    u = np.log(x) if log_x else x
-    ux = u[i] + (level - y[i]) * (u[i + 1] - u[i]) / (y[i + 1] - y[i])
-    return float(np.exp(ux) if log_x else ux)
 
 
 def avalanching_fraction(ds: xr.Dataset) -> xr.DataArray:

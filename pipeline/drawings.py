@@ -12,7 +12,9 @@ import numpy as np
 from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration,
                        crossing, enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
                        nearest, noisy_Deltas, seed_mean, switch_point, transition_by_criterion)
+from . import theory
 from .figures import MODEL_KEYS, figure
+from .model import Params
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 
@@ -25,7 +27,8 @@ VELOCITY = "$\\sqrt{g/a}$"
 # Figure text names symbols, never code: the model's parameters, the integrators, the observables.
 SYMBOLS = {"phi_s": "\\varphi_s", "phi_d": "\\varphi_d", "delta": "\\delta", "Omega0sq": "\\Omega_0^2"}
 SCHEMES = {"rk4": "RK4", "euler": "explicit Euler", "semi_implicit_euler": "semi-implicit Euler",
-           "siem": "semi-implicit Euler-Maruyama", "siem_nobridge": "semi-implicit Euler-Maruyama, no bridge"}
+           "siem": "semi-implicit Euler-Maruyama", "siem_nobridge": "semi-implicit Euler-Maruyama, no bridge",
+           "euler_maruyama": "explicit Euler-Maruyama"}
 OBSERVABLES = {"T_av": "$T_{av}$", "phi_r": "$\\varphi_r$", "phi_max": "$\\varphi_{max}$",
                "phi_min": "$\\varphi_{min}$", "stop_time": "stop time", "stop_probability": "stop probability",
                "stop_rate": "stop rate", "phi_mean": "$\\langle\\varphi\\rangle$",
@@ -448,14 +451,21 @@ def fig_ramp_rate(data):
     return fig
 
 
-@figure("omega_T_scheme", "omega_T_scheme")
+@figure("omega_T_scheme", "omega_T_scheme", "omega_T_delta")
 def fig_omega_T_scheme(data):
-    """omega_T against the step for each deterministic scheme: which one gives the paper's 0.35, and where."""
-    ds = data["omega_T_scheme"]
+    """omega_T against the step for each deterministic scheme: which one gives the paper's 0.35, and where;
+    beside explicit Euler, the exact omega_T(delta) at the delta whose damping matches Euler's
+    (theory.euler_omega_T, from the omega_T_delta dataset when there is one)."""
+    ds, exact = data["omega_T_scheme"], data.get("omega_T_delta")
     fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
     for k, scheme in enumerate(ds.scheme.values):
         w = ds.omega_T.sel(scheme=scheme)
         ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=SCHEMES.get(str(scheme), str(scheme)))
+        if scheme == "euler" and exact is not None and "delta" in exact.dims:
+            p = Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+            mapped = [theory.euler_omega_T(p, float(dt), exact.delta.values, exact.omega_T.values) for dt in ds.dt.values]
+            ax.plot(ds.dt, mapped, "--", color=f"C{k}", lw=1.2,
+                    label="exact flow at $\\delta_{eff} = \\delta\\,(1 - k\\,dt/\\gamma)$ (Euler's damping)")
         at = crossing(ds.dt.values, w.values, PAPER_OMEGA_T, log_x=True)
         if at is not None:
             ax.axvline(at, color=f"C{k}", ls=":", lw=0.8)
@@ -467,6 +477,50 @@ def fig_omega_T_scheme(data):
     ax.set_ylabel(f"transition rotation rate $\\omega_T$ [{RATE}]")
     ax.legend(fontsize=8)
     ax.set_title(f"$\\omega_T$ of each integrator against its step; {_params_text(ds)}", fontsize=9)
+    return fig
+
+
+NOISE = {"langevin": "$\\langle\\zeta\\zeta\\rangle = \\Delta^2\\delta(t-t')$",
+         "per_step": "$\\zeta \\sim N(0, \\Delta^2)$ per step: $\\Delta\\sqrt{dt}$"}
+
+
+@figure("readings", "readings", along=("delta",), per=("Delta",))
+def fig_readings(data):
+    """Issue 20, item 3: per (delta, scheme at its step), f_CF against omega for each noise convention, the
+    N-avalanche transitions, the scheme's deterministic omega_T and the paper's 0.35: which reading puts a
+    narrow noisy transition slightly above an omega_T of 0.35?"""
+    ds = data["readings"]
+    ds = ds.isel(Delta=0) if "Delta" in ds.dims else ds
+    deltas = ds.delta.values if "delta" in ds.dims else [float(ds.delta)]
+    fig, axes = plt.subplots(len(deltas), ds.sizes["scheme"], figsize=(5.2 * ds.sizes["scheme"], 3.6 * len(deltas)),
+                             constrained_layout=True, squeeze=False, sharex=True, sharey=True)
+    N = int(ds.criterion.max())
+    for r, delta in enumerate(deltas):
+        for c, scheme in enumerate(ds.scheme.values):
+            ax, cell = axes[r, c], ds.sel(scheme=scheme, **({"delta": delta} if "delta" in ds.dims else {}))
+            ax.axvspan(PAPER_OMEGA_T - 0.005, PAPER_OMEGA_T + 0.005, color="0.85", lw=0,
+                       label=f"paper's $\\omega_T \\simeq$ {PAPER_OMEGA_T}")
+            omega_T = float(cell.omega_T)
+            if math.isfinite(omega_T):
+                ax.axvline(omega_T, color="k", ls=":", lw=1.2, label="$\\omega_T$ of the scheme at its step")
+            for k, noise in enumerate(ds.noise.values):
+                one = cell.sel(noise=noise)
+                ax.plot(ds.omega, one.f_CF, "o-", ms=3, lw=1, color=f"C{k}", label=f"$f_{{CF}}$, {NOISE.get(str(noise), noise)}")
+                at = float(one.transition.sel(criterion=N))
+                if math.isfinite(at):
+                    ax.plot([at], [1.06], "v", ms=7, color=f"C{k}",
+                            label=f"N = {N} transition" if k == 0 else None)
+            ax.set_ylim(-0.02, 1.1)
+            ax.set_title(f"$\\delta$ = {delta:g}, {SCHEMES.get(str(scheme), scheme)}, dt = {float(cell.dt):g}: "
+                         f"$\\omega_T$ = {omega_T:.3f}", fontsize=8)
+            if r == len(deltas) - 1:
+                _omega_axis(ax, ds)
+            if c == 0:
+                ax.set_ylabel("$f_{CF}$: time in continuous flow")
+    axes[0, 0].legend(fontsize=7, loc="center right")
+    fig.suptitle(f"The readings of the paper's 0.35 at $\\Delta$ = {float(ds.Delta):g} ({ds.sizes['seed']} seeds of "
+                 f"{ds.attrs['measured_time']:g}; triangles: the largest $\\omega$ where half the seeds hold "
+                 f"{N} successive avalanches)", fontsize=9)
     return fig
 
 

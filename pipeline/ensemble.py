@@ -105,14 +105,14 @@ STEPPED, ENDED, FAILED = StepOutcome.STEPPED, StepOutcome.ENDED, StepOutcome.FAI
 
 
 @njit(inline="always", **JIT)
-def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt):
-    """One semi-implicit Euler-Maruyama step while flowing (Eqs. 4-5, chi = 1); the same expression in
-    the round's common pass and in _full_step, so a step's numbers do not depend on which takes it.
-    Returns (v', phi', cos phi)."""
+def flow_step(v, phi, tan_phi_d, dOm, omega, noise, xi, dt, explicit):
+    """One semi-implicit Euler-Maruyama step while flowing (Eqs. 4-5, chi = 1); with `explicit`, explicit
+    Euler-Maruyama (phi with the old v). The same expression in the round's common pass and in _full_step,
+    so a step's numbers do not depend on which takes it. Returns (v', phi', cos phi)."""
     s, c = trig.sincos(phi)
     v1 = v + drift(v, s, c, tan_phi_d, dOm) * dt
     v1 = v1 + noise * xi
-    return v1, phi + (omega - v1) * dt, c
+    return v1, phi + (omega - (v if explicit else v1)) * dt, c
 
 
 @njit(inline="always", **JIT)
@@ -137,7 +137,8 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds; returns the lanes that failed.
 
     The physics of each lane is reference.evolve's (see there): semi-implicit Euler-Maruyama while
-    flowing, v' = v + drift dt + noise xi, phi' = phi + (omega - v') dt (xi the sum of m_sub normals);
+    flowing, v' = v + drift dt + noise xi, phi' = phi + (omega - v') dt (xi the sum of m_sub normals;
+    with cfg.explicit, explicit Euler-Maruyama: phi' = phi + (omega - v) dt);
     a stop when phi' <= phi_s and v' <= 0 or by the Brownian-bridge chance; exact rigid rotation at
     rest, one rest phase a round; the same statistics. traj: (rows, n, 3) samples (t, v, phi) every
     sample_dt for lanes with traj_row >= 0 (their states' next_sample set by the caller). phases:
@@ -154,7 +155,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     were 90 % of a one-lane round (a locked instruction also waits for every store before it;
     docs/benchmarks.md).
     """
-    dt, m_sub, band, phi_bound = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound
+    dt, m_sub, band, phi_bound, explicit = cfg.dt, cfg.m_sub, cfg.band, cfg.phi_bound, cfg.explicit
     n = states.shape[0]
     m = n if n < MIN_PADDED else -(-n // LANE_BLOCK) * LANE_BLOCK   # padded (see LANE_BLOCK)
     P = np.zeros((N_ROWS, m))
@@ -224,7 +225,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         for i in range(m):
             v, phi, t, ext = v_[i], phi_[i], t_[i], ext_[i]
             dOm = P[P_DOM, i]
-            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt)
+            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt, explicit)
             mode = P[P_MODE, i]
             ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i])
                         & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
@@ -285,7 +286,7 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
     flowing = P[P_FLOWING, i] > 0.0
     phi_s, omega = ln.phi_s, ln.omega
     if flowing:
-        v1, phi1, c = flow_step(v, phi, ln.tan_phi_d, ln.dOm, omega, ln.noise, xi, dt)
+        v1, phi1, c = flow_step(v, phi, ln.tan_phi_d, ln.dOm, omega, ln.noise, xi, dt, cfg.explicit)
         unstable = dt * relaxation_rate(v, c, ln.dOm) > SIEM.stability
         if unstable or not (-cfg.phi_bound < phi1 < cfg.phi_bound):   # also catches NaN
             ln.status = Status.UNSTABLE if unstable else Status.DOMAIN_EXIT

@@ -364,6 +364,8 @@ class PathConfig(NamedTuple):
     band: float        # Schmitt band half-width about each path's level
     tau_cf: float      # a flowing phase longer than this is continuous flow, not an avalanche
     phi_bound: float   # |phi| >= phi_bound leaves the domain (DOMAIN_EXIT)
+    explicit: bool = False   # explicit Euler-Maruyama (phi with the old v) instead of siem: a reading of
+    #                          the paper (the readings study), never the production scheme
 
 
 # ------------------------------------------------------------------------ the per-step physics, once

@@ -1,6 +1,7 @@
 """Observables derived from kernel output: regimes, the transition omega_T, periods.
 
-Pure numpy: small functions a study driver composes (find the bracket, solve for the root).
+Pure numpy (and a labelled array's own methods): small functions a study driver composes (find the
+bracket, solve for the root, a crossing, a mean over seeds).
 """
 from __future__ import annotations
 
@@ -100,3 +101,24 @@ def observed_order(dt, error, floor=0.0):
     if ok.sum() < 2:
         return math.nan
     return float(np.polyfit(np.log(dt[ok]), np.log(error[ok]), 1)[0])
+
+
+def seed_mean(da):
+    """(mean, standard error) of a DataArray over its dimension "seed" and its standard error, NaN-aware: a seed without a value (no extremes) is left out."""
+    n = da.notnull().sum("seed")
+    mean = da.mean("seed")
+    se = da.std("seed", ddof=1) / np.sqrt(n.where(n > 1))
+    return mean, se
+
+
+def crossing(x, y, level, log_x=False) -> float | None:
+    """x where y first crosses `level`, by linear interpolation (in log x if asked); None without a crossing."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    s = np.sign(y - level)
+    idx = np.nonzero(s[:-1] * s[1:] <= 0)[0]
+    if not idx.size:
+        return None
+    i = idx[0]
+    u = np.log(x) if log_x else x
+    ux = u[i] + (level - y[i]) * (u[i + 1] - u[i]) / (y[i + 1] - y[i])
+    return float(np.exp(ux) if log_x else ux)

@@ -53,6 +53,8 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     Flowing (chi = 1): semi-implicit Euler-Maruyama, v first, then phi with the new v,
         v'   = v + drift(v, phi) dt + Delta sqrt(dt) xi,     xi ~ N(0, 1) from `gauss`
         phi' = phi + (omega - v') dt
+    With cfg.path.explicit, explicit Euler-Maruyama instead: phi' = phi + (omega - v) dt (a reading of
+    the paper, studies/readings.py).
     Strong order 1 (the noise is additive while flowing). Updating phi with the new v keeps the
     weakly damped oscillation about (omega, phi_CF) damped; explicit Euler anti-damps it
     whenever dt > gamma/k. xi is the sum of m_sub standard normals over sqrt(m_sub), so coarse
@@ -69,7 +71,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     acc = accumulators[0]
     run = cfg.path
     phi_s, tan_phi_d, dOm, Delta, dt, m_sub = cfg.phi_s, cfg.tan_phi_d, cfg.dOm, cfg.Delta, run.dt, run.m_sub
-    bridge, tau_cf, phi_bound = run.bridge, run.tau_cf, run.phi_bound
+    bridge, tau_cf, phi_bound, explicit = run.bridge, run.tau_cf, run.phi_bound, run.explicit
     t, v, phi = st.t, st.v, st.phi
     mode, ext = st.mode, st.ext
     # Hot accumulators in locals (records may alias, so numba would store them every step).
@@ -111,7 +113,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 xi += gauss.standard_normal()
             v1 += noise * xi
             a_noise += noise * xi
-        phi1 = phi + (omega - v1) * dt
+        phi1 = phi + (omega - (v if explicit else v1)) * dt
         if not (-phi_bound < phi1 < phi_bound):   # also catches NaN
             status = Status.DOMAIN_EXIT
             break

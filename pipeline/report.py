@@ -122,6 +122,73 @@ def readings_table(data):
     return ["| reading | dataset | omega_T |", "|---|---|---|"] + [f"| {r} | `{d}` | {v} |" for r, d, v in rows]
 
 
+@report("euler_mapping", "omega_T_scheme", "omega_T_delta")
+def euler_mapping_table(data):
+    """Explicit Euler's omega_T against the exact omega_T at the delta whose damping matches Euler's."""
+    ds, exact = data["omega_T_scheme"], data["omega_T_delta"]
+    p = _params(ds)
+    lines = ["Explicit Euler's omega_T at each step, and the exact (RK4) omega_T(delta) of `omega_T_delta` at "
+             "delta_eff = delta (1 - k dt / gamma), solved for omega = omega_T(delta_eff(omega)) "
+             "(`theory.euler_omega_T`; — : the root leaves the delta table).", "",
+             "| dt | explicit Euler omega_T | exact flow at delta_eff | mapped / Euler - 1 | delta_eff there |",
+             "|---|---|---|---|---|"]
+    for dt in ds.dt.values:
+        euler = float(ds.omega_T.sel(scheme="euler", dt=dt))
+        mapped = theory.euler_omega_T(p, float(dt), exact.delta.values, exact.omega_T.values)
+        ok = math.isfinite(mapped)
+        lines.append(f"| {dt:g} | {euler:.4f} | {f'{mapped:.4f}' if ok else '—'} | "
+                     f"{f'{100 * (mapped / euler - 1):+.1f} %' if ok else '—'} | "
+                     f"{f'{theory.euler_delta_eff(p, mapped, float(dt)):.4f}' if ok else '—'} |")
+    return lines
+
+
+NARROW = 0.05        # "a very narrow vicinity": the f_CF band 0.1 -> 0.9 at most this wide
+SLIGHTLY = 0.05      # "slightly larger than omega_T": the N = 200 transition above omega_T by at most this
+PAPER_TOLERANCE = 0.01   # "omega_T ~ 0.35" within this
+
+
+@report("noisy_readings", "readings")
+def noisy_readings_table(data):
+    """Per reading (delta, scheme at its step, noise convention): omega_T, the transitions, the intermittent
+    band and the width, and whether it gives the paper's two statements."""
+    ds = data["readings"]
+    ds = ds.isel(Delta=0) if "Delta" in ds.dims else ds
+    N = sorted(int(n) for n in ds.criterion.values)
+    step = float(np.min(np.diff(ds.omega.values)))
+    lines = [f"Delta = {float(ds.Delta):g}, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} per omega "
+             f"(grid step {step:g} at small omega); f_CF at cf_duration {ds.attrs['cf_duration']:g}. Transition N: "
+             f"the largest omega where half the seeds hold N successive avalanches. Band: where f_CF crosses "
+             f"0.1 and 0.9. Width: <phi_max> - <phi_min> at omega = {ds.attrs['width_omega']:g} (Schmitt band "
+             f"0.01; where the oscillation is inside the band, sqrt(2 pi) sigma_phi, marked R). "
+             f"(A): |omega_T - {PAPER_OMEGA_T}| <= {PAPER_TOLERANCE}; (B): omega_T < transition N = {N[-1]} <= "
+             f"omega_T + {SLIGHTLY} and the band at most {NARROW} wide.", "",
+             "| delta | scheme, dt | noise | Delta_eff | omega_T | " + " | ".join(f"N = {n}" for n in N)
+             + " | f_CF = 1/2 | band | width | (A) | (B) |",
+             "|---|---|---|---|---|" + "---|" * len(N) + "---|---|---|---|---|"]
+    deltas = ds.delta.values if "delta" in ds.dims else [float(ds.delta)]
+    for delta in deltas:
+        for scheme in ds.scheme.values:
+            for noise in ds.noise.values:
+                c = ds.sel(scheme=scheme, noise=noise, **({"delta": delta} if "delta" in ds.dims else {}))
+                omega_T = float(c.omega_T)
+                trans = [float(c.transition.sel(criterion=n)) for n in N]
+                lo, half, hi = (float(c.f_CF_crossing.sel(f_CF_level=x)) for x in (0.1, 0.5, 0.9))
+                width = _pm(c.width, c.width_se, 4) if math.isfinite(float(c.width)) else \
+                    f"{float(c.width_rayleigh):.4f} ± {float(c.width_rayleigh_se):.1e} R" \
+                    if math.isfinite(float(c.width_rayleigh)) else "— (paths stop)"
+                a = abs(omega_T - PAPER_OMEGA_T) <= PAPER_TOLERANCE
+                b = omega_T < trans[-1] <= omega_T + SLIGHTLY and hi - lo <= NARROW
+                lines.append(f"| {delta:g} | {scheme}, {float(c.dt):g} | {noise} | {float(c.Delta_effective):.4g} | "
+                             f"{omega_T:.3f} | " + " | ".join(_omega_or_none(t) for t in trans)
+                             + f" | {_omega_or_none(half, 3)} | {_omega_or_none(lo, 3)}–{_omega_or_none(hi, 3)} | "
+                             f"{width} | {'yes' if a else 'no'} | {'yes' if b else 'no'} |")
+    return lines
+
+
+def _omega_or_none(x, digits=2) -> str:
+    return f"{x:.{digits}f}" if math.isfinite(x) else "—"
+
+
 @report("ramp_continuous", "ramp_continuous")
 def ramp_continuous_table(data):
     ds = data["ramp_continuous"]
@@ -440,6 +507,42 @@ def renewal_table(data):
                 need = math.log(2) * cycle / ((1 - p) * p ** N) if 0 < p < 1 and p ** N < 0.01 else math.nan
                 row += [f"{p:.4f}" if math.isfinite(p) else "—", f"{need:.1e}" if math.isfinite(need) else "—"]
             lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+@report("renewal_misses", "phase")
+def renewal_misses_table(data):
+    """Why the renewal model misses at the smallest Delta: the hazard's age, censoring and few long phases."""
+    ds = data["phase"]
+    tau = canonical_cf_duration(ds)
+    young, old = float(ds.cf_duration.min()), float(ds.cf_duration.max())
+    p = _params(ds)
+    lines = [f"Per omega of the intermittent band (0.01 < f_CF < 0.99), seeds pooled: the relaxation time 2/gamma "
+             f"of the linearised flow; the escape hazard of phases older than {old:g} over that of phases older "
+             f"than {young:g} (± from the Poisson errors of both); at cf_duration {tau:g}, escapes against long "
+             "phases (the rest are censored: still flowing at the run's end), long phases per run and their mean "
+             "duration, f_CF measured against the renewal model's, and the model's odds f/(1 - f) over the "
+             "measured odds (censoring alone makes it long phases / escapes).", "",
+             f"| Delta | omega | 2/gamma | hazard({old:g}) / hazard({young:g}) | escapes / long phases | "
+             "long phases per run | mean long phase | f_CF / renewal | odds ratio |", "|---|---|---|---|---|---|---|---|---|"]
+    pooled = ds.sum("seed", min_count=1)
+    for D in sorted(ds.Delta.values)[:2]:
+        for w in ds.omega.values:
+            c, s = ds.sel(Delta=D, omega=w), pooled.sel(Delta=D, omega=w)
+            f = float(c.f_CF_pooled.sel(cf_duration=tau))
+            if not 0.01 < f < 0.99:
+                continue
+            gamma, _ = p.linearised(float(w))
+            n_young, n_old = (float(s.n_escapes.sel(cf_duration=t)) for t in (young, old))
+            h_young, h_old = (float(c.cf_hazard_rate_pooled.sel(cf_duration=t)) for t in (young, old))
+            ratio = h_old / h_young if n_young > 0 and n_old > 0 else math.nan
+            ratio_text = f"{ratio:.2f} ± {ratio * math.sqrt(1 / n_young + 1 / n_old):.2f}" if math.isfinite(ratio) else "—"
+            at = s.sel(cf_duration=tau)
+            n_long = int(at.n_decided - at.n_short)
+            renewal = float(c.renewal_f_CF.sel(cf_duration=tau))
+            lines.append(f"| {D:g} | {w:.2f} | {2 / gamma:.0f} | {ratio_text} | {int(at.n_escapes)} / {n_long} | "
+                         f"{n_long / ds.sizes['seed']:.1f} | {float(at.cf_time) / max(n_long, 1):.0f} | "
+                         f"{f:.3f} / {renewal:.3f} | {renewal / (1 - renewal) / (f / (1 - f)):.2f} |")
     return lines
 
 

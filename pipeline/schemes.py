@@ -30,11 +30,16 @@ SEMI_IMPLICIT_EULER = Scheme("semi_implicit_euler", 1.0, 1.0, 2.0,
 # The explicit update of v is stable while dt * (relaxation rate of v) < 2 (|1 - dt rate| <= 1).
 SIEM = Scheme("siem", 1.0, 1.0, 2.0,
               "semi-implicit Euler-Maruyama with Brownian-bridge stop detection")
+# Explicit Euler-Maruyama (phi with the old v), with the bridge: a reading of the paper (the readings study),
+# strong order 1 as siem (additive noise), but it anti-damps the oscillation about phi_CF by k dt.
+EULER_MARUYAMA = Scheme("euler_maruyama", 1.0, 1.0, 2.0,
+                        "explicit Euler-Maruyama (phi with the old v) with Brownian-bridge stop detection")
 # Without the bridge, stops between two samples are missed: stop statistics converge at order 1/2.
 SIEM_NOBRIDGE = Scheme("siem_nobridge", 1.0, 0.5, 2.0,
                        "semi-implicit Euler-Maruyama, stops detected at the samples only")
 
-BY_NAME = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, SIEM_NOBRIDGE)}
+BY_NAME = {s.name: s for s in (RK4, EULER, SEMI_IMPLICIT_EULER, SIEM, EULER_MARUYAMA, SIEM_NOBRIDGE)}
+NOISY = (SIEM, EULER_MARUYAMA)   # the noisy schemes of the lanes (EnsembleConfig.explicit: the second)
 DETERMINISTIC = (RK4, EULER, SEMI_IMPLICIT_EULER)   # the choices of [integrator] scheme, by their code 0, 1, 2
 
 

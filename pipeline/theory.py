@@ -65,8 +65,11 @@ def extremes_width(p: Params, omega, Delta) -> float:
     sigma_y = Delta / sqrt(2 gamma k). The Schmitt trigger records one maximum and one minimum per
     cycle (its band, 0.01, is a tenth of sigma_y), about +A and -A, so the width is
     2 E[A] = 2 sigma_y sqrt(pi/2). It shrinks as 1/sqrt(gamma k), gamma = 2 delta Omega0sq omega
-    cos(phi_CF) rising with omega: not constant. Corrections: O(1/Q) from the finite bandwidth (the
-    trigger keeps the largest of an excursion's peaks, so the width runs above it), and O(Delta^2).
+    cos(phi_CF) rising with omega: not constant. Since k = 1/cos(phi_CF) exactly at the fixed point, gamma k
+    = 2 delta Omega0sq omega and the width is Delta sqrt(pi / (2 delta Omega0sq omega)), whatever phi_CF.
+    Corrections: O(1/Q) from the finite bandwidth (the trigger keeps the largest of an excursion's peaks,
+    so the width runs above it), and the trigger's fixed band, band / sigma_y, which the linearised flow
+    has too (the linear_width study).
     """
     gamma, k = p.linearised(omega)
     return Delta * (math.pi / (gamma * k)) ** 0.5
@@ -261,3 +264,39 @@ def no_run_probability(p, n_trials, N):
         last.append(a)
         out = np.where(n_trials == m, a, out)
     return out
+
+
+def euler_delta_eff(p: Params, omega, dt) -> float:
+    """The delta at which the exact flow damps the oscillation about phi_CF as explicit Euler at step dt does.
+
+    Linearised, (u, y) evolve by A = [[-gamma, k], [-1, 0]], and an explicit Euler step multiplies the
+    oscillation's energy by det(I + dt A) = 1 - gamma dt + k dt^2: the damping rate gamma - k dt, to first
+    order in dt. gamma is proportional to delta, so the step acts as delta_eff = delta (1 - k dt / gamma)
+    = delta (1 - dt / (2 delta Omega0sq omega cos^2 phi_CF)), since k = 1/cos(phi_CF) at the fixed point.
+    """
+    gamma, k = p.linearised(omega)
+    return p.delta * (1.0 - k * dt / gamma)
+
+
+def euler_omega_T(p: Params, dt, deltas, omega_Ts, iterations=60) -> float:
+    """Explicit Euler's omega_T at step dt predicted from the exact omega_T(delta): the omega w at which
+    w = omega_T(delta_eff(w)) (euler_delta_eff), omega_T(delta) interpolated in log delta from the table
+    (deltas, omega_Ts), e.g. the omega_T_delta dataset. NaN where the root leaves the table."""
+    deltas, omega_Ts = np.asarray(deltas, float), np.asarray(omega_Ts, float)
+    keep = np.isfinite(omega_Ts)
+    order = np.argsort(deltas[keep])
+    log_delta, w_T = np.log(deltas[keep][order]), omega_Ts[keep][order]
+
+    def excess(w):   # increasing in w: delta_eff grows with w, omega_T falls with delta
+        d = euler_delta_eff(p, w, dt)
+        if d <= 0 or math.log(d) < log_delta[0]:
+            return -math.inf
+        return w - float(np.interp(math.log(d), log_delta, w_T))
+
+    lo, hi = float(w_T.min()), float(w_T.max())
+    if not excess(lo) <= 0 <= excess(hi):
+        return math.nan
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)

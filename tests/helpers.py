@@ -55,16 +55,17 @@ def avalanche(omega, dt=0.005, phi_s=0.87, phi_d=0.77, delta=0.1, Omega0sq=None,
     return D.avalanche_cell((p.coefficients(), omega), D.rk4_config(dt, t_max))
 
 
-def noisy_path(omega, Delta, seed, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF):
+def noisy_path(omega, Delta, seed, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF, explicit=False):
     """A path of the scalar reference kernel at rest at phi_s on the streams of cell (omega, Delta, seed),
     and its two generators."""
     g, u = streams(base_seed, omega, Delta, seed)
-    return ReferencePath(p, Delta, dt, band, tau_cf, g, u, m_sub=m_sub), g, u
+    return ReferencePath(p, Delta, dt, band, tau_cf, g, u, m_sub=m_sub, explicit=explicit), g, u
 
 
-def noisy_lanes(omega, Delta, seeds, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF):
+def noisy_lanes(omega, Delta, seeds, dt, p=PAPER, base_seed=1, m_sub=1, band=BAND, tau_cf=TAU_CF, explicit=False):
     """Lanes of the production (lockstep) kernel on the streams of cells (omega, Delta, seed) for each seed."""
-    return Paths(p, Delta, dt, band, tau_cf, [(base_seed, (omega, Delta, s)) for s in seeds], m_sub=m_sub)
+    return Paths(p, Delta, dt, band, tau_cf, [(base_seed, (omega, Delta, s)) for s in seeds], m_sub=m_sub,
+                 explicit=explicit)
 
 
 def stored_cells(db) -> int:
@@ -207,6 +208,25 @@ CASES = {
         stop_t = 1.28
         variance_seeds = 2
         variance_t = 40.96
+        """),
+    # both deltas, both schemes, both noise conventions: stick-slip, intermittent and continuous flow
+    "readings": ("readings", """
+        [model]
+        phi_s = 0.87
+        phi_d = 0.77
+        [sweep]
+        delta = [0.1, 0.0293]
+        omega = [0.25, 1.0]
+        Delta = [0.05]
+        seeds = 2
+        base_seed = 6
+        [readings]
+        scheme = ["siem", "euler_maruyama"]
+        dt = [2e-3, 0.036]
+        t_end = 300
+        transient = 50
+        criterion = [5, 20]
+        omega_T_grid = { start = 0.1, stop = 1.0, num = 10 }
         """),
 }
 

@@ -131,29 +131,31 @@ def test_sincos_is_within_one_and_a_half_ulp_on_the_domain():
 STATS = ("phi_mean", "phi_std", "v_mean", "stuck_fraction", "n_avalanches", "phi_max_mean", "phi_min_mean",
          "n_phi_max", "longest_streak", "longest_flow")
 
-# (omega, Delta, dt, m_sub): stick-slip with bridge stops, continuous flow, a noise-released drum
-# near the transition, Delta = 0, a coarse step of a shared Brownian path.
-REGIMES = [(0.1, 0.05, 1e-3, 1), (0.8, 0.05, 1e-3, 1), (0.25, 0.1, 2e-3, 1), (0.1, 0.0, 1e-3, 1),
-           (0.6, 0.05, 4e-3, 4)]
+# (omega, Delta, dt, m_sub, explicit): stick-slip with bridge stops, continuous flow, a noise-released drum
+# near the transition, Delta = 0, a coarse step of a shared Brownian path; explicit Euler-Maruyama at the
+# readings study's coarse step, intermittent and in continuous flow.
+REGIMES = [(0.1, 0.05, 1e-3, 1, False), (0.8, 0.05, 1e-3, 1, False), (0.25, 0.1, 2e-3, 1, False),
+           (0.1, 0.0, 1e-3, 1, False), (0.6, 0.05, 4e-3, 4, False), (0.3, 0.05, 0.036, 1, True),
+           (0.9, 0.05, 0.036, 1, True)]
 
 
 def _close(a, b, tol=1e-12):
     return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= tol * max(1.0, abs(b))
 
 
-@pytest.mark.parametrize("omega, Delta, dt, m_sub", REGIMES)
-def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, dt, m_sub):
+@pytest.mark.parametrize("omega, Delta, dt, m_sub, explicit", REGIMES)
+def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, dt, m_sub, explicit):
     """Two segments (a ramp step: omega then 1.5 omega, Schmitt level moved), a trajectory, three seeds:
     every statistic, the stops, the end state and every trajectory sample agree with reference.evolve to
     1e-12 (the only difference is sin and cos: the polynomial against libm)."""
     seeds = [0, 1, 2]
-    lanes = noisy_lanes(omega, Delta, seeds, dt, m_sub=m_sub)
+    lanes = noisy_lanes(omega, Delta, seeds, dt, m_sub=m_sub, explicit=explicit)
     traj = lanes.record([1], 400, 0.25)
     segments = [(omega, 60.0), (1.5 * omega, 120.0)]
     for w, t_stop in segments:
         assert np.all(lanes.run(w, t_stop, float(PAPER.phi_CF(w))) == Status.OK)
     for k, seed in enumerate(seeds):
-        ref, _, _ = noisy_path(omega, Delta, seed, dt, m_sub=m_sub)
+        ref, _, _ = noisy_path(omega, Delta, seed, dt, m_sub=m_sub, explicit=explicit)
         ref_traj = ref.record(400, 0.25) if k == 1 else None
         for w, t_stop in segments:
             assert ref.run(w, t_stop, float(PAPER.phi_CF(w))) == Status.OK
@@ -168,6 +170,8 @@ def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, 
             assert np.isfinite(traj[0, :, 0]).sum() > 400 // 2
     if Delta > 0 and omega < 0.2:
         assert np.all(lanes.stops > 10)   # stick-slip: the stop and rest machinery was exercised
+    if explicit and omega < 0.35:
+        assert np.all(lanes.stops > 5)    # intermittent: the explicit step's stops were exercised too
 
 
 def test_a_cell_is_the_same_alone_as_among_other_cells_in_any_order():

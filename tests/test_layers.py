@@ -12,7 +12,7 @@ LAYERS = [
     {"model", "rng", "trig", "theory", "seeding"},
     {"spec", "kernels", "reference", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
-     "studies.schemes", "studies.continuous_ramp", "studies.phase"},
+     "studies.schemes", "studies.continuous_ramp", "studies.phase", "studies.readings"},
     {"analysis", "calibrate"},
     {"figures", "drawings", "report", "tracking", "browser", "compare"},
     {"orchestration"},

@@ -18,7 +18,8 @@ from .helpers import CASES, run_case
 # The store keys of the regression cases' first cells: value-keyed, so a refactoring of the plans that keeps
 # them keeps every stored cell valid (recorded before the lane plans were shared, at noisy-lanes-7; ramp anew at
 # ramp-lanes-4, whose numerics version is in the key).
-FIRST_KEYS = {"noisy": "61da61a8acedec3b79f52d23476e8476", "ramp": "4064b7c713a19af8d8c3a4cf3228bdaf", "phase": "d89a4b5136c6f61e8dac62606bdf36f8"}
+FIRST_KEYS = {"noisy": "61da61a8acedec3b79f52d23476e8476", "ramp": "4064b7c713a19af8d8c3a4cf3228bdaf", "phase": "d89a4b5136c6f61e8dac62606bdf36f8",
+              "readings": "8c01b7e9341f446d34379738d457e753"}   # readings anew at readings-1
 
 
 def case_spec(case, *overrides):
@@ -32,7 +33,8 @@ def keys(spec):
 
 def test_every_study_module_declares_itself():
     registry = studies.registry()
-    assert set(registry) == {"deterministic", "noisy", "ramp", "accuracy", "schemes", "continuous_ramp", "phase"}
+    assert set(registry) == {"deterministic", "noisy", "ramp", "accuracy", "schemes", "continuous_ramp", "phase",
+                             "readings"}
     datasets = [d for s in registry.values() for d in s.datasets]
     assert len(datasets) == len(set(datasets)), "a canonical dataset belongs to one study"
     for name, s in registry.items():
@@ -51,6 +53,7 @@ LANES = [
     ("noisy", "output.trajectory_t=5", "integrator.t_end=61"),
     ("ramp", "observables.avalanche_criterion=7", "observables.extrema_band=0.02"),
     ("phase", "phases.f_CF_regimes=[0.2, 0.8]", "phases.criterion=[5, 21]"),
+    ("readings", "readings.width_omega=0.25", "readings.cf_duration=40"),
 ]
 
 
@@ -62,7 +65,7 @@ def test_a_cells_key_changes_with_what_its_compute_reads_and_nothing_else(case, 
     assert all(a != b for a, b in zip(base, changed)), f"{declared} is read: every key must change"
 
 
-@pytest.mark.parametrize("case", ["noisy", "ramp", "phase"])
+@pytest.mark.parametrize("case", ["noisy", "ramp", "phase", "readings"])
 def test_compute_is_handed_only_the_declared_keys(case):
     spec = case_spec(case)
     plan = studies.study(spec.study).plan(spec)

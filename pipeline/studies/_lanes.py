@@ -172,7 +172,7 @@ class CellLabels:
         c = self.cells[i]
         fields = dict(zip(("phi_s", "phi_d", "delta", "Omega0sq"), c.params))
         return ", ".join([*(f"{d}={fields[d]:g}" for d in self.param_dims),
-                          *(f"{k}={v:g}" for k, v in c.identity().items())])
+                          *(f"{k}={v}" if isinstance(v, str) else f"{k}={v:g}" for k, v in c.identity().items())])
 
 
 def _plain(x):

@@ -57,15 +57,16 @@ class Paths:
     """n paths of the noisy model in the lanes of one ensemble (ensemble.evolve_lanes).
 
     params, Delta: one model.Params and one noise strength per path (or one for all); keys: per path,
-    (base_seed, values) of its streams (stream_seeds). Every path starts at rest at its phi_s, t = 0.
+    (base_seed, values) of its streams (stream_seeds); explicit: explicit Euler-Maruyama instead of siem.
+    Every path starts at rest at its phi_s, t = 0.
     """
 
-    def __init__(self, params, Delta, dt, band, tau_cf, keys, m_sub=1, bridge=True):
+    def __init__(self, params, Delta, dt, band, tau_cf, keys, m_sub=1, bridge=True, explicit=False):
         n = len(keys)
         params = params if isinstance(params, (list, tuple)) else [params] * n
         Delta = np.broadcast_to(np.asarray(Delta, dtype=float), (n,))
         self.params = params
-        self.cfg = E.EnsembleConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND)
+        self.cfg = E.EnsembleConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND, explicit)
         self.states, self.accs, self.lanes, self.words = E.new_lanes(n)
         self.lanes["traj_row"] = self.lanes["phase_row"] = -1
         for i, (p, D) in enumerate(zip(params, Delta)):
@@ -172,10 +173,10 @@ class ReferencePath:
     """One path on the scalar kernel (reference.evolve): the reference the ensemble is tested against,
     and the previous kernel the benchmark compares with. No study uses it."""
 
-    def __init__(self, params, Delta, dt, band, tau_cf, gauss, unif, m_sub=1, bridge=True):
+    def __init__(self, params, Delta, dt, band, tau_cf, gauss, unif, m_sub=1, bridge=True, explicit=False):
         self.p = params
         self.cfg = R.NoisyConfig(params.phi_s, params.tan_phi_d, params.dOm, Delta,
-                                 K.PathConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND))
+                                 K.PathConfig(dt, m_sub, bridge, band, tau_cf, PHI_BOUND, explicit))
         self.gauss, self.unif = gauss, unif
         self.state = R.new_state(params.phi_s)
         self.acc = R.new_accumulators()

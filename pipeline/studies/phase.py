@@ -26,7 +26,8 @@ NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
 SEGMENT = 500.0       # the path runs in segments this long; the phase log is emptied after each
 LOG_CAPACITY = 4096   # phases a path may end per segment (8 per unit time; a stick-slip period is >= 2)
-BAND = 0.01           # Schmitt band: the extremes are not used here, any band will do
+BAND = 0.01           # Schmitt band: the extremes are used only by the readings study, with the width's band
+EXTREMES = ("phi_max_mean", "phi_min_mean", "n_phi_max", "phi_std")   # _paths.statistics, for `extremes`
 
 COUNT_ATTRS = {   # per cell and cf_duration: additive over seeds
     "n_escapes": ("1", "stops ending a flowing phase longer than cf_duration (escapes from continuous flow)"),
@@ -86,16 +87,20 @@ def run_lengths(spec) -> np.ndarray:
     return np.asarray(spec.phases.run_length if spec.phases.run_length is not None else [measured], float)
 
 
-def phase_cells(cells, integrator, taus, criteria, lengths):
+def phase_cells(cells, integrator, taus, criteria, lengths, *, Delta=None, explicit=False, extremes=False):
     """Results of a batch of (params, omega, Delta, seed, base_seed) paths advanced together as lanes:
     status, rest_time, n_stops, and per cf_duration (taus) the counts of phases.counts, the longest streak
-    and, per criterion and run length, the number of windows with a run of at least that many avalanches."""
+    and, per criterion and run length, the number of windows with a run of at least that many avalanches.
+
+    For the readings study: Delta, the noise each path's kernel gets (default: each cell's Delta); explicit,
+    explicit Euler-Maruyama instead of siem; extremes, also the Schmitt extremes (about phi_CF +- BAND) of
+    the measured window and the standard deviation of phi (EXTREMES)."""
     from ._paths import Paths
 
     params = [Params(*c.params) for c in cells]
     omega = np.array([c.omega for c in cells])
-    paths = Paths(params, [c.Delta for c in cells], integrator.dt, BAND, float(taus[0]),
-                  [c.streams for c in cells]).log_phases(LOG_CAPACITY)
+    paths = Paths(params, [c.Delta for c in cells] if Delta is None else Delta, integrator.dt, BAND, float(taus[0]),
+                  [c.streams for c in cells], explicit=explicit).log_phases(LOG_CAPACITY)
     level = np.array([float(p.phi_CF(w)) for p, w in zip(params, omega)])
     a, b = integrator.transient, integrator.t_end
     logs = [[] for _ in cells]
@@ -120,6 +125,9 @@ def phase_cells(cells, integrator, taus, criteria, lengths):
                 best = ph.longest_streaks(path_log, a, b, tau, L)
                 windows[j, :, m] = [np.sum(best >= N) for N in criteria]
         out["avalanching_windows"] = windows
+        if extremes:
+            stats = paths.statistics()[i]
+            out.update({k: stats[k] for k in EXTREMES})
         results.append(out)
     return results
 
