@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from . import model, schemes, status
+from . import model, rng, schemes, status
 from .jitcache import track_sources
 from .schemes import EULER, RK4, SchemeCode
 from .status import Status
@@ -432,5 +432,45 @@ def flowing_at_end(st, acc, t, tau_cf):
         st.streak = 0
 
 
-SOURCES = (sys.modules[__name__], model, schemes, status)
+# ------------------------------------------------------------------------ the linearised flow
+
+class LinearExtremes(NamedTuple):
+    """The Schmitt extremes and moments of y = phi - phi_CF of the linearised flow over the measured window."""
+
+    n_max: int
+    sum_max: float
+    n_min: int
+    sum_min: float
+    y_mean: float
+    y_var: float
+
+
+@njit(**JIT)
+def linearised_extremes(gamma, k, Delta, dt, n_transient, n_measured, band, words):
+    """The linearised flow about (omega, phi_CF) with siem's step, and its extremes by the same Schmitt trigger
+    as the full model's (schmitt, about y = 0 with half-width band): the reference that is scale-free in Delta
+    except through band / sigma_y (theory.extremes_width; the linear_width study).
+
+    u = v - omega, y = phi - phi_CF; with the drift linearised, f = -gamma u + k y (Params.linearised):
+        u' = u + (-gamma u + k y) dt + Delta sqrt(dt) xi,   y' = y - u' dt,
+    xi ~ N(0, 1) from the SFC64 stream in words[:, 0] (rng.py: the normals a lane draws, numpy's ziggurat).
+    Starts at the stationary state's centre (0, 0) and discards n_transient steps."""
+    noise = Delta * math.sqrt(dt)
+    u, y = 0.0, 0.0
+    mode, ext = 0, 0.0
+    n_max, sum_max, n_min, sum_min = 0, 0.0, 0, 0.0
+    s1, s2 = 0.0, 0.0
+    for n in range(n_transient + n_measured):
+        u = u + (-gamma * u + k * y) * dt + noise * rng.normal(words, 0, 0)
+        y = y - u * dt
+        mode, ext, kind, value = schmitt(mode, ext, y, band, -band)
+        if n >= n_transient:
+            n_max, sum_max, n_min, sum_min = tally_extreme(kind, value, n_max, sum_max, n_min, sum_min)
+            s1 += y
+            s2 += y * y
+    mean = s1 / n_measured
+    return LinearExtremes(n_max, sum_max, n_min, sum_min, mean, s2 / n_measured - mean * mean)
+
+
+SOURCES = (sys.modules[__name__], model, rng, schemes, status)
 track_sources(globals(), *SOURCES)

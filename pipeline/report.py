@@ -324,6 +324,65 @@ def phi_shift_table(data):
     return lines
 
 
+def _shift_ratio(cell):
+    """(measured / predicted shift, its standard error, seeds kept) of one (omega, Delta) of a noisy dataset."""
+    kept = int(cell.phi_mean_cv.notnull().sum())
+    if kept < 2:
+        return math.nan, math.nan, kept
+    mean, se = seed_mean(cell.phi_mean_cv - cell.phi_CF)
+    predicted = float(cell.phi_shift_theory)
+    return float(mean) / predicted, float(se) / predicted, kept
+
+
+MIN_KEPT = 0.9   # a shift is fitted only where this fraction of the seeds never stopped: the kept paths are
+#                 then a negligibly conditioned sample (issue 20: conditioning is small at a survival of 0.8)
+
+
+def _weighted_fit(x, y, se, intercept=False):
+    """Weighted least squares of y on x (through the origin unless `intercept`): (coefficients, their standard
+    errors, chi^2)."""
+    design = np.column_stack([np.ones_like(x), x] if intercept else [x])
+    weight = 1 / se ** 2
+    cov = np.linalg.inv(design.T @ (design * weight[:, None]))
+    coef = cov @ (design.T @ (weight * y))
+    return coef, np.sqrt(np.diag(cov)), float(np.sum(weight * (y - design @ coef) ** 2))
+
+
+@report("shift_order", "shift_order")
+def shift_order_table(data):
+    """The next-order term of the shift, measured: r - 1 = c Delta^2 per omega (weighted least squares), and
+    with a Delta-independent part a."""
+    ds = data["shift_order"]
+    Deltas = noisy_Deltas(ds)
+    lines = [f"{ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units per cell; r = measured / "
+             "predicted shift (phi_mean_cv over Delta^2 / (4 omega k)), mean ± s.e. over the seeds that never "
+             f"stopped (how many in brackets). Fitted where at least {MIN_KEPT:.0%} of the seeds never stopped: "
+             "r - 1 = c Delta^2 (the O(Delta^4) term of the shift) and its chi^2, what it implies at Delta = "
+             "0.05, and r - 1 = a + c Delta^2 where three or more Deltas are fitted.", "",
+             "| omega | " + " | ".join(f"r at Delta = {D:g}" for D in Deltas)
+             + " | c | chi^2 / dof | c Delta^2 at 0.05 | a, with c free |",
+             "|---|" + "---|" * len(Deltas) + "---|---|---|---|"]
+    for w in ds.omega.values:
+        cells = [_shift_ratio(ds.sel(omega=w, Delta=D)) for D in Deltas]
+        usable = [(D, r, se) for D, (r, se, kept) in zip(Deltas, cells)
+                  if math.isfinite(r) and kept >= MIN_KEPT * ds.sizes["seed"]]
+        row = [f"{w:.2f}"] + [f"{_pm(r, se, 4)} ({kept})" if math.isfinite(r) else f"— ({kept})" for r, se, kept in cells]
+        if usable:
+            D, r, se = (np.array(v) for v in zip(*usable))
+            (c,), (c_se,), chi2 = _weighted_fit(D ** 2, r - 1, se)
+            row += [_pm(c, c_se, 2), f"{chi2:.1f} / {len(D) - 1}" if len(D) > 1 else "—",
+                    f"{100 * c * 0.0025:+.2f} ± {100 * c_se * 0.0025:.2f} %"]
+            if len(D) >= 3:
+                (a, _), (a_se, _), _ = _weighted_fit(D ** 2, r - 1, se, intercept=True)
+                row.append(f"{100 * a:+.2f} ± {100 * a_se:.2f} %")
+            else:
+                row.append("—")
+        else:
+            row += ["—"] * 4
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
 @report("width", "phi_shift")
 def width_table(data):
     ds = data["phi_shift"]
@@ -348,6 +407,58 @@ def width_table(data):
             predicted = float(c.width_theory)
             row += [_pm(mean, se), _pm(mean / predicted, se / predicted, 3)]
         lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _width_ratio(cell, flows=True):
+    """(width / its leading order, standard error) over the seeds of one (omega, Delta) cell."""
+    if not flows:
+        return math.nan, math.nan
+    mean, se = seed_mean(cell.phi_max_mean - cell.phi_min_mean)
+    predicted = float(cell.width_theory)
+    return float(mean) / predicted, float(se) / predicted
+
+
+@report("width_band", "linear_width", "phi_shift")
+def width_band_table(data):
+    """The width over its leading order at two Deltas, linearised flow beside the full model: the fall from the
+    smaller Delta to the larger, 1 - r(large) / r(small), with its error."""
+    lin, full = data["linear_width"], data["phi_shift"]
+    small, large = min(noisy_Deltas(lin)), max(noisy_Deltas(lin))
+    lines = [f"<phi_max> - <phi_min> over Delta sqrt(pi / (gamma k)), mean ± s.e. over the seeds, at Delta = "
+             f"{small:g} and {large:g}: the linearised flow (`linear_width`, {lin.sizes['seed']} seeds of "
+             f"{lin.attrs['measured_time']:g}, trigger band {lin.attrs['extrema_band']:g}) beside the full model "
+             f"(`phi_shift`, where all its paths flow continuously), and the fall 1 - r({large:g}) / r({small:g}). "
+             "band / sigma_y is the trigger's band over the stationary deviation of y at each Delta.", "",
+             f"| omega | band / sigma_y | linear: r({small:g}) | r({large:g}) | fall | full model: r({small:g}) | "
+             f"r({large:g}) | fall |", "|---|---|---|---|---|---|---|---|"]
+    falls = {"linear": [], "full": []}
+    for w in lin.omega.values:
+        a, b = lin.sel(omega=w, Delta=small), lin.sel(omega=w, Delta=large)
+        band = f"{lin.attrs['extrema_band'] / float(a.sigma_theory):.2f} / {lin.attrs['extrema_band'] / float(b.sigma_theory):.2f}"
+        row = [f"{w:.2f}", band]
+        for name, ds in (("linear", lin), ("full", full)):
+            if not np.any(np.isclose(ds.omega.values, w)):
+                row += ["—"] * 3
+                continue
+            cells = [ds.sel(omega=w, Delta=D, method="nearest") for D in (small, large)]
+            flows = [("n_avalanches" not in c) or int(c.n_avalanches.sum()) == 0 for c in cells]
+            (r1, s1), (r2, s2) = (_width_ratio(c, f) for c, f in zip(cells, flows))
+            fall = 1 - r2 / r1
+            fall_se = (r2 / r1) * math.hypot(s1 / r1, s2 / r2) if math.isfinite(fall) else math.nan
+            if math.isfinite(fall):
+                falls[name].append((fall, fall_se))
+            row += [_pm(r1, s1, 3), _pm(r2, s2, 3),
+                    f"{100 * fall:+.1f} ± {100 * fall_se:.1f} %" if math.isfinite(fall) else "—"]
+        lines.append("| " + " | ".join(row) + " |")
+    summary = []
+    for name, values in falls.items():
+        if values:
+            f, se = np.array(values).T
+            weight = 1 / se ** 2
+            summary.append(f"{name}: {100 * np.sum(weight * f) / np.sum(weight):+.2f} ± {100 / math.sqrt(np.sum(weight)):.2f} % "
+                           f"over {len(f)} omegas")
+    lines += ["", "The fall, weighted mean over the omegas where both Deltas flow: " + "; ".join(summary) + "."]
     return lines
 
 

@@ -209,6 +209,17 @@ CASES = {
         variance_seeds = 2
         variance_t = 40.96
         """),
+    # the linearised flow at two Deltas: the trigger's fixed band in its extremes
+    "linear_width": ("linear_width", MODEL + """
+        [sweep]
+        omega = [0.6, 1.0]
+        Delta = [0.05, 0.1]
+        seeds = 2
+        base_seed = 8
+        [integrator]
+        t_end = 300
+        transient = 50
+        """),
     # both deltas, both schemes, both noise conventions: stick-slip, intermittent and continuous flow
     "readings": ("readings", """
         [model]

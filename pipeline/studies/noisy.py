@@ -265,5 +265,5 @@ STUDY = Study(
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "integrator": (S.NoisyIntegrator, False),
               "observables": (S.Observables, False), "output": (S.Output, False)},
     numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, headline=headline, advice=step_advice, check=check, usable=usable, datasets=("fig3", "phi_shift"),
+    estimate=estimate, headline=headline, advice=step_advice, check=check, usable=usable, datasets=("fig3", "phi_shift", "shift_order"),
     cell=NoisyCell, outputs=OUTPUTS)
