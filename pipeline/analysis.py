@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from .observables import crossing, seed_mean  # noqa: F401  (analysis names them for the figures and reports)
+from .observables import seed_mean
 
 
 def noisy_Deltas(ds: xr.Dataset) -> list[float]:

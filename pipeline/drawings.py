@@ -9,12 +9,13 @@ import matplotlib.pyplot as plt
 import matplotlib.ticker
 import numpy as np
 
-from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration,
-                       crossing, enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega,
-                       nearest, noisy_Deltas, seed_mean, switch_point, transition_by_criterion)
 from . import theory
+from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration, enough_escapes,
+                       first_noisy_Delta, hysteresis_width, largest_avalanching_omega, nearest, noisy_Deltas,
+                       switch_point, transition_by_criterion)
 from .figures import MODEL_KEYS, figure
 from .model import Params
+from .observables import crossing, seed_mean
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from . import store, theory
-from .analysis import (MIN_ESCAPES, avalanching_fraction, canonical_cf_duration, crossing, enough_escapes,
-                       first_noisy_Delta, hysteresis_width, largest_avalanching_omega, noisy_Deltas, seed_mean,
-                       transition_by_criterion)
+from .analysis import (MIN_ESCAPES, avalanching_fraction, canonical_cf_duration, enough_escapes, first_noisy_Delta,
+                       hysteresis_width, largest_avalanching_omega, noisy_Deltas, transition_by_criterion)
+from .observables import crossing, seed_mean
 from .errors import UsageError
 from .model import Params
 

@@ -12,7 +12,6 @@ from scipy.integrate import solve_ivp
 
 from pipeline.cli import main
 from pipeline.model import Params
-from pipeline.observables import observed_order  # noqa: F401  (re-exported: the one log-log fit)
 from pipeline.studies import deterministic as D
 from pipeline.studies._paths import Paths, ReferencePath, streams
 

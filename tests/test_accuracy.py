@@ -7,10 +7,11 @@ from scipy.linalg import solve_discrete_lyapunov
 
 from pipeline import figures, store, theory
 from pipeline.cli import main
+from pipeline.observables import observed_order
 from pipeline.schemes import RK4, SIEM, SIEM_NOBRIDGE
 
 from .helpers import ACCURACY_SMALL as SMALL
-from .helpers import PAPER, linearised, noisy_path, observed_order, write_spec
+from .helpers import PAPER, linearised, noisy_path, write_spec
 
 
 

@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.analysis import (avalanching, crossing, first_noisy_Delta, hysteresis_width, noisy_Deltas, seed_mean, switch_point,
+from pipeline.analysis import (avalanching, first_noisy_Delta, hysteresis_width, noisy_Deltas, switch_point,
                                transition_by_criterion)
+from pipeline.observables import crossing, seed_mean
 
 
 def test_seed_mean_leaves_out_missing_seeds():

@@ -6,7 +6,6 @@ import textwrap
 
 import numpy as np
 import pytest
-import xarray as xr
 
 from pipeline import phases as ph
 from pipeline import theory
