@@ -7,11 +7,12 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 from scipy.special import ellipk
 
+from pipeline.observables import observed_order
 from pipeline.schemes import EULER, RK4, SEMI_IMPLICIT_EULER
 from pipeline.status import Status
 
 from .helpers import avalanche as run
-from .helpers import observed_order, reference_avalanche
+from .helpers import reference_avalanche
 
 
 PHI_S, PHI_D = 0.87, 0.77

@@ -5,7 +5,9 @@ import pytest
 from pipeline import store
 from pipeline.cli import main
 
-from .helpers import MODEL, observed_order, write_spec
+from pipeline.observables import observed_order
+
+from .helpers import MODEL, write_spec
 
 SPEC = """name = "omega_T_scheme"
 study = "schemes"
