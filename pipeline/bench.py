@@ -460,5 +460,44 @@ def report(experiments: Path, full: bool, out=print):
     row(f"assemble {a['cells']} cells (100 omega x 20 Delta x 16 seeds) from the store", f"{a['seconds']:.2f} s",
         "target < 10 s")
     row("peak memory of that process (imports and filling the store included)", f"{a['peak_mb']:.0f} MB")
+    out("splitting (AMS, issue 21): one escape estimate at omega = 0.5, Delta = 0.05 (E_b/T = 9.8), N = 1000, k = 100")
+    s = splitting_costs()
+    row("AMS: path-steps of the run", f"{s['steps']:.2e}")
+    row("AMS replicas' dynamics (one replica at a time, in locals), best run", f"{s['ns_dynamics']:.1f} ns/path-step")
+    row("lockstep ensemble, 256 lanes, continuous flow, the same run", f"{s['ns_lanes']:.1f} ns/path-step")
+    book = 100 * np.array(s["bookkeeping"])
+    row("cloning and bookkeeping / the path-steps' cost, median of 5 runs", f"{np.median(book):.1f} %",
+        f"[{book.min():.1f} .. {book.max():.1f}]  target <= 10 % (issue 21)")
     return rows
+
+
+def splitting_costs(n=1000, k=100, omega=0.5, Delta=0.05, rounds=5) -> dict:
+    """One AMS escape estimate's path-steps, its time inside the dynamics and outside it (cloning, the levels,
+    the estimator), beside the lanes' throughput in the same process."""
+    import math
+
+    from . import splitting as SP
+    from .studies._lanes import PathCell
+    from .studies._paths import stream_words
+    from .studies.escape import Escape, setup
+
+    cell = PathCell((P.phi_s, P.phi_d, P.delta, P.Omega0sq), omega, Delta, 0, 1)
+    pb = setup(cell, Escape())
+    gamma, k_ = P.linearised(omega)
+    y0 = math.sqrt(2 * (Escape().exit_level + 0.1) * Delta ** 2 / (2 * gamma) / k_)   # just past the interface
+    starts = np.zeros((n, 3))
+    starts[:, 0], starts[:, 1] = omega, pb.escape.phi_CF + y0
+
+    def one(seed):
+        streams = (lambda q, rows: stream_words([(seed, (q, int(r))) for r in rows]))
+        start = time.perf_counter()
+        r = SP.ams(pb.escape, starts, n, k, streams, np.random.default_rng(seed))
+        return time.perf_counter() - start, r
+
+    one(0)   # compile or load
+    runs = [one(1) for _ in range(rounds)]
+    lanes = kernels_side_by_side(0.8, 0.05, rounds=3)["ensemble"]
+    r = runs[0][1]
+    return {"steps": r.steps, "ns_dynamics": min(1e9 * x.dynamics_seconds / x.steps for _, x in runs),
+            "ns_lanes": min(lanes), "bookkeeping": [(wall - x.dynamics_seconds) / x.dynamics_seconds for wall, x in runs]}
 

@@ -259,6 +259,42 @@ def fig_stop_rate(data):
     return fig
 
 
+@figure("escape_rates", "escape", "phase")
+def fig_escape_rates(data):
+    """Issue 21: the escape rate over the Mel'nikov-Meshkov and energy-diffusion rates against the barrier
+    E_b/T, by splitting (AMS) and by brute force (the phase study, every Delta with enough escapes), each
+    with its error: does measured / MM tend to a constant at large barriers?"""
+    ams, phase = data["escape"], data.get("phase")
+    ams = ams.isel(seed=0) if "seed" in ams.dims else ams
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True, sharey=True)
+    for ax, (name, label) in zip(axes, (("rate_melnikov_meshkov", "Mel'nikov-Meshkov"),
+                                        ("rate_energy_diffusion", "energy diffusion"))):
+        if phase is not None:
+            tau = canonical_cf_duration(phase)
+            for k, D in enumerate(_escape_Deltas(phase, tau)):
+                cell = phase.sel(Delta=D, cf_duration=tau)
+                ok = enough_escapes(cell.n_escapes) & (cell.escape_barrier > 1)
+                rate, se = cell.cf_hazard_rate_pooled.where(ok), cell.cf_hazard_rate_se_pooled.where(ok)
+                ax.errorbar(cell.escape_barrier.where(ok), rate / cell[name], se / cell[name], fmt="o", ms=3,
+                            color=f"C{k}", mfc="none", lw=0.8, capsize=1.5, label=f"brute force, $\\Delta$ = {D:g}")
+        for D in ams.Delta.values:
+            a = ams.sel(Delta=D)
+            ax.errorbar(a.escape_barrier, a.escape_rate / a[name], a.escape_rate_se / a[name], fmt="s-", ms=5,
+                        color="k", lw=1, capsize=2.5, label=f"splitting (AMS), $\\Delta$ = {float(D):g}")
+        ax.axhline(1.0, color="0.5", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+        ax.set_xlabel("barrier over temperature $E_b/T = \\gamma\\omega^2/\\Delta^2$")
+        ax.set_title(f"measured escape rate / {label} rate", fontsize=9)
+    axes[0].set_ylabel("measured / predicted (± the measurement's s.e.)")
+    axes[1].legend(fontsize=7, loc="upper left")
+    return fig
+
+
 @figure("phase_diagram", "phase", "deterministic")
 def fig_phase_diagram(data):
     """Issue 12 item 5: (a) the (omega, Delta) plane by f_CF (seeds pooled) with the regime thresholds, the

@@ -523,6 +523,69 @@ def escape_table(data):
     return lines
 
 
+@report("splitting", "escape", "phase", "escape_nonlinear")
+def splitting_table(data):
+    """Escape rates and capture probabilities by AMS, against brute force, at large barriers, and for a second score."""
+    ams, phase, other = data["escape"], data["phase"], data["escape_nonlinear"]
+    D = float(ams.Delta.values[0])
+    ams = ams.isel(seed=0).sel(Delta=D)
+    tau = canonical_cf_duration(phase)
+    brute = phase.sel(Delta=D, cf_duration=tau, method="nearest")
+    pooled = brute.sum("seed")
+    lines = [f"Delta = {D:g}. AMS: {ams.attrs['integrator']}; mean ± s.e. over the runs. Brute force: the phase "
+             f"study's escapes from phases longer than {tau:g} ({phase.sizes['seed']} seeds of "
+             f"{phase.attrs['measured_time']:g}), Poisson errors, and its 1 - p_short, binomial errors. z: "
+             "(AMS - brute force) / combined error.", "",
+             "| omega | E_b/T | escape rate, AMS | brute force (escapes) | z | capture, AMS | 1 - p_short | z |",
+             "|---|---|---|---|---|---|---|---|"]
+    zs = []
+    for w in ams.omega.values:
+        if not np.any(np.isclose(phase.omega.values, w)):
+            continue
+        a, b, n = ams.sel(omega=w), brute.sel(omega=w), pooled.sel(omega=w)
+        escapes = float(n.n_escapes)
+        if escapes < MIN_ESCAPES:
+            continue
+        h, h_se = float(b.cf_hazard_rate_pooled), float(b.cf_hazard_rate_pooled) / math.sqrt(escapes)
+        z = (float(a.escape_rate) - h) / math.hypot(h_se, float(a.escape_rate_se))
+        q = 1 - float(n.n_short) / float(n.n_decided)
+        q_se = math.sqrt(q * (1 - q) / float(n.n_decided))
+        zc = (float(a.capture_probability) - q) / math.hypot(q_se, float(a.capture_probability_se))
+        zs += [z, zc]
+        lines.append(f"| {w:.2f} | {float(a.escape_barrier):.1f} | {float(a.escape_rate):.3e} ± "
+                     f"{float(a.escape_rate_se):.1e} | {h:.3e} ± {h_se:.1e} ({int(escapes)}) | {z:+.2f} | "
+                     f"{float(a.capture_probability):.4f} ± {float(a.capture_probability_se):.4f} | {q:.4f} ± "
+                     f"{q_se:.4f} | {zc:+.2f} |")
+    if zs:
+        lines += ["", f"Over these {len(zs)} comparisons: mean z {np.mean(zs):+.2f}, RMS z {math.sqrt(np.mean(np.square(zs))):.2f} "
+                      "(about 1 if the AMS standard errors are honest and the estimates unbiased)."]
+    lines += ["", "Beyond brute force: relative error, the rate over Mel'nikov-Meshkov and over energy diffusion (± "
+                  "from the rate's error), and the cost in path-steps against brute force's for the same relative "
+                  "error (its escapes alone).", "",
+              "| omega | E_b/T | escape rate | rel. error | / MM | / energy diffusion | AMS steps | brute-force steps "
+              "| ratio |", "|---|---|---|---|---|---|---|---|---|"]
+    for w in ams.omega.values:
+        a = ams.sel(omega=w)
+        h, se = float(a.escape_rate), float(a.escape_rate_se)
+        mm, ed = float(a.rate_melnikov_meshkov), float(a.rate_energy_diffusion)
+        cost = float(a.escape_steps)
+        lines.append(f"| {w:.2f} | {float(a.escape_barrier):.1f} | {h:.3e} | {100 * se / h:.1f} % | {h / mm:.2f} ± "
+                     f"{se / mm:.2f} | {h / ed:.2f} ± {se / ed:.2f} | {cost:.2e} | {float(a.brute_force_steps):.1e} | "
+                     f"{cost / float(a.brute_force_steps):.1e} |")
+    lines += ["", f"Whole dataset: {float(ams.attrs['wall_time_s']):.0f} s of wall time on this machine's workers.", "",
+              f"A second score ({other.attrs['integrator'].split('score ')[-1].rstrip(')')}), the same cells' rates:", "",
+              "| omega | E_b/T | energy | second score | z |", "|---|---|---|---|---|"]
+    other = other.isel(seed=0).sel(Delta=D)
+    for w in other.omega.values:
+        if not np.any(np.isclose(ams.omega.values, w)):
+            continue
+        a, b = ams.sel(omega=w), other.sel(omega=w)
+        z = (float(b.escape_rate) - float(a.escape_rate)) / math.hypot(float(a.escape_rate_se), float(b.escape_rate_se))
+        lines.append(f"| {w:.2f} | {float(a.escape_barrier):.1f} | {float(a.escape_rate):.3e} ± {float(a.escape_rate_se):.1e} "
+                     f"| {float(b.escape_rate):.3e} ± {float(b.escape_rate_se):.1e} | {z:+.2f} |")
+    return lines
+
+
 @report("phase", "phase", "deterministic")
 def phase_table(data):
     ds, det = data["phase"], data["deterministic"]

@@ -208,6 +208,22 @@ CASES = {
         variance_seeds = 2
         variance_t = 40.96
         """),
+    # escape (with its flux) and capture by splitting, at a modest barrier
+    "escape": ("escape", MODEL + """
+        [sweep]
+        omega = [0.4]
+        Delta = [0.05]
+        seeds = 1
+        base_seed = 10
+        [escape]
+        replicas = 20
+        killed = 4
+        runs = 2
+        levels = 20
+        flux_lanes = 4
+        flux_time = 50
+        cf_duration = 20
+        """),
     # the linearised flow at two Deltas: the trigger's fixed band in its extremes
     "linear_width": ("linear_width", MODEL + """
         [sweep]

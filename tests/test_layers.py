@@ -10,10 +10,11 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache", "gcpause", "simd"},
     {"model", "rng", "trig", "theory", "seeding"},
-    {"spec", "kernels", "reference", "ensemble", "observables", "phases", "runner", "store", "labels", "cells"},
+    {"spec", "kernels", "reference", "ensemble", "splitting", "observables", "phases", "runner", "store", "labels",
+     "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase", "studies.readings",
-     "studies.linear_width"},
+     "studies.linear_width", "studies.escape"},
     {"analysis", "calibrate"},
     {"figures", "drawings", "report", "tracking", "browser", "compare"},
     {"orchestration"},

@@ -1,0 +1,227 @@
+"""Adaptive multilevel splitting (splitting.py) and the escape study (issue 21), checked three ways:
+
+- the estimator on a process with a known answer: a 1-D Ornstein-Uhlenbeck process's chance of reaching b
+  before a, exact by quadrature, with fine and with coarse (tie-heavy) scores;
+- the model's escape rate and capture probability against brute force, the phase study's counts on the
+  same model at a barrier where both resolve;
+- two scores giving the same rate at a barrier brute force cannot reach.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+import xarray as xr
+from numba import njit
+from scipy.integrate import quad
+
+from pipeline import rng
+from pipeline import splitting as SP
+from pipeline.cli import main
+from pipeline.studies._paths import stream_words
+
+from .helpers import write_spec
+
+
+class OU(NamedTuple):
+    dt: float
+    sigma: float
+    a: float
+    b: float
+    n_levels: int
+
+
+@njit
+def ou_advance(rows, x, y, t, level, outcome, rec, rec_level, words, pb):
+    """dx = -x dt + sigma dW by Euler-Maruyama; A: x < a, B: x >= b; score x on n_levels levels over [a, b)."""
+    steps = 0
+    L = pb.n_levels
+    for i in rows:
+        while True:
+            x[i] = x[i] - x[i] * pb.dt + pb.sigma * math.sqrt(pb.dt) * rng.normal(words, 0, i)
+            t[i] += pb.dt
+            steps += 1
+            if x[i] < pb.a:
+                outcome[i] = SP.Outcome.IN_A
+                break
+            new = L if x[i] >= pb.b else min(L - 1, int((x[i] - pb.a) / (pb.b - pb.a) * L))
+            for m in range(level[i] + 1, new + 1):
+                rec[i, m, 0], rec[i, m, 2] = x[i], t[i]
+                rec_level[i, m] = new
+            level[i] = max(level[i], new)
+            if new >= L:
+                outcome[i] = SP.Outcome.IN_B
+                break
+    return steps
+
+
+def _ou_estimates(n_levels, runs=30, n=100, k=10):
+    pb = OU(1e-3, 0.5, 0.0, 1.5, n_levels)
+    out = []
+    for run in range(runs):
+        starts = np.zeros((n, 3))
+        starts[:, 0] = 0.1
+        streams = (lambda q, rows, run=run: stream_words([(99, (n_levels, run, q, int(r))) for r in rows]))
+        out.append(SP.ams(pb, starts, n, k, streams, np.random.default_rng([n_levels, run]), dynamics=ou_advance))
+    return out
+
+
+def _ou_exact(sigma=0.5, a=0.0, b=1.5, x0=0.1):
+    f = lambda x: math.exp(x * x / sigma ** 2)   # the scale function's density of dx = -x dt + sigma dW
+    return quad(f, a, x0)[0] / quad(f, a, b)[0]
+
+
+@pytest.mark.parametrize("n_levels", [60, 4])
+def test_ams_is_unbiased_on_an_ou_first_passage_with_fine_or_tied_scores(n_levels):
+    """P(reach 1.5 before 0 from 0.1) = 1.4e-4: the mean of 30 runs of 100 replicas is within 3 standard errors
+    of the exact value, with 60 levels and with 4 (where ties kill many more than k per iteration)."""
+    results = _ou_estimates(n_levels)
+    p = np.array([r.p for r in results])
+    exact = _ou_exact()
+    se = p.std(ddof=1) / math.sqrt(len(p))
+    assert abs(p.mean() - exact) < 3 * se, (p.mean(), exact, se)
+    assert se < (0.1 if n_levels > 10 else 0.3) * exact   # resolved (coarse scores cost variance, not bias)
+    if n_levels == 4:
+        assert any(r.killed > 10 * r.iterations for r in results)   # ties did happen
+
+
+def test_ams_gives_zero_on_extinction_and_refuses_too_few_replicas():
+    pb = OU(1e-3, 0.5, 0.0, 1.5, 1)    # one level below B: every replica that fails ties at level 0
+    starts = np.zeros((10, 3))
+    starts[:, 0] = 0.1
+    streams = lambda q, rows: stream_words([(3, (q, int(r))) for r in rows])
+    r = SP.ams(pb, starts, 10, 1, streams, np.random.default_rng(0), dynamics=ou_advance)
+    assert (r.extinct and r.p == 0.0) or (not r.extinct and r.p > 0)
+    with pytest.raises(ValueError, match="n >= 2"):
+        SP.ams(pb, starts[:1], 1, 1, streams, np.random.default_rng(0), dynamics=ou_advance)
+
+
+MODEL = """
+[model]
+phi_s = 0.87
+phi_d = 0.77
+delta = 0.1
+"""
+
+
+def _run(tmp_path, name, text):
+    out = tmp_path / f"{name}.nc"
+    assert main(["--results", str(tmp_path / "results"), "run", str(write_spec(tmp_path, text, f"{name}.toml")),
+                 "--out", str(out), "--no-cache"]) == 0
+    with xr.open_dataset(out) as ds:
+        return ds.load()
+
+
+@pytest.fixture(scope="module")
+def brute_and_ams(tmp_path_factory):
+    """At omega 0.40, Delta 0.05 (E_b/T = 5.1): the phase study's escapes and short phases by brute force
+    (32 paths of 4000), and the escape study (8 runs of 100 replicas)."""
+    tmp = tmp_path_factory.mktemp("escape")
+    brute = _run(tmp, "brute", 'name = "brute"\nstudy = "phase"\n' + MODEL + """
+[sweep]
+omega = [0.40]
+Delta = [0.05]
+seeds = 32
+base_seed = 11
+[integrator]
+t_end = 4200
+transient = 200
+[phases]
+cf_duration = [50]
+criterion = [25]
+""")
+    ams = _run(tmp, "ams", 'name = "ams"\nstudy = "escape"\n' + MODEL + """
+[sweep]
+omega = [0.40]
+Delta = [0.05]
+seeds = 1
+base_seed = 12
+[escape]
+replicas = 100
+killed = 10
+runs = 8
+flux_lanes = 16
+""")
+    return brute, ams
+
+
+def test_the_escape_rate_is_the_brute_force_hazard(brute_and_ams):
+    brute, ams = brute_and_ams
+    b = brute.sel(cf_duration=50).squeeze()
+    h, n = float(b.cf_hazard_rate_pooled), float(b.n_escapes.sum("seed"))
+    a = ams.squeeze()
+    assert n > 80                                   # brute force resolves it: about 10 %
+    combined = math.hypot(h / math.sqrt(n), float(a.escape_rate_se))
+    assert abs(float(a.escape_rate) - h) < 2 * combined, (float(a.escape_rate), h, combined)
+
+
+def test_the_capture_probability_is_one_minus_the_brute_force_p_short(brute_and_ams):
+    brute, ams = brute_and_ams
+    b = brute.sel(cf_duration=50).sum("seed").squeeze()
+    n = float(b.n_decided)
+    q = 1 - float(b.n_short) / n
+    a = ams.squeeze()
+    combined = math.hypot(math.sqrt(q * (1 - q) / n), float(a.capture_probability_se))
+    assert abs(float(a.capture_probability) - q) < 2.5 * combined, (float(a.capture_probability), q, combined)
+
+
+def test_a_cells_runs_are_its_estimates_and_their_cost_is_counted(brute_and_ams):
+    _, ams = brute_and_ams
+    a = ams.squeeze()
+    runs = a.escape_rate_run.values
+    assert float(a.escape_rate) == pytest.approx(runs.mean(), rel=1e-12)
+    assert float(a.escape_rate_se) == pytest.approx(runs.std(ddof=1) / math.sqrt(runs.size), rel=1e-12)
+    assert float(a.escape_steps) > 16 * 220 / 1e-3 * 8        # the flux lanes at least
+    assert float(a.brute_force_steps) > 0 and float(a.escape_iterations) > 5
+
+
+def test_two_scores_give_the_same_rate_beyond_brute_force(tmp_path):
+    """At E_b/T = 9.8 (omega 0.5): the linearised energy and the energy with the nonlinear restoring force,
+    within 2.5 combined standard errors."""
+    spec = 'study = "escape"\n' + MODEL + """
+[sweep]
+omega = [0.50]
+Delta = [0.05]
+seeds = 1
+base_seed = 13
+[escape]
+replicas = 100
+killed = 10
+runs = 12
+flux_lanes = 16
+capture = false
+"""
+    energy = _run(tmp_path, "energy", 'name = "energy"\n' + spec).squeeze()
+    velocity = _run(tmp_path, "nonlinear", 'name = "nonlinear"\n' + spec + 'score = "nonlinear_energy"\n').squeeze()
+    assert float(energy.escape_barrier) > 9
+    combined = math.hypot(float(energy.escape_rate_se), float(velocity.escape_rate_se))
+    assert abs(float(energy.escape_rate) - float(velocity.escape_rate)) < 2.5 * combined
+    assert combined < 0.35 * float(energy.escape_rate)
+
+
+@pytest.mark.parametrize("line, key, message", [
+    ("replicas = 1", "escape.replicas", "must be >= 2"),
+    ("runs = 1", "escape.runs", "must be >= 2"),
+    ("killed = 100", "escape.killed", "must be < replicas (100)"),
+    ("exit_level = 6.0", "escape.exit_level", "A and B would overlap"),
+    ('score = "distance"', "escape.score", "must be one of energy, velocity, nonlinear_energy"),
+])
+def test_a_bad_escape_spec_is_refused_in_one_line(line, key, message, tmp_path, capsys):
+    text = 'name = "bad"\nstudy = "escape"\n' + MODEL + f"""
+[sweep]
+omega = [0.40]
+Delta = [0.05]
+seeds = 1
+base_seed = 1
+[escape]
+replicas = 100
+{line}
+"""
+    if line.startswith("replicas"):
+        text = text.replace("replicas = 100\n", "")
+    spec = write_spec(tmp_path, text, "bad.toml")
+    assert main(["--results", str(tmp_path / "results"), "run", str(spec)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0] and message in err[0] and "bad.toml" in err[0], err
