@@ -259,12 +259,12 @@ def fig_stop_rate(data):
     return fig
 
 
-@figure("escape_rates", "escape", "phase")
+@figure("escape_rates", "escape", "phase", "escape_delta")
 def fig_escape_rates(data):
     """Issue 21: the escape rate over the Mel'nikov-Meshkov and energy-diffusion rates against the barrier
     E_b/T, by splitting (AMS) and by brute force (the phase study, every Delta with enough escapes), each
     with its error: does measured / MM tend to a constant at large barriers?"""
-    ams, phase = data["escape"], data.get("phase")
+    ams, phase = data["escape"], data.get("phase")   # and escape_delta: the same barriers by Delta at one omega
     ams = ams.isel(seed=0) if "seed" in ams.dims else ams
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), constrained_layout=True, sharey=True)
     for ax, (name, label) in zip(axes, (("rate_melnikov_meshkov", "Mel'nikov-Meshkov"),
@@ -281,6 +281,14 @@ def fig_escape_rates(data):
             a = ams.sel(Delta=D)
             ax.errorbar(a.escape_barrier, a.escape_rate / a[name], a.escape_rate_se / a[name], fmt="s-", ms=5,
                         color="k", lw=1, capsize=2.5, label=f"splitting (AMS), $\\Delta$ = {float(D):g}")
+        by_Delta = data.get("escape_delta")
+        if by_Delta is not None:
+            for w in by_Delta.omega.values:
+                a = by_Delta.isel(seed=0).sel(omega=w)
+                ax.errorbar(a.escape_barrier, a.escape_rate / a[name], a.escape_rate_se / a[name], fmt="D--", ms=5,
+                            color="C9", lw=1, capsize=2.5,
+                            label=f"splitting, $\\omega$ = {float(w):g}, $\\Delta$ = {float(a.Delta.min()):g}–"
+                                  f"{float(a.Delta.max()):g}")
         ax.axhline(1.0, color="0.5", lw=0.8)
         ax.set_xscale("log")
         ax.set_yscale("log")

@@ -572,8 +572,7 @@ def splitting_table(data):
         lines.append(f"| {w:.2f} | {float(a.escape_barrier):.1f} | {h:.3e} | {100 * se / h:.1f} % | {h / mm:.2f} ± "
                      f"{se / mm:.2f} | {h / ed:.2f} ± {se / ed:.2f} | {cost:.2e} | {float(a.brute_force_steps):.1e} | "
                      f"{cost / float(a.brute_force_steps):.1e} |")
-    lines += ["", f"Whole dataset: {float(ams.attrs['wall_time_s']):.0f} s of wall time on this machine's workers.", "",
-              f"A second score ({other.attrs['integrator'].split('score ')[-1].rstrip(')')}), the same cells' rates:", "",
+    lines += ["", f"A second score ({other.attrs['integrator'].split('score ')[-1].rstrip(')')}), the same cells' rates:", "",
               "| omega | E_b/T | energy | second score | z |", "|---|---|---|---|---|"]
     other = other.isel(seed=0).sel(Delta=D)
     for w in other.omega.values:
@@ -583,6 +582,61 @@ def splitting_table(data):
         z = (float(b.escape_rate) - float(a.escape_rate)) / math.hypot(float(a.escape_rate_se), float(b.escape_rate_se))
         lines.append(f"| {w:.2f} | {float(a.escape_barrier):.1f} | {float(a.escape_rate):.3e} ± {float(a.escape_rate_se):.1e} "
                      f"| {float(b.escape_rate):.3e} ± {float(b.escape_rate_se):.1e} | {z:+.2f} |")
+    return lines
+
+
+@report("escape_action", "escape_delta", "escape")
+def escape_action_table(data):
+    """The Arrhenius slope of the AMS rates against the Freidlin-Wentzell action, and the action against the
+    linearised barrier gamma omega^2."""
+    ds, canonical = data["escape_delta"].isel(seed=0), data["escape"].isel(seed=0)
+    p = _params(ds)
+    lines = []
+    for w in ds.omega.values:
+        d = ds.sel(omega=w)
+        ok = np.isfinite(d.escape_rate.values) & (d.escape_rate.values > 0)
+        Delta, h, se = d.Delta.values[ok], d.escape_rate.values[ok], d.escape_rate_se.values[ok]
+        y, y_se, x = np.log(h), se / h, 1.0 / Delta ** 2
+        (a, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
+        fixed, fixed_se, fixed_chi2 = _weighted_fit(x, y + 2 * np.log(Delta), y_se, intercept=True)
+        design = np.column_stack([np.ones_like(x), np.log(Delta), x])
+        weight = 1 / y_se ** 2
+        cov = np.linalg.inv(design.T @ (design * weight[:, None]))
+        coef = cov @ (design.T @ (weight * y))
+        S = float(d.escape_action)
+        gamma, _ = p.linearised(float(w))
+        lines += [f"omega = {w:g}: AMS rates ({ds.attrs['integrator']}) against 1/Delta^2; the slope -d ln h / "
+                  f"d(1/Delta^2) by weighted least squares, alone and with a prefactor Delta^b; S_esc = "
+                  f"`theory.escape_action` (shooting on the unstable manifold), gamma omega^2 the linearised barrier.", "",
+                  "| Delta | E_b/T | escape rate | rel. error | ln h + S_esc / Delta^2 | / Mel'nikov-Meshkov |",
+                  "|---|---|---|---|---|---|"]
+        mm = d.rate_melnikov_meshkov.values[ok]
+        for D, r, e, m in zip(Delta, h, se, mm):
+            lines.append(f"| {D:g} | {float(d.escape_barrier.sel(Delta=D)):.1f} | {r:.3e} | {100 * e / r:.1f} % | "
+                         f"{math.log(r) + S / D ** 2:.2f} | {r / m:.2f} ± {e / m:.2f} |")
+        far = d.escape_barrier.values[ok] >= 10
+        if far.sum() >= 2:
+            ratio, ratio_se = h[far] / mm[far], se[far] / mm[far]
+            w_mm = 1 / ratio_se ** 2
+            mean = float(np.sum(w_mm * ratio) / np.sum(w_mm))
+            lines += ["", f"Measured / MM where E_b/T >= 10: weighted mean {mean:.2f} ± {1 / math.sqrt(np.sum(w_mm)):.2f}, "
+                          f"chi^2 about it {float(np.sum(w_mm * (ratio - mean) ** 2)):.1f} / {int(far.sum()) - 1}."]
+        lines += ["", "| fit | slope | / S_esc | chi^2 / dof |", "|---|---|---|---|",
+                  f"| ln h = a - S / Delta^2 | {-slope:.5f} ± {slope_se:.5f} | {-slope / S:.4f} ± {slope_se / S:.4f} | "
+                  f"{chi2:.1f} / {len(x) - 2} |",
+                  f"| ln h = a + b ln Delta - S / Delta^2 (b = {coef[1]:.2f} ± {math.sqrt(cov[1, 1]):.2f}) | "
+                  f"{-coef[2]:.5f} ± {math.sqrt(cov[2, 2]):.5f} | {-coef[2] / S:.4f} ± {math.sqrt(cov[2, 2]) / S:.4f} | "
+                  f"{float(np.sum(weight * (y - design @ coef) ** 2)):.1f} / {len(x) - 3} |",
+                  f"| ln h + 2 ln Delta = a - S / Delta^2 (the theories' prefactor, E_b/T) | {-fixed[1]:.5f} ± "
+                  f"{fixed_se[1]:.5f} | {-fixed[1] / S:.4f} ± {fixed_se[1] / S:.4f} | {fixed_chi2:.1f} / {len(x) - 2} |",
+                  f"| S_esc (theory) | {S:.5f} | 1 | |",
+                  f"| gamma omega^2 (linearised) | {gamma * w * w:.5f} | {gamma * w * w / S:.4f} | |", ""]
+    lines += ["S_esc against the linearised barrier at the canonical escape study's omegas:", "",
+              "| omega | S_esc | gamma omega^2 | S_esc / gamma omega^2 - 1 |", "|---|---|---|---|"]
+    for w in canonical.omega.values:
+        S = float(canonical.escape_action.sel(omega=w))
+        gamma, _ = p.linearised(float(w))
+        lines.append(f"| {w:.2f} | {S:.5f} | {gamma * w * w:.5f} | {S / (gamma * w * w) - 1:+.1e} |")
     return lines
 
 

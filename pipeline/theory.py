@@ -300,3 +300,63 @@ def euler_omega_T(p: Params, dt, deltas, omega_Ts, iterations=60) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if excess(mid) < 0 else (lo, mid)
     return 0.5 * (lo + hi)
+
+
+def escape_action(p: Params, omega, linear=False, eps=1e-3, n_theta=240, h=0.02, t_max=None) -> float:
+    """S_esc: the Freidlin-Wentzell quasi-potential from the continuous-flow focus to the wall v = 0, the
+    exponent of the escape rate h ~ exp(-S_esc / Delta^2) as Delta -> 0.
+
+    The noise drives v alone, dv = f dt + Delta dW, dphi = (omega - v) dt, so the action of a path is
+    (1/2) int (dv/dt - f)^2 dt and its Hamiltonian H = p_v (f + p_v / 2) + p_phi (omega - v). The optimal
+    escape is a zero-energy trajectory of H leaving the focus on its unstable manifold (shooting): started on
+    the small ellipse U = eps^2 of the linearised quasi-potential U = gamma (u^2 + k y^2), with p = grad U,
+    and followed by RK4 (step h) to v = 0, where S = eps^2 + int p . dx. The minimum over the starting angle
+    (a scan of n_theta, refined twice about the best) is S_esc. For the linearised drift (linear=True) it is
+    exactly gamma omega^2, E_b/T times Delta^2: the shooting gives it to 1.3e-4 at the default step and
+    scan, 3e-5 at h = 0.01 and 720 angles (tests/test_escape.py).
+    """
+    gamma, k = p.linearised(omega)
+    phi_CF = float(p.phi_CF(omega))
+    t_max = t_max if t_max is not None else 40.0 / gamma   # the path's energy grows as exp(gamma t) from eps^2
+
+    def rhs(v, phi, pv, pphi):
+        if linear:
+            f, f_v, f_phi = -gamma * (v - omega) + k * (phi - phi_CF), -gamma, k
+        else:
+            s, c = np.sin(phi), np.cos(phi)
+            f = s - c * (p.tan_phi_d + p.dOm * v * v)
+            f_v, f_phi = -2.0 * p.dOm * v * c, c + s * (p.tan_phi_d + p.dOm * v * v)
+        dv, dphi = f + pv, omega - v
+        return dv, dphi, -(f_v * pv - pphi), -f_phi * pv, pv * dv + pphi * dphi
+
+    def shoot(theta):
+        u0, y0 = eps * np.cos(theta) / math.sqrt(gamma), eps * np.sin(theta) / math.sqrt(gamma * k)
+        state = [omega + u0, phi_CF + y0, 2 * gamma * u0, 2 * gamma * k * y0, np.full(theta.shape, eps * eps)]
+        best = np.full(theta.shape, np.inf)
+        alive = np.ones(theta.shape, bool)
+        for _ in range(int(t_max / h)):
+            k1 = rhs(*state[:4])
+            k2 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k1)])
+            k3 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k2)])
+            k4 = rhs(*[x + h * d for x, d in zip(state[:4], k3)])
+            new = [x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(state, k1, k2, k3, k4)]
+            hit = alive & (new[0] <= 0.0)
+            if hit.any():   # S where v crosses 0, linear in the last step
+                w = state[0][hit] / (state[0][hit] - new[0][hit])
+                best[hit] = state[4][hit] + w * (new[4][hit] - state[4][hit])
+                alive &= ~hit
+            state = new
+            alive &= np.isfinite(state[0]) & (state[4] < 4.0 * np.nanmin(np.append(best, gamma * omega * omega)))
+            if not alive.any():
+                break
+        return best
+
+    theta = np.linspace(0.0, 2 * math.pi, n_theta, endpoint=False)
+    S = shoot(theta)
+    width = 2 * math.pi / n_theta
+    for _ in range(2):   # refine about the best angle
+        centre = theta[np.argmin(S)]
+        theta = centre + np.linspace(-width, width, 41)
+        S = shoot(theta)
+        width /= 20
+    return float(np.min(S))

@@ -225,3 +225,19 @@ replicas = 100
     assert main(["--results", str(tmp_path / "results"), "run", str(spec)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and key in err[0] and message in err[0] and "bad.toml" in err[0], err
+
+
+def test_the_action_of_the_linearised_flow_is_its_barrier_and_the_models_is_close_to_it():
+    """The shooting on the unstable manifold gives gamma omega^2 for the linearised drift (its quasi-potential
+    gamma (u^2 + k y^2) at the wall's nearest point, u = -omega); the model's S_esc converges under a finer
+    step and scan, and lies within 1 % above it: the friction's odd part averages out over a cycle."""
+    from pipeline import theory
+
+    from .helpers import PAPER
+
+    omega = 0.4
+    gamma, _ = PAPER.linearised(omega)
+    assert theory.escape_action(PAPER, omega, linear=True) == pytest.approx(gamma * omega ** 2, rel=3e-4)
+    coarse, fine = theory.escape_action(PAPER, omega), theory.escape_action(PAPER, omega, n_theta=480, h=0.01)
+    assert coarse == pytest.approx(fine, rel=2e-4)
+    assert 1.0 < fine / (gamma * omega ** 2) < 1.01

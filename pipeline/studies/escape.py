@@ -100,6 +100,8 @@ OUTPUTS = {
     "escape_barrier": Variable(("omega", "Delta"), "1", "E_b / T = gamma omega^2 / Delta^2 (theory.escape_barrier)"),
     "rate_melnikov_meshkov": Variable(("omega", "Delta"), "1", "Mel'nikov-Meshkov escape rate (theory)"),
     "rate_energy_diffusion": Variable(("omega", "Delta"), "1", "energy-diffusion escape rate (theory)"),
+    "escape_action": Variable(("omega",), "1", "Freidlin-Wentzell quasi-potential S_esc from the focus to v = 0: "
+                                               "h ~ exp(-S_esc / Delta^2) (theory.escape_action)"),
     "brute_force_steps": Variable(CELL_DIMS, "1", "path-steps brute force needs for escape_rate's relative error, "
                                                   "1 / (relative error^2 escape_rate dt), its escapes alone"),
     "run": Variable(("run",), "1", "independent estimate"),
@@ -231,6 +233,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds["escape_barrier"] = over_cells(spec, axes, lambda p, c: theory.escape_barrier(p, c["omega"], c["Delta"]))
     ds["rate_melnikov_meshkov"] = over_cells(spec, axes, lambda p, c: theory.melnikov_meshkov_rate(p, c["omega"], c["Delta"]))
     ds["rate_energy_diffusion"] = over_cells(spec, axes, lambda p, c: theory.energy_diffusion_rate(p, c["omega"], c["Delta"]))
+    ds["escape_action"] = over_cells(spec, {"omega": ds.omega}, lambda p, c: theory.escape_action(p, c["omega"]))
     with np.errstate(divide="ignore", invalid="ignore"):
         relative = ds.escape_rate_se / ds.escape_rate
         ds["brute_force_steps"] = 1.0 / (relative ** 2 * ds.escape_rate * es.dt)
@@ -298,5 +301,5 @@ def headline(ds) -> dict:
 STUDY = Study(
     name="escape", doc="escape and capture rates by adaptive multilevel splitting",
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "escape": (Escape, True)},
-    numerics_version=NUMERICS_VERSION, stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
-    estimate=estimate, headline=headline, check=check, datasets=("escape", "escape_nonlinear"), cell=PathCell, outputs=OUTPUTS)
+    numerics_version=NUMERICS_VERSION, layout="2", stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
+    estimate=estimate, headline=headline, check=check, datasets=("escape", "escape_nonlinear", "escape_delta"), cell=PathCell, outputs=OUTPUTS)
