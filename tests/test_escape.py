@@ -241,3 +241,32 @@ def test_the_action_of_the_linearised_flow_is_its_barrier_and_the_models_is_clos
     coarse, fine = theory.escape_action(PAPER, omega), theory.escape_action(PAPER, omega, n_theta=480, h=0.01)
     assert coarse == pytest.approx(fine, rel=2e-4)
     assert 1.0 < fine / (gamma * omega ** 2) < 1.01
+
+
+def test_a_cell_is_bit_reproducible_on_any_number_of_workers(tmp_path):
+    """Every clone draws from a stream keyed by its cell, run, iteration and replica: one worker or two, the
+    same numbers to the bit."""
+    text = 'name = "tiny"\nstudy = "escape"\n' + MODEL + """
+[sweep]
+omega = [0.40, 0.45]
+Delta = [0.05]
+seeds = 1
+base_seed = 7
+[escape]
+replicas = 30
+killed = 5
+runs = 2
+flux_lanes = 4
+flux_time = 50
+cf_duration = 20
+"""
+    spec = write_spec(tmp_path, text, "tiny.toml")
+    out = {}
+    for workers in (1, 2):
+        path = tmp_path / f"w{workers}.nc"
+        assert main(["--results", str(tmp_path / "results"), "run", str(spec), "--out", str(path), "--workers",
+                     str(workers), "--no-cache", "--force"]) == 0
+        with xr.open_dataset(path) as ds:
+            out[workers] = ds.load()
+    for name in out[1].data_vars:
+        np.testing.assert_array_equal(out[1][name].values, out[2][name].values, err_msg=name)
