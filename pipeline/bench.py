@@ -478,7 +478,7 @@ def splitting_costs(n=1000, k=100, omega=0.5, Delta=0.05, rounds=5) -> dict:
 
     from . import splitting as SP
     from .studies._lanes import PathCell
-    from .studies._paths import stream_words
+    from .studies._paths import lane_words
     from .studies.escape import Escape, setup
 
     cell = PathCell((P.phi_s, P.phi_d, P.delta, P.Omega0sq), omega, Delta, 0, 1)
@@ -489,7 +489,7 @@ def splitting_costs(n=1000, k=100, omega=0.5, Delta=0.05, rounds=5) -> dict:
     starts[:, 0], starts[:, 1] = omega, pb.escape.phi_CF + y0
 
     def one(seed):
-        streams = (lambda q, rows: stream_words([(seed, (q, int(r))) for r in rows]))
+        streams = (lambda q, rows: lane_words([(seed, (q, int(r))) for r in rows]))
         start = time.perf_counter()
         r = SP.ams(pb.escape, starts, n, k, streams, np.random.default_rng(seed))
         return time.perf_counter() - start, r

@@ -453,7 +453,7 @@ def linearised_extremes(gamma, k, Delta, dt, n_transient, n_measured, band, word
 
     u = v - omega, y = phi - phi_CF; with the drift linearised, f = -gamma u + k y (Params.linearised):
         u' = u + (-gamma u + k y) dt + Delta sqrt(dt) xi,   y' = y - u' dt,
-    xi ~ N(0, 1) from the SFC64 stream in words[:, 0] (rng.py: the normals a lane draws, numpy's ziggurat).
+    xi ~ N(0, 1) from the SFC64 stream in words[0:4, 0] (a lane's normals, _paths.lane_words; numpy's ziggurat).
     Starts at the stationary state's centre (0, 0) and discards n_transient steps."""
     noise = Delta * math.sqrt(dt)
     u, y = 0.0, 0.0

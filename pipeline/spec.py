@@ -23,7 +23,7 @@ import numpy as np
 from . import budget, model
 from .errors import ParameterError, SpecError
 from .model import Params
-from .schemes import RK4, SIEM
+from .schemes import DETERMINISTIC, RK4, SIEM
 
 FORMAT_VERSION = "4"   # of the dataset layout: part of every dataset's hash, so an old layout is stale
 # 4: range axes are their decimal values (spec._axis), so a range's cells and their numbers changed
@@ -152,26 +152,41 @@ POSITIVE_OR_AXIS = Kind("number > 0, or a list or {start, stop, num} of them (th
 LEVELS = Kind("list of distinct integers > 1", _levels)
 
 
-def _choice(path, key, value):
-    from .schemes import DETERMINISTIC
+def one_of(names):
+    """A reader of one value out of `names` (a study's choices declare their kinds with it)."""
+    def read(path, key, value):
+        if value not in names:
+            raise SpecError(path, key, f"must be one of {', '.join(names)}, got {value!r}")
+        return value
+    return read
 
-    names = [s.name for s in DETERMINISTIC]
-    if value not in names:
-        raise SpecError(path, key, f"must be one of {', '.join(names)}, got {value!r}")
+
+def distinct_list_of(names, what, items=None):
+    """A reader of a non-empty list of distinct values out of `names`: what the list holds (\"scheme names\")
+    and what must be distinct (default: `what`) name it in the refusals."""
+    one = one_of(names)
+
+    def read(path, key, value):
+        if not isinstance(value, list) or not value:
+            raise SpecError(path, key, f"must be a non-empty list of {what}")
+        out = tuple(one(path, f"{key}[{i}]", v) for i, v in enumerate(value))
+        if len(set(out)) != len(out):
+            raise SpecError(path, key, f"{items or what} must be distinct")
+        return out
+    return read
+
+
+def _bool(path, key, value):
+    if not isinstance(value, bool):
+        raise SpecError(path, key, f"must be true or false, got {value!r}")
     return value
 
 
-def _choices(path, key, value):
-    if not isinstance(value, list) or not value:
-        raise SpecError(path, key, "must be a non-empty list of scheme names")
-    out = tuple(_choice(path, f"{key}[{i}]", v) for i, v in enumerate(value))
-    if len(set(out)) != len(out):
-        raise SpecError(path, key, "schemes must be distinct")
-    return out
-
-
-SCHEME = Kind("rk4, euler (explicit) or semi_implicit_euler", _choice)
-SCHEME_NAMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)", _choices)
+_DETERMINISTIC = tuple(s.name for s in DETERMINISTIC)
+SCHEME = Kind("rk4, euler (explicit) or semi_implicit_euler", one_of(_DETERMINISTIC))
+SCHEME_NAMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)",
+                    distinct_list_of(_DETERMINISTIC, "scheme names", "schemes"))
+BOOL = Kind("true or false", _bool)
 TRAJECTORIES = Kind("list of tables {omega, Delta, seed}, each in the sweep", _trajectories)
 
 

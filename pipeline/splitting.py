@@ -1,4 +1,4 @@
-"""Adaptive multilevel splitting (AMS) on the lanes: rare escapes from continuous flow, and rare captures.
+"""Adaptive multilevel splitting (AMS) on the lanes' step: rare escapes from continuous flow, and rare captures.
 
 The estimator is the generalized AMS of Brehier, Gazeau, Goudenege, Lelievre and Rousset (Ann. Appl. Probab.
 26, 2016), unbiased for any score function, any number of replicas N and any number k killed per iteration,
@@ -14,10 +14,10 @@ Scores are quantised onto n_levels levels (a discrete score is a score function 
 replica keeps one state per level it reached, the state where it first reached it: the branching points.
 
 The dynamics is the production model's step (ensemble.flow_step: siem with the lanes' sin and cos and
-normals, the Brownian-bridge stop test), advanced for many replicas in lockstep rounds (`advance`). A
+normals, the Brownian-bridge stop test, `flow`), each replica run to its end in turn (`advance`). A
 replica's state is (v, phi, t): every replica flows, so that is its whole state (no rest phase to carry).
-Every clone draws from a stream keyed by its cell, run, iteration and replica: a cell is bit-reproducible
-on any number of workers.
+Every clone draws from a stream keyed by its cell, run, iteration and replica, laid out as a lane's
+(ensemble.GAUSS, ensemble.UNIF): a cell is bit-reproducible on any number of workers.
 
 Two problems use it (the escape study):
   escape   from the continuous-flow focus (v, phi) = (omega, phi_CF); A: the linearised energy
@@ -113,8 +113,22 @@ def stops(v0, v1, phi1, words, i, pb):
     if v0 > 0.0:
         a = pb.rate * v0 * v1
         if a < BRIDGE_CUTOFF:
-            return bridge_crossed(rng.uniform(words, rng.WORDS, i), a)[0]
+            return bridge_crossed(rng.uniform(words, ensemble.UNIF, i), a)[0]
     return False
+
+
+@njit(inline="always", **JIT)
+def flow(v0, phi0, words, i, pb):
+    """Replica i's flowing step from (v0, phi0) on its own streams: (v1, phi1, failed, stopped), v1 = 0 when it
+    stopped. Failed: the explicit update beyond its stability bound, or phi out of the domain (then the
+    caller keeps (v0, phi0)). The flux's step; advance writes the same out (see there)."""
+    xi = rng.normal(words, ensemble.GAUSS, i)
+    v1, phi1, c = flow_step(v0, phi0, pb.tan_phi_d, pb.dOm, pb.omega, pb.noise, xi, pb.dt, False)
+    failed = pb.dt * relaxation_rate(v0, c, pb.dOm) > SIEM.stability or not (-pb.phi_bound < phi1 < pb.phi_bound)
+    stopped = not failed and stops(v0, v1, phi1, words, i, pb)
+    if stopped:
+        v1 = 0.0
+    return v1, phi1, failed, stopped
 
 
 @njit(inline="always", **JIT)
@@ -148,7 +162,9 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
         v0, phi0, t0, top = v[i], phi[i], t[i], level[i]
         done = Outcome.RUNNING
         while done == Outcome.RUNNING:
-            xi = rng.normal(words, 0, i)
+            # flow()'s step, written out: called here it cost a third more per step (35 against 25 ns,
+            # measured side by side), the hot loop's whole cost
+            xi = rng.normal(words, ensemble.GAUSS, i)
             v1, phi1, c = flow_step(v0, phi0, tan_phi_d, dOm, omega, noise, xi, dt, False)
             t1 = t0 + dt
             steps += 1
@@ -190,7 +206,7 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
 
 
 @njit(**JIT)
-def flux(v, phi, t, words, pb, E_1, n_steps, n_relax, out):
+def flux(v, phi, words, pb, E_1, n_steps, n_relax, out):
     """The forward flux through E = E_1 out of A = {E < E_A}, on lanes started at the focus and run n_steps each.
 
     A crossing is the first step with E >= E_1 after the path was in A; its state (v, phi) goes into `out`
@@ -206,12 +222,11 @@ def flux(v, phi, t, words, pb, E_1, n_steps, n_relax, out):
         v0, phi0 = v[i], phi[i]
         relaxing = 0
         for _ in range(n_steps):
-            xi = rng.normal(words, 0, i)
-            v1, phi1, c = flow_step(v0, phi0, pb.tan_phi_d, pb.dOm, pb.omega, pb.noise, xi, pb.dt, False)
-            if pb.dt * relaxation_rate(v0, c, pb.dOm) > SIEM.stability or not (-pb.phi_bound < phi1 < pb.phi_bound):
+            v1, phi1, fails, stopped = flow(v0, phi0, words, i, pb)
+            if fails:
                 failed += 1
                 break
-            if stops(v0, v1, phi1, words, i, pb):
+            if stopped:
                 n_stops += 1
                 v0, phi0, in_A, relaxing = pb.omega, pb.phi_CF, True, n_relax
                 continue
@@ -255,14 +270,8 @@ class Replicas:
         self.outcome = np.zeros(n, np.int8)
         self.rec = np.zeros((n, n_levels + 1, 3))
         self.rec_level = np.zeros((n, n_levels + 1), np.int64)
-        self.words = np.zeros((2 * rng.WORDS, n), np.uint64)
-
-    def seed(self, rows, states):
-        """states: (len(rows), 2, WORDS) SFC64 states, the normals' and the uniforms' (_paths.stream_words)."""
-        self.words[:rng.WORDS, rows] = states[:, 0, :].T
-        self.words[rng.WORDS:, rows] = states[:, 1, :].T
-
-    seconds = 0.0   # wall time inside the dynamics, for drumflow bench
+        self.words = np.zeros((ensemble.STREAM_WORDS, n), np.uint64)
+        self.seconds = 0.0   # wall time inside the dynamics, for drumflow bench
 
     def run(self, rows, pb, dynamics) -> int:
         rows = np.asarray(rows, np.int64)
@@ -278,8 +287,8 @@ def ams(pb, starts, n, k, streams, choose: np.random.Generator, dynamics=advance
     """One AMS run of n replicas killing at least k per iteration.
 
     pb: the problem (a NamedTuple with n_levels, handed to `dynamics`); starts: (n, 3) the initial states
-    (v, phi, t), i.i.d. from the entrance distribution; streams(q, rows) -> (len(rows), 2, WORDS) the SFC64
-    states of those replicas' noise at iteration q (q = 0: the initial run); choose: the generator that
+    (v, phi, t), i.i.d. from the entrance distribution; streams(q, rows) -> (ensemble.STREAM_WORDS, len(rows))
+    those replicas' streams at iteration q (q = 0: the initial run; _paths.lane_words); choose: the generator that
     picks the survivors a killed replica copies; dynamics: a kernel with advance's signature (the model's;
     a test passes a process with a known answer)."""
     if not (n >= 2 and 1 <= k < n):
@@ -288,7 +297,7 @@ def ams(pb, starts, n, k, streams, choose: np.random.Generator, dynamics=advance
     R = Replicas(n, L)
     R.v[:], R.phi[:], R.t[:] = starts[:, 0], starts[:, 1], starts[:, 2]
     rows = np.arange(n)
-    R.seed(rows, streams(0, rows))
+    R.words[:] = streams(0, rows)
     steps = R.run(rows, pb, dynamics)
     log_weight, killed_total, q = 0.0, 0, 0
     while True:
@@ -313,7 +322,7 @@ def ams(pb, starts, n, k, streams, choose: np.random.Generator, dynamics=advance
         R.level[killed] = R.rec_level[killed, branch]
         R.outcome[killed] = np.where(R.level[killed] >= L, Outcome.IN_B, Outcome.RUNNING)
         q += 1
-        R.seed(killed, streams(q, killed))
+        R.words[:, killed] = streams(q, killed)
         steps += R.run(killed[R.outcome[killed] == Outcome.RUNNING], pb, dynamics)
         log_weight += math.log1p(-killed.size / n)
         killed_total += killed.size

@@ -20,7 +20,7 @@ from scipy.integrate import quad
 from pipeline import rng
 from pipeline import splitting as SP
 from pipeline.cli import main
-from pipeline.studies._paths import stream_words
+from pipeline.studies._paths import lane_words
 
 from .helpers import write_spec
 
@@ -63,7 +63,7 @@ def _ou_estimates(n_levels, runs=30, n=100, k=10):
     for run in range(runs):
         starts = np.zeros((n, 3))
         starts[:, 0] = 0.1
-        streams = (lambda q, rows, run=run: stream_words([(99, (n_levels, run, q, int(r))) for r in rows]))
+        streams = (lambda q, rows, run=run: lane_words([(99, (n_levels, run, q, int(r))) for r in rows]))
         out.append(SP.ams(pb, starts, n, k, streams, np.random.default_rng([n_levels, run]), dynamics=ou_advance))
     return out
 
@@ -91,7 +91,7 @@ def test_ams_gives_zero_on_extinction_and_refuses_too_few_replicas():
     pb = OU(1e-3, 0.5, 0.0, 1.5, 1)    # one level below B: every replica that fails ties at level 0
     starts = np.zeros((10, 3))
     starts[:, 0] = 0.1
-    streams = lambda q, rows: stream_words([(3, (q, int(r))) for r in rows])
+    streams = lambda q, rows: lane_words([(3, (q, int(r))) for r in rows])
     r = SP.ams(pb, starts, 10, 1, streams, np.random.default_rng(0), dynamics=ou_advance)
     assert (r.extinct and r.p == 0.0) or (not r.extinct and r.p > 0)
     with pytest.raises(ValueError, match="n >= 2"):
@@ -199,6 +199,12 @@ capture = false
     combined = math.hypot(float(energy.escape_rate_se), float(velocity.escape_rate_se))
     assert abs(float(energy.escape_rate) - float(velocity.escape_rate)) < 2.5 * combined
     assert combined < 0.35 * float(energy.escape_rate)
+
+
+def test_the_spec_names_the_scores_the_kernel_has():
+    from pipeline.studies.escape import SCORES
+
+    assert list(SCORES) == list(SP.SCORES)
 
 
 @pytest.mark.parametrize("line, key, message", [

@@ -13,13 +13,13 @@ from pipeline import kernels as K
 from pipeline import theory
 from pipeline.cli import main
 from pipeline.report import _weighted_fit
-from pipeline.studies._paths import stream_words
+from pipeline.studies._paths import lane_words
 
 from .helpers import PAPER, write_spec
 
 
 def _words(seed):
-    return np.ascontiguousarray(stream_words([(7, (1.0, 0.05, seed))])[0, :1].T)
+    return lane_words([(7, (1.0, 0.05, seed))])
 
 
 def test_the_linearised_flow_is_scale_free_when_the_band_scales_with_Delta():

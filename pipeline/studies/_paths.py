@@ -47,6 +47,17 @@ def stream_words(keys) -> np.ndarray:
     return out
 
 
+def lane_words(keys) -> np.ndarray:
+    """(ensemble.STREAM_WORDS, n): the streams of each (base_seed, values) of `keys` as the columns a lane
+    keeps, its normals' words at ensemble.GAUSS and its uniforms' at ensemble.UNIF (the lanes, the
+    splitting replicas and the linearised flow all draw from these)."""
+    states = stream_words(keys)
+    words = np.empty((E.STREAM_WORDS, len(keys)), dtype=np.uint64)
+    words[E.GAUSS:E.GAUSS + rng.WORDS] = states[:, 0, :].T
+    words[E.UNIF:E.UNIF + rng.WORDS] = states[:, 1, :].T
+    return words
+
+
 def streams(base_seed: int, *values):
     """The cell's two streams as numpy Generators: the very numbers its lanes draw (rng.py), for the
     scalar reference kernel in tests and the benchmark."""
@@ -72,9 +83,7 @@ class Paths:
         for i, (p, D) in enumerate(zip(params, Delta)):
             E.lane_constants(self.lanes, i, p, float(D), dt, m_sub)
             self.states[i]["phi"] = p.phi_s
-        states = stream_words(keys)   # the streams of stream_seeds, for all lanes at once
-        self.words[E.GAUSS:E.GAUSS + rng.WORDS] = states[:, 0, :].T
-        self.words[E.UNIF:E.UNIF + rng.WORDS] = states[:, 1, :].T
+        self.words[:] = lane_words(keys)   # the streams of stream_seeds, for all lanes at once
         self.traj, self.sample_dt = np.zeros((0, 0, 3)), 1.0
         self.phases = np.zeros((0, 0, 2))
 

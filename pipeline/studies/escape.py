@@ -36,12 +36,7 @@ STORES_CELLS = True
 FLUX, ESCAPE, CAPTURE, CHOOSE = 0, 1, 2, 2 ** 32   # the purposes in a stream's key
 
 
-def _score(path, key, value):
-    from ..splitting import SCORES
-
-    if value not in SCORES:
-        raise SpecError(path, key, f"must be one of {', '.join(SCORES)}, got {value!r}")
-    return value
+SCORES = ("energy", "velocity", "nonlinear_energy")   # splitting.SCORES' names (the spec reads without numba)
 
 
 @dataclass(frozen=True)
@@ -49,7 +44,7 @@ class Escape:
     """How escapes and captures are estimated by splitting."""
 
     dt: float = S.key(1e-3, kind=S.POSITIVE, doc="semi-implicit Euler-Maruyama step")
-    score: str = S.key("energy", kind=S.Kind("energy, nonlinear_energy or velocity", _score),
+    score: str = S.key("energy", kind=S.Kind("energy, nonlinear_energy or velocity", S.one_of(SCORES)),
                        doc="the escape's score: the linearised energy E, u^2/2 + the drift's potential, or "
                            "(omega - v) / omega")
     replicas: int = S.key(200, kind=S.COUNT, doc="N, replicas of an AMS run (>= 2)")
@@ -64,14 +59,7 @@ class Escape:
                               doc="time a flux lane relaxes from the focus, at its start and after each stop, "
                                   "not measured")
     cf_duration: float = S.key(50.0, kind=S.POSITIVE, doc="capture: still flowing after this long")
-    capture: bool = S.key(True, kind=S.Kind("true or false", lambda p, k, v: _bool(p, k, v)),
-                          doc="estimate the capture probability too")
-
-
-def _bool(path, key, value):
-    if not isinstance(value, bool):
-        raise SpecError(path, key, f"must be true or false, got {value!r}")
-    return value
+    capture: bool = S.key(True, kind=S.BOOL, doc="estimate the capture probability too")
 
 
 READS = Reads({"escape": tuple(Escape.__dataclass_fields__)})
@@ -123,7 +111,7 @@ def setup(cell, es) -> Setup:
 
     p = Params(*cell.params)
     gamma, k = p.linearised(cell.omega)
-    T = cell.Delta ** 2 / (2.0 * gamma)
+    T = theory.ou_variances(p, cell.omega, cell.Delta)[1]   # Var(v) = Delta^2 / (2 gamma): the temperature
     phi_CF = float(p.phi_CF(cell.omega))
     score = SCORES[es.score]
     E_1 = es.exit_level * T
@@ -139,13 +127,13 @@ def setup(cell, es) -> Setup:
 def escape_cell(cell, es) -> dict:
     """The cell's `runs` escape (and capture) estimates; their mean, standard error and cost."""
     from .. import splitting as SP
-    from ._paths import stream_seeds, stream_words
+    from ._paths import lane_words, stream_seeds
 
     base, values = cell.streams
     pb = setup(cell, es)
 
     def streams(purpose, run):
-        return lambda q, rows: stream_words([(base, (*values, purpose, run, q, int(r))) for r in rows])
+        return lambda q, rows: lane_words([(base, (*values, purpose, run, q, int(r))) for r in rows])
 
     def chooser(purpose, run):
         return np.random.Generator(np.random.SFC64(stream_seeds(base, *values, purpose, run, CHOOSE)[0]))
@@ -155,14 +143,12 @@ def escape_cell(cell, es) -> dict:
     esc_steps = cap_steps = 0
     for run in range(es.runs):
         n_lanes = es.flux_lanes
-        v, phi, t = np.full(n_lanes, cell.omega), np.full(n_lanes, pb.escape.phi_CF), np.zeros(n_lanes)
-        words = np.zeros((2 * 4, n_lanes), np.uint64)
-        states = streams(FLUX, run)(0, np.arange(n_lanes))
-        words[:4], words[4:] = states[:, 0, :].T, states[:, 1, :].T
+        v, phi = np.full(n_lanes, cell.omega), np.full(n_lanes, pb.escape.phi_CF)
+        words = streams(FLUX, run)(0, np.arange(n_lanes))
         crossings_at = np.zeros((max(4 * es.replicas, 1), 2))
         n_relax, n_steps = int(round(es.relax_time / es.dt)), int(round(es.flux_time / es.dt))
-        SP.flux(v, phi, t, words, pb.escape, pb.E_1, n_relax, 0, crossings_at)
-        crossings, time, _, failed = SP.flux(v, phi, t, words, pb.escape, pb.E_1, n_steps, n_relax, crossings_at)
+        SP.flux(v, phi, words, pb.escape, pb.E_1, n_relax, 0, crossings_at)
+        crossings, time, _, failed = SP.flux(v, phi, words, pb.escape, pb.E_1, n_steps, n_relax, crossings_at)
         esc_steps += n_lanes * (n_steps + n_relax)
         if failed or crossings == 0:
             return {**out, "status": int(Status.UNSTABLE if failed else Status.TIME_LIMIT)}

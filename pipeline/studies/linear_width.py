@@ -43,17 +43,17 @@ READS = Reads({"integrator": ("dt", "t_end", "transient"), "observables": ("extr
 def linear_cells(cells, integrator, observables):
     """Each cell's linearised flow on its Gaussian stream (the normals its lane would draw)."""
     from .. import kernels as K
-    from ._paths import stream_words
+    from ._paths import lane_words
 
     n_transient = int(round(integrator.transient / integrator.dt))
     n_measured = int(round((integrator.t_end - integrator.transient) / integrator.dt))
-    states = stream_words([c.streams for c in cells])   # (cells, 2 streams, words): the Gaussian one is used
+    words = lane_words([c.streams for c in cells])   # the normals are used
     out = []
-    for c, state in zip(cells, states):
+    for i, c in enumerate(cells):
         gamma, k = Params(*c.params).linearised(c.omega)
-        words = np.ascontiguousarray(state[:1].T)     # (WORDS, 1): one lane's stream
+        one = np.ascontiguousarray(words[:, i:i + 1])
         r = K.linearised_extremes(gamma, k, c.Delta, integrator.dt, n_transient, n_measured,
-                                  observables.extrema_band, words)
+                                  observables.extrema_band, one)
         ok = r.n_max > 0 and r.n_min > 0
         out.append({"status": int(Status.OK), "phi_max_mean": r.sum_max / r.n_max if ok else np.nan,
                     "phi_min_mean": r.sum_min / r.n_min if ok else np.nan, "n_phi_max": float(r.n_max),
