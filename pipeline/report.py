@@ -341,7 +341,11 @@ MIN_KEPT = 0.9   # a shift is fitted only where this fraction of the seeds never
 def _weighted_fit(x, y, se, intercept=False):
     """Weighted least squares of y on x (through the origin unless `intercept`): (coefficients, their standard
     errors, chi^2)."""
-    design = np.column_stack([np.ones_like(x), x] if intercept else [x])
+    return _weighted_lstsq(np.column_stack([np.ones_like(x), x] if intercept else [x]), y, se)
+
+
+def _weighted_lstsq(design, y, se):
+    """Weighted least squares of y on the columns of `design`: (coefficients, their standard errors, chi^2)."""
     weight = 1 / se ** 2
     cov = np.linalg.inv(design.T @ (design * weight[:, None]))
     coef = cov @ (design.T @ (weight * y))
@@ -599,10 +603,7 @@ def escape_action_table(data):
         y, y_se, x = np.log(h), se / h, 1.0 / Delta ** 2
         (a, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
         fixed, fixed_se, fixed_chi2 = _weighted_fit(x, y + 2 * np.log(Delta), y_se, intercept=True)
-        design = np.column_stack([np.ones_like(x), np.log(Delta), x])
-        weight = 1 / y_se ** 2
-        cov = np.linalg.inv(design.T @ (design * weight[:, None]))
-        coef = cov @ (design.T @ (weight * y))
+        coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(Delta), x]), y, y_se)
         S = float(d.escape_action)
         gamma, _ = p.linearised(float(w))
         lines += [f"omega = {w:g}: AMS rates ({ds.attrs['integrator']}) against 1/Delta^2; the slope -d ln h / "
@@ -624,9 +625,9 @@ def escape_action_table(data):
         lines += ["", "| fit | slope | / S_esc | chi^2 / dof |", "|---|---|---|---|",
                   f"| ln h = a - S / Delta^2 | {-slope:.5f} ± {slope_se:.5f} | {-slope / S:.4f} ± {slope_se / S:.4f} | "
                   f"{chi2:.1f} / {len(x) - 2} |",
-                  f"| ln h = a + b ln Delta - S / Delta^2 (b = {coef[1]:.2f} ± {math.sqrt(cov[1, 1]):.2f}) | "
-                  f"{-coef[2]:.5f} ± {math.sqrt(cov[2, 2]):.5f} | {-coef[2] / S:.4f} ± {math.sqrt(cov[2, 2]) / S:.4f} | "
-                  f"{float(np.sum(weight * (y - design @ coef) ** 2)):.1f} / {len(x) - 3} |",
+                  f"| ln h = a + b ln Delta - S / Delta^2 (b = {coef[1]:.2f} ± {coef_se[1]:.2f}) | "
+                  f"{-coef[2]:.5f} ± {coef_se[2]:.5f} | {-coef[2] / S:.4f} ± {coef_se[2] / S:.4f} | "
+                  f"{power_chi2:.1f} / {len(x) - 3} |",
                   f"| ln h + 2 ln Delta = a - S / Delta^2 (the theories' prefactor, E_b/T) | {-fixed[1]:.5f} ± "
                   f"{fixed_se[1]:.5f} | {-fixed[1] / S:.4f} ± {fixed_se[1] / S:.4f} | {fixed_chi2:.1f} / {len(x) - 2} |",
                   f"| S_esc (theory) | {S:.5f} | 1 | |",

@@ -33,7 +33,7 @@ from .. import spec as S
 from ..errors import SpecError
 from ..observables import crossing, seed_mean
 from ..labels import Variable, cf, declare, label_model, over_cells, status_output, status_variable
-from ..schemes import EULER_MARUYAMA, NOISY, SIEM
+from ..schemes import BY_NAME, EULER_MARUYAMA, NOISY, SIEM
 from ..status import Status
 from . import Plan, Study, phase
 from ._lanes import Reads, lane_plan, statistics_variables
@@ -51,19 +51,6 @@ def effective_Delta(Delta: float, noise: str, dt: float) -> float:
     return Delta if noise == "langevin" else Delta * math.sqrt(dt)
 
 
-def _names(allowed, what):
-    def read(path, key, value):
-        if not isinstance(value, list) or not value:
-            raise SpecError(path, key, f"must be a non-empty list of {what}")
-        for i, v in enumerate(value):
-            if v not in allowed:
-                raise SpecError(path, f"{key}[{i}]", f"must be one of {', '.join(allowed)}, got {v!r}")
-        if len(set(value)) != len(value):
-            raise SpecError(path, key, f"{what} must be distinct")
-        return tuple(value)
-    return read
-
-
 def _steps(path, key, value):
     if not isinstance(value, list) or not value:
         raise SpecError(path, key, "must be a non-empty list of numbers > 0, one per scheme")
@@ -75,12 +62,12 @@ class Readings:
     """The readings, and how each path runs and is measured (the phase study's definitions)."""
 
     scheme: tuple = S.key(kind=S.Kind("list of distinct noisy schemes (siem, euler_maruyama)",
-                                      _names(tuple(s.name for s in NOISY), "noisy schemes")),
+                                      S.distinct_list_of(tuple(s.name for s in NOISY), "noisy schemes")),
                           doc="the noisy integrators: siem (semi-implicit), euler_maruyama (explicit)")
     dt: tuple = S.key(kind=S.Kind("list of numbers > 0, one per scheme", _steps), units="1/sqrt(g a)",
                       doc="the step of each scheme, in order")
     noise: tuple = S.key(NOISE_CONVENTIONS, kind=S.Kind("list of distinct conventions (langevin, per_step)",
-                                                        _names(NOISE_CONVENTIONS, "conventions")),
+                                                        S.distinct_list_of(NOISE_CONVENTIONS, "conventions")),
                          units="Delta in g (g a)^(-1/4) (langevin, a white-noise strength) or g (per_step)",
                          doc="what Delta means: langevin, a step adds Delta sqrt(dt) xi (Eq. 4); per_step, "
                              "zeta ~ N(0, Delta^2) added as zeta dt, an effective Delta sqrt(dt)")
@@ -195,9 +182,10 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     label_model(ds, spec)
     measured = readings.t_end - readings.transient
     ok = ds.status == Status.OK
-    ds["f_CF"] = ds.cf_time.sum("seed", min_count=1) / (measured * ok.sum("seed").where(ok.any("seed")))
+    n_ok = ok.sum("seed").where(ok.any("seed"))   # seeds that count; NaN where none does
+    ds["f_CF"] = ds.cf_time.sum("seed", min_count=1) / (measured * n_ok)
     streak = xr.concat([ds.longest_streak >= N for N in readings.criterion], dim=ds.criterion)
-    ds["avalanching"] = streak.where(ok).sum("seed") / ok.sum("seed").where(ok.any("seed"))
+    ds["avalanching"] = streak.where(ok).sum("seed") / n_ok
     ds["avalanching"] = ds.avalanching.transpose(*spec.param_dims, "scheme", "noise", "omega", "Delta", "criterion")
     ds["transition"] = ds.omega.where(ds.avalanching >= 0.5).max("omega")
     levels = xr.DataArray(list(F_CF_LEVELS), dims="f_CF_level")
@@ -212,7 +200,7 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds["Delta_effective"] = xr.apply_ufunc(np.vectorize(effective_Delta), ds.Delta, ds.noise, ds.dt).transpose(
         *PER_READING)
     ds["omega_T"] = _omega_T(spec, ds)
-    ds.attrs.update({"integrator": "; ".join(f"{s}: {next(x for x in NOISY if x.name == s).summary}, dt={dt:g}"
+    ds.attrs.update({"integrator": "; ".join(f"{s}: {BY_NAME[s].summary}, dt={dt:g}"
                                              for s, dt in zip(readings.scheme, readings.dt)),
                      "base_seed": spec.sweep.base_seed, "measured_time": measured,
                      "cf_duration": readings.cf_duration, "width_omega": readings.width_omega})
