@@ -163,7 +163,14 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     raw_, draw_, wi_, ki_ = np.zeros(m, np.uint64), np.zeros(m), np.zeros(m), np.zeros(m)
     time_, aphi_, aphi2_, av_, peak_, ext_, anoise_, flag_ = (np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m),
                                                               np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m))
+    # Pass 2 writes the state it keeps or advances into these, and a plain loop copies it back: a select
+    # stored where its kept operand was loaded becomes a masked store (the kept value's store is dropped as
+    # a no-op), which AMD's Zen cores microcode at about 12 cycles each (docs/benchmarks.md, run G).
+    nv_, nphi_, nt_, next_, npeak_, nxi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
     W = np.zeros((STREAM_WORDS, m), np.uint64)   # the streams, padded; back in `words` at the end
+    NW = np.zeros((rng.WORDS, m), np.uint64)     # the normals' stream words a draw leaves (see nv_)
+    mag_ = np.zeros(m, np.uint64)
+    magf_ = mag_.view(np.float64)                # the same memory: rng.magnitude_bits as doubles
     W[:, :n] = words
     started = np.zeros(n, np.bool_)   # lanes this call advances (not failed before it)
     for i in range(n):
@@ -196,23 +203,28 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
                 a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
                 drawing = (P[P_DRAW, i] > 0.0) & (t_[i] < P[P_T_LAST, i])
                 r, a1, b1, c1, w1 = rng.next_uint64(a, b, c, w)
-                W[GAUSS, i] = a1 if drawing else a
-                W[GAUSS + 1, i] = b1 if drawing else b
-                W[GAUSS + 2, i] = c1 if drawing else c
-                W[GAUSS + 3, i] = w1 if drawing else w
+                NW[0, i] = a1 if drawing else a
+                NW[1, i] = b1 if drawing else b
+                NW[2, i] = c1 if drawing else c
+                NW[3, i] = w1 if drawing else w
                 raw_[i] = r
                 draw_[i] = 1.0 if drawing else 0.0
+            for i in range(m):
+                W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i] = NW[0, i], NW[1, i], NW[2, i], NW[3, i]
             for i in range(m):
                 idx = raw_[i] & np.uint64(0xff)
                 wi_[i] = rng.WI[idx]
                 ki_[i] = rng.KI_F[idx]
+                mag_[i] = rng.magnitude_bits(raw_[i])
             for i in range(m):
-                x, accepted = rng.ziggurat_fast(raw_[i], wi_[i], ki_[i])
+                x, accepted = rng.ziggurat_fast_mag(magf_[i], raw_[i], wi_[i], ki_[i])
                 drawing = draw_[i] > 0.0
-                total = x if j == 0 else xi_[i] + x
-                xi_[i] = total if (drawing & accepted) else xi_[i]
+                kept = xi_[i]
+                total = x if j == 0 else kept + x
+                nxi_[i] = total if (drawing & accepted) else kept
                 draw_[i] = 1.0 if (drawing & ~accepted) else 0.0
             for i in range(m):
+                xi_[i] = nxi_[i]
                 if draw_[i] > 0.0:
                     x = rng.normal_finish(W, GAUSS, i, raw_[i])
                     xi_[i] = x if j == 0 else xi_[i] + x
@@ -233,20 +245,25 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
                         & ((phi1 > P[P_PHI_S, i]) | ((v1 > 0.0) & (P[P_RATE, i] * v * v1 >= BRIDGE_CUTOFF)))
                         & (phi1 >= P[P_LOW, i]) & (phi1 <= P[P_HIGH, i]) & (t + dt < P[P_NEXT, i]))
             follows = ((mode > 0.0) & (phi1 > ext)) | ((mode < 0.0) & (phi1 < ext))
-            v_[i] = v1 if ordinary else v
-            phi_[i] = phi1 if ordinary else phi
-            t_[i] = t + dt if ordinary else t
-            time_[i] = time_[i] + dt if ordinary else time_[i]
+            nv_[i] = v1 if ordinary else v
+            nphi_[i] = phi1 if ordinary else phi
+            nt_[i] = t + dt if ordinary else t
+            next_[i] = phi1 if (ordinary & follows) else ext
+            peak = peak_[i]
+            npeak_[i] = max(peak, phi1) if ordinary else peak
+            # The sums add +0.0 when the step is not taken: exact, as a sum that starts at +0.0 is never -0.0.
             dphi, dphi2, dv = flow_integrals(phi, phi1, v, v1, dt)
-            aphi_[i] = aphi_[i] + dphi if ordinary else aphi_[i]
-            aphi2_[i] = aphi2_[i] + dphi2 if ordinary else aphi2_[i]
-            av_[i] = av_[i] + dv if ordinary else av_[i]
-            peak_[i] = max(peak_[i], phi1) if ordinary else peak_[i]
-            anoise_[i] = anoise_[i] + P[P_NOISE, i] * xi_[i] if ordinary else anoise_[i]
-            ext_[i] = phi1 if (ordinary & follows) else ext
-            flag = (not ordinary) and P[P_RUN, i] > 0.0
+            time_[i] = time_[i] + (dt if ordinary else 0.0)
+            aphi_[i] = aphi_[i] + (dphi if ordinary else 0.0)
+            aphi2_[i] = aphi2_[i] + (dphi2 if ordinary else 0.0)
+            av_[i] = av_[i] + (dv if ordinary else 0.0)
+            kick = P[P_NOISE, i] * xi_[i]   # loaded whatever the step: loads under a condition are masked too
+            anoise_[i] = anoise_[i] + (kick if ordinary else 0.0)
+            flag = (not ordinary) & (P[P_RUN, i] > 0.0)
             flag_[i] = 1.0 if flag else 0.0
             flagged += 1 if flag else 0
+        for i in range(m):
+            v_[i], phi_[i], t_[i], ext_[i], peak_[i] = nv_[i], nphi_[i], nt_[i], next_[i], npeak_[i]
         # 3. The exact step of each flagged lane.
         if flagged:
             for i in range(n):

@@ -75,6 +75,29 @@ def ziggurat_fast(r, wi, ki):
     return x, float(np.int64(rabs)) < ki
 
 
+# The ziggurat's magnitude, 52 bits, as a double without an integer conversion: AVX2 has no vector
+# int64-to-double, so float(np.int64(rabs)) splits a vector loop into a scalar conversion per lane. OR-ing
+# the bits into the mantissa of 2**52 and subtracting 2**52 is exact for every value below 2**52.
+MAG_BITS = np.uint64(0x000fffffffffffff)
+TWO52_BITS = np.uint64(0x4330000000000000)   # 2.0**52 as a double's bits
+TWO52 = 4503599627370496.0
+
+
+@njit(inline="always", **JIT)
+def magnitude_bits(r):
+    """The bits of the double 2**52 + rabs, rabs the 52-bit magnitude the ziggurat takes from the word r."""
+    return ((r >> np.uint64(9)) & MAG_BITS) | TWO52_BITS
+
+
+@njit(inline="always", **JIT)
+def ziggurat_fast_mag(mag, r, wi, ki):
+    """ziggurat_fast given mag = 2**52 + rabs as a double (magnitude_bits reinterpreted): the same x and
+    acceptance, bit for bit (the negation of numpy's product is exact either way)."""
+    rabs = mag - TWO52
+    x = rabs * wi
+    return (-x if (r >> np.uint64(8)) & np.uint64(1) else x), rabs < ki
+
+
 @njit(**JIT)
 def normal_finish(words, k, i, r):
     """numpy's random_standard_normal past the fast path that rejected the raw word r: the wedge and
