@@ -360,3 +360,132 @@ def escape_action(p: Params, omega, linear=False, eps=1e-3, n_theta=240, h=0.02,
         S = shoot(theta)
         width /= 20
     return float(np.min(S))
+
+
+# ---------------------------------------------------------------------------------------------
+# Capture (issue 21, item 4): an avalanche released at (0, phi_s) below omega_T stops; noise can carry it
+# into the basin of continuous flow. The basin's edge is the orbit that grazes the wall v = 0 where the
+# drift vanishes, at phi_d: points inside it never reach the wall, points outside do.
+
+def _drift_flow(p: Params, omega, sign=1.0):
+    """The noiseless Eqs. (4)-(5), (v, phi) -> (dv/dt, dphi/dt), forward (sign 1) or backward in time."""
+    def F(v, phi):
+        return sign * p.drift(v, phi), sign * (omega - v)
+    return F
+
+
+def _rk4(F, x, h):
+    k1 = F(*x)
+    k2 = F(*[a + 0.5 * h * b for a, b in zip(x, k1)])
+    k3 = F(*[a + 0.5 * h * b for a, b in zip(x, k2)])
+    k4 = F(*[a + h * b for a, b in zip(x, k3)])
+    return [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+
+
+def basin_edge(p: Params, omega, h=1e-3, t_max=400.0):
+    """The edge of the continuous-flow basin: (v, phi) along the grazing orbit, from where it leaves the
+    wall at (0, phi_g) to where it touches it at (0, phi_d), and phi_g.
+
+    Followed backward from the graze, the orbit spirals away from the stable focus until it meets the
+    wall again, at phi_g. The orbit and the wall between phi_d and phi_g enclose the basin: an avalanche
+    from rest is captured exactly when phi_s <= phi_g, so phi_g(omega_T) = phi_s (to 6e-8 at the
+    paper's parameters, tests/test_escape.py). Raises ValueError when the orbit does not return within
+    t_max (no basin bounded by the wall: the focus is unstable or an unstable cycle bounds it).
+    """
+    F = _drift_flow(p, omega, sign=-1.0)
+    x = [0.0, p.phi_d]
+    v, phi = [0.0], [p.phi_d]
+    for _ in range(int(t_max / h)):
+        new = _rk4(F, x, h)
+        if new[0] <= 0.0 and len(v) > 10:
+            w = x[0] / (x[0] - new[0])
+            phi_g = x[1] + w * (new[1] - x[1])
+            return np.array([0.0, *v[::-1]]), np.array([phi_g, *phi[::-1]]), phi_g
+        x = new
+        v.append(x[0])
+        phi.append(x[1])
+    raise ValueError(f"omega = {omega}: the grazing orbit does not return to the wall within t = {t_max}")
+
+
+def _in_basin(p: Params, omega):
+    """inside(v, phi) -> bool array: within the basin of continuous flow (star-shaped about the focus,
+    checked), by the edge's radius interpolated in the angle about the focus; and phi_g."""
+    v, phi, phi_g = basin_edge(p, omega)
+    wall = np.linspace(p.phi_d, phi_g, 202)[1:-1]
+    V, P = np.concatenate([v, np.zeros_like(wall)]), np.concatenate([phi, wall])
+    c = float(p.phi_CF(omega))
+    theta, r = np.arctan2(V - omega, P - c), np.hypot(V - omega, P - c)
+    turn = np.diff(np.unwrap(theta))
+    if not ((turn > 0).all() or (turn < 0).all()):
+        raise ValueError(f"omega = {omega}: the basin is not star-shaped about the focus")
+    order = np.argsort(theta)
+    theta, r = theta[order], r[order]
+
+    def inside(vq, phiq):
+        angle = np.arctan2(vq - omega, phiq - c)
+        return np.hypot(vq - omega, phiq - c) < np.interp(angle, theta, r, period=2 * math.pi)
+    return inside, phi_g
+
+
+def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refinements=4) -> float:
+    """S_cap: the Freidlin-Wentzell action for an avalanche released at (0, phi_s) to enter the basin of
+    continuous flow, the exponent of the capture probability 1 - p_short ~ exp(-S_cap / Delta^2) below
+    omega_T; 0 at and above omega_T, where the noiseless avalanche is captured.
+
+    Convention as escape_action's: the action is (1/2) int (dv/dt - f)^2 dt, and a free end time makes
+    the optimal path a zero-energy trajectory of H = p_v (f + p_v / 2) + p_phi (omega - v), so that
+    p . dx/dt = p_v^2 / 2 and p_phi(0) follows from p_v(0). The one-parameter family in p_v(0) is shot
+    by RK4 (step h) until it enters the basin (S there) or reaches the wall (lost). The action grows from
+    the momentum at which the family first touches the basin's edge, so the minimum sits on that
+    threshold: a scan of n momenta in [-p_max, p_max] brackets it, and each refinement narrows it 40-fold.
+    """
+    inside, phi_g = _in_basin(p, omega)
+    if phi_g >= p.phi_s:
+        return 0.0
+    tan_phi_d, dOm = p.tan_phi_d, p.dOm
+    f0 = float(p.drift(0.0, p.phi_s))
+
+    def rhs(v, phi, pv, pphi):
+        s, c = np.sin(phi), np.cos(phi)
+        f = s - c * (tan_phi_d + dOm * v * v)
+        f_v, f_phi = -2.0 * dOm * v * c, c + s * (tan_phi_d + dOm * v * v)
+        return f + pv, omega - v, -(f_v * pv - pphi), -f_phi * pv, 0.5 * pv * pv
+
+    def shoot(pv0):
+        pv0 = np.asarray(pv0, float)
+        state = [np.zeros_like(pv0), np.full_like(pv0, p.phi_s), pv0, -pv0 * (f0 + 0.5 * pv0) / omega,
+                 np.zeros_like(pv0)]
+        S = np.full(pv0.shape, np.inf)
+        alive = f0 + pv0 > 0.0          # else the pile does not start
+        for _ in range(int(t_max / h)):
+            k1 = rhs(*state[:4])
+            k2 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k1)])
+            k3 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k2)])
+            k4 = rhs(*[x + h * d for x, d in zip(state[:4], k3)])
+            new = [x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(state, k1, k2, k3, k4)]
+            alive &= new[0] > 0.0
+            hit = alive & inside(new[0], new[1])
+            if hit.any():   # S where the path crosses the edge, linear in the last step
+                S[hit] = new[4][hit]
+                alive &= ~hit
+            state = new
+            if not alive.any():
+                break
+        return S
+
+    pv0 = np.concatenate([-np.geomspace(p_max, 1e-7, n // 2), np.geomspace(1e-7, p_max, n // 2)])
+    S = shoot(pv0)
+    if not np.isfinite(S).any():
+        raise ValueError(f"omega = {omega}: no path of |p_v(0)| <= {p_max} enters the basin")
+    best = int(np.argmin(S))
+    # the threshold: the neighbour of the best on the side where paths are lost
+    lost = best - 1 if best > 0 and not np.isfinite(S[best - 1]) else best + 1
+    if not 0 <= lost < len(S) or np.isfinite(S[lost]):
+        return float(S[best])     # the minimum is interior: no threshold to refine
+    a, b = pv0[lost], pv0[best]   # a lost, b captured
+    for _ in range(refinements):  # each shot narrows the bracket 40-fold
+        trial = np.linspace(a, b, 41)
+        entered = np.isfinite(shoot(trial))
+        first = int(np.argmax(entered))
+        a, b = trial[first - 1], trial[first]
+    return float(shoot(np.array([b]))[0])

@@ -276,3 +276,77 @@ cf_duration = 20
             out[workers] = ds.load()
     for name in out[1].data_vars:
         np.testing.assert_array_equal(out[1][name].values, out[2][name].values, err_msg=name)
+
+
+def test_the_basin_edge_meets_the_wall_at_phi_s_exactly_at_omega_T():
+    """The grazing orbit, followed backward from (0, phi_d), returns to the wall at phi_g; an avalanche from
+    rest is captured when phi_s <= phi_g. The deterministic study's omega_T = 0.2271484 (forward RK4
+    avalanches, docs/results.md) must be where phi_g = phi_s: an independent route to the same number."""
+    from pipeline import theory
+
+    from .helpers import PAPER
+
+    _, _, phi_g = theory.basin_edge(PAPER, 0.2271484)
+    assert abs(phi_g - PAPER.phi_s) < 2e-7     # omega_T's last digit moves phi_g by 1.4e-8
+    assert theory.basin_edge(PAPER, 0.20)[2] < PAPER.phi_s < theory.basin_edge(PAPER, 0.25)[2]
+
+
+def test_the_capture_action_vanishes_at_omega_T_and_converges():
+    """S_cap is 0 from omega_T on and grows below it; a finer step and scan change it by under 1e-3."""
+    from pipeline import theory
+
+    from .helpers import PAPER
+
+    assert theory.capture_action(PAPER, 0.2272) == 0.0 and theory.capture_action(PAPER, 0.3) == 0.0
+    s = [theory.capture_action(PAPER, w) for w in (0.225, 0.22, 0.2, 0.15)]
+    assert 0.0 < s[0] < s[1] < s[2] < s[3]
+    assert theory.capture_action(PAPER, 0.2, h=0.0025, n=400) == pytest.approx(s[2], rel=1e-3)
+
+
+def test_the_capture_action_is_the_minimum_a_direct_optimisation_finds():
+    """An independent route to S_cap: minimise (1/2) int u^2 dt over a piecewise-constant noise u(t) on
+    30 intervals of [0, T] (scipy's SLSQP), with v >= 0 at every RK4 substep (a path that reaches the wall
+    stops) and the end inside the basin. Any such path bounds S_cap from above, and the best over T lies
+    within 3 % of the shooting's value (the control's 30 pieces are the gap)."""
+    from scipy.optimize import minimize
+
+    from pipeline import theory
+
+    from .helpers import PAPER as p
+
+    omega, n, sub = 0.2, 30, 10
+    v, phi, phi_g = theory.basin_edge(p, omega)
+    wall = np.linspace(p.phi_d, phi_g, 202)[1:-1]
+    V, P = np.concatenate([v, np.zeros_like(wall)]), np.concatenate([phi, wall])
+    c = float(p.phi_CF(omega))
+    theta, r = np.arctan2(V - omega, P - c), np.hypot(V - omega, P - c)
+    order = np.argsort(theta)
+
+    def margin(x):   # > 0 inside the basin
+        return np.interp(np.arctan2(x[0] - omega, x[1] - c), theta[order], r[order], period=2 * np.pi) - \
+            np.hypot(x[0] - omega, x[1] - c)
+
+    def path(u, T):
+        h, x, vs = T / (n * sub), np.array([0.0, p.phi_s]), []
+        for uk in u:
+            def F(y, uk=uk):
+                return np.array([float(p.drift(y[0], y[1])) + uk, omega - y[0]])
+            for _ in range(sub):
+                k1 = F(x)
+                k2 = F(x + 0.5 * h * k1)
+                k3 = F(x + 0.5 * h * k2)
+                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + F(x + h * k3))
+                vs.append(x[0])
+        return x, np.array(vs)
+
+    direct = []
+    for T in (5.0, 6.0):
+        res = minimize(lambda u: 0.5 * np.sum(u * u) * T / n, np.full(n, 0.01), method="SLSQP",
+                       constraints=[{"type": "ineq", "fun": lambda u: 1e3 * margin(path(u, T)[0])},
+                                    {"type": "ineq", "fun": lambda u: 1e3 * path(u, T)[1]}],
+                       options={"maxiter": 200, "ftol": 1e-12})
+        end, vs = path(res.x, T)
+        assert res.success and margin(end) > -1e-9 and vs.min() > -1e-9
+        direct.append(res.fun)
+    shooting = theory.capture_action(p, omega)
+    assert shooting * (1 - 1e-3) < min(direct) < shooting * 1.03
