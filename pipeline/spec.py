@@ -187,6 +187,16 @@ SCHEME = Kind("rk4, euler (explicit) or semi_implicit_euler", one_of(_DETERMINIS
 SCHEME_NAMES = Kind("list of distinct scheme names (rk4, euler, semi_implicit_euler)",
                     distinct_list_of(_DETERMINISTIC, "scheme names", "schemes"))
 BOOL = Kind("true or false", _bool)
+
+
+def _fraction(path, key, value):
+    x = float(_number(path, key, value, positive=True))
+    if not x < 1.0:
+        raise SpecError(path, key, f"must be in (0, 1), got {x:g}")
+    return x
+
+
+FRACTION = Kind("number in (0, 1)", _fraction)
 TRAJECTORIES = Kind("list of tables {omega, Delta, seed}, each in the sweep", _trajectories)
 
 

@@ -26,6 +26,9 @@ Two problems use it (the escape study):
            by paths that came from A (`flux`), P from AMS started at those crossings.
   capture  from release, (0, phi_s); A: a stop (a short avalanche); B: still flowing at cf_duration; score:
            the time survived. p = 1 - p_short.
+  basin    from release; A: a stop; B: a depth `hi` inside the basin of continuous flow (theory.basin_edge);
+           score: the depth (the capture study, at noise so small that nearly every avalanche is short:
+           they stop at about the same time, so the time survived tells them apart no more).
 """
 from __future__ import annotations
 
@@ -55,6 +58,7 @@ class Score(IntEnum):
     VELOCITY = 1   # (omega - v) / omega, the way from the flow's velocity to the wall v = 0, from 0 to 1
     TIME = 2       # the time survived since release, from 0 to cf_duration (capture)
     NONLINEAR_ENERGY = 3   # u^2/2 + V(phi), V the potential of the drift at v = omega (energy_nonlinear)
+    BASIN = 4      # 1 - r / r_edge(angle) about the focus: 0 on the basin's edge, 1 at the focus (basin_depth)
 
 
 SCORES = {"energy": Score.ENERGY, "velocity": Score.VELOCITY, "nonlinear_energy": Score.NONLINEAR_ENERGY}
@@ -86,6 +90,8 @@ class Problem(NamedTuple):
     n_levels: int
     t_max: float       # a replica still running after this long fails (a guard, never reached in practice)
     phi_bound: float
+    edge: np.ndarray = np.ones(1)   # Score.BASIN: the basin edge's radii about the focus at evenly spaced angles
+                                    # from -pi (theory.basin_radii); unread by the other scores
 
 
 @njit(inline="always", **JIT)
@@ -100,6 +106,19 @@ def energy_nonlinear(v, phi, omega, phi_CF, tan_phi_CF):
     vanishes at phi_CF): V = cos phi_CF - cos phi - tan phi_CF (sin phi - sin phi_CF), k y^2 / 2 near the focus."""
     u = v - omega
     return 0.5 * u * u + math.cos(phi_CF) - math.cos(phi) - tan_phi_CF * (math.sin(phi) - math.sin(phi_CF))
+
+
+@njit(inline="always", **JIT)
+def basin_depth(v, phi, omega, phi_CF, edge):
+    """1 - r / r_edge(angle), (v, phi) about the focus: 0 on the basin's edge, 1 at the focus, < 0 outside; the
+    edge's radius interpolated linearly between the table's evenly spaced angles."""
+    du, dy = v - omega, phi - phi_CF
+    n = edge.shape[0]
+    x = (math.atan2(du, dy) + math.pi) * (n / (2.0 * math.pi))
+    j = int(x)
+    f = x - j
+    j = j % n
+    return 1.0 - math.sqrt(du * du + dy * dy) / (edge[j] * (1.0 - f) + edge[(j + 1) % n] * f)
 
 
 @njit(inline="always", **JIT)
@@ -156,6 +175,7 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
     dt, noise, L = pb.dt, pb.noise, pb.n_levels
     tan_phi_d, dOm, omega, phi_CF, k = pb.tan_phi_d, pb.dOm, pb.omega, pb.phi_CF, pb.k
     energy_score, time_score, nonlinear = pb.score == Score.ENERGY, pb.score == Score.TIME, pb.score == Score.NONLINEAR_ENERGY
+    basin = pb.score == Score.BASIN
     tan_phi_CF = math.tan(phi_CF)
     steps = 0
     for i in rows:
@@ -182,6 +202,15 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
                     new, done = L, Outcome.IN_B
                 else:
                     new = level_of(t1, pb.lo, pb.hi, L)
+            elif basin:
+                if stop:
+                    new, done = top, Outcome.IN_A
+                else:
+                    score = basin_depth(v1, phi1, omega, phi_CF, pb.edge)
+                    if score >= pb.hi:
+                        new, done = L, Outcome.IN_B
+                    else:
+                        new = level_of(score, pb.lo, pb.hi, L)
             elif stop:
                 new, done = L, Outcome.IN_B
             else:

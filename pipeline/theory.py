@@ -407,9 +407,10 @@ def basin_edge(p: Params, omega, h=1e-3, t_max=400.0):
     raise ValueError(f"omega = {omega}: the grazing orbit does not return to the wall within t = {t_max}")
 
 
-def _in_basin(p: Params, omega):
-    """inside(v, phi) -> bool array: within the basin of continuous flow (star-shaped about the focus,
-    checked), by the edge's radius interpolated in the angle about the focus; and phi_g."""
+def _edge_polar(p: Params, omega):
+    """The basin's edge (the grazing orbit and the wall between phi_d and phi_g) as (angle, radius) about the
+    focus (v, phi) = (omega, phi_CF), sorted by angle, the angle atan2(v - omega, phi - phi_CF); and phi_g.
+    Raises ValueError unless the basin is star-shaped about the focus (each angle meets the edge once)."""
     v, phi, phi_g = basin_edge(p, omega)
     wall = np.linspace(p.phi_d, phi_g, 202)[1:-1]
     V, P = np.concatenate([v, np.zeros_like(wall)]), np.concatenate([phi, wall])
@@ -419,7 +420,20 @@ def _in_basin(p: Params, omega):
     if not ((turn > 0).all() or (turn < 0).all()):
         raise ValueError(f"omega = {omega}: the basin is not star-shaped about the focus")
     order = np.argsort(theta)
-    theta, r = theta[order], r[order]
+    return theta[order], r[order], phi_g
+
+
+def basin_radii(p: Params, omega, n=720) -> np.ndarray:
+    """The basin edge's radius about the focus at n angles evenly spaced from -pi, for splitting.basin_depth."""
+    theta, r, _ = _edge_polar(p, omega)
+    return np.interp(-math.pi + 2 * math.pi * np.arange(n) / n, theta, r, period=2 * math.pi)
+
+
+def _in_basin(p: Params, omega):
+    """inside(v, phi) -> bool array: within the basin of continuous flow, by the edge's radius interpolated in
+    the angle about the focus; and phi_g."""
+    theta, r, phi_g = _edge_polar(p, omega)
+    c = float(p.phi_CF(omega))
 
     def inside(vq, phiq):
         angle = np.arctan2(vq - omega, phiq - c)
@@ -489,3 +503,32 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
         first = int(np.argmax(entered))
         a, b = trial[first - 1], trial[first]
     return float(shoot(np.array([b]))[0])
+
+
+def boundary_omega(p: Params, lo=0.08, hi=0.20, xtol=1e-4) -> tuple[float, float]:
+    """omega* where S_cap = S_esc, and the action there: the limit of the phase boundary f_CF = 1/2 as
+    Delta -> 0, where both rates are activated and the smaller action wins. S_cap - S_esc falls through 0
+    between lo and hi (S_cap falls to 0 at omega_T, S_esc grows as gamma omega^2); regula falsi with the
+    Illinois correction, until a step moves omega by less than xtol."""
+    def gap(w):
+        S_esc = escape_action(p, w)
+        return capture_action(p, w) - S_esc, S_esc
+
+    a, b = lo, hi
+    (fa, _), (fb, _) = gap(a), gap(b)
+    if not fa > 0 > fb:
+        raise ValueError(f"S_cap - S_esc does not change sign between omega = {lo} and {hi}")
+    side, last = 0, math.inf
+    for _ in range(50):
+        c = b - fb * (b - a) / (fb - fa)
+        fc, S_esc = gap(c)
+        if fc > 0:
+            a, fa = c, fc
+            fb, side = (0.5 * fb if side == -1 else fb), -1
+        else:
+            b, fb = c, fc
+            fa, side = (0.5 * fa if side == 1 else fa), 1
+        if abs(c - last) < xtol:
+            break
+        last = c
+    return c, S_esc

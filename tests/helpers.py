@@ -224,6 +224,24 @@ CASES = {
         flux_time = 50
         cf_duration = 20
         """),
+    # capture into the basin by splitting on its depth, below omega_T
+    "capture": ("capture", MODEL + """
+        [sweep]
+        omega = [0.2]
+        Delta = [0.004]
+        seeds = 1
+        base_seed = 13
+        [capture]
+        replicas = 20
+        killed = 4
+        runs = 2
+        levels = 50
+        """),
+    # the two actions on either side of omega*, and omega* between them
+    "actions": ("actions", MODEL + """
+        [sweep]
+        omega = [0.11, 0.13]
+        """),
     # the linearised flow at two Deltas: the trigger's fixed band in its extremes
     "linear_width": ("linear_width", MODEL + """
         [sweep]

@@ -34,7 +34,7 @@ def keys(spec):
 def test_every_study_module_declares_itself():
     registry = studies.registry()
     assert set(registry) == {"deterministic", "noisy", "ramp", "accuracy", "schemes", "continuous_ramp", "phase",
-                             "readings", "linear_width", "escape"}
+                             "readings", "linear_width", "escape", "capture", "actions"}
     datasets = [d for s in registry.values() for d in s.datasets]
     assert len(datasets) == len(set(datasets)), "a canonical dataset belongs to one study"
     for name, s in registry.items():
