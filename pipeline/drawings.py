@@ -303,6 +303,82 @@ def fig_escape_rates(data):
     return fig
 
 
+BOUNDARY_DELTA_MAX = 0.03   # the phase boundary panel: the Deltas nearest the limit (beyond, f_CF = 1/2 is at 0.26+)
+
+
+def _boundary_with_error(phase, D, tau, level):
+    """omega where the seeds' mean f_CF crosses `level` at one Delta, and its jackknife error over the seeds
+    (NaN where a leave-one-out mean does not cross)."""
+    f = phase.f_CF.sel(Delta=D, cf_duration=tau).transpose("seed", "omega").values
+    at = crossing(phase.omega, f.mean(axis=0), level)
+    n = f.shape[0]
+    out = [crossing(phase.omega, np.delete(f, i, axis=0).mean(axis=0), level) for i in range(n)]
+    if at is None or any(o is None for o in out):
+        return math.nan, math.nan
+    return at, math.sqrt((n - 1) / n * np.sum((np.array(out) - np.mean(out)) ** 2))
+
+
+@figure("phase_boundary", "actions", "phase", "capture_delta")
+def fig_phase_boundary(data):
+    """Issue 21, items 4-5: (a) the actions of escape and capture against omega, and omega* where they are equal;
+    (b) the phase boundary f_CF = 1/2 (and the band 0.1-0.9) by brute force against Delta^2, beside omega* at
+    Delta = 0; (c) the capture probabilities by splitting against 1/Delta^2, beside the slope S_cap."""
+    actions, phase, capture = data["actions"], data.get("phase"), data.get("capture_delta")
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
+    star = float(actions.omega_star)
+    a.plot(actions.omega, actions.escape_action, "o-", color="C0", ms=4, label="$S_{esc}$: escape from continuous flow")
+    a.plot(actions.omega, actions.capture_action, "s-", color="C3", ms=4, label="$S_{cap}$: capture of an avalanche")
+    a.axvline(star, color="k", lw=0.8, ls="--")
+    a.annotate(f"$\\omega^*$ = {star:.4f}", (star, 0.97), xycoords=("data", "axes fraction"), ha="left", va="top",
+               fontsize=8, xytext=(3, 0), textcoords="offset points")
+    a.set_xlabel("rotation rate $\\omega$")
+    a.set_ylabel("Freidlin-Wentzell action (rate $\\sim e^{-S/\\Delta^2}$)")
+    a.legend(fontsize=7, loc="center left")
+    a.set_title("the two actions (theory, shooting)", fontsize=9)
+    b.errorbar([0.0], [star], fmt="*", ms=11, color="k", label="$\\omega^*$ ($S_{cap} = S_{esc}$), $\\Delta \\to 0$")
+    small = [float(D) for D in phase.Delta.values if 0 < D <= BOUNDARY_DELTA_MAX] if phase is not None else []
+    if small:
+        tau = canonical_cf_duration(phase)
+        for level, fmt, color, label in ((0.5, "o", "C2", "$f_{CF}$ = 1/2"), (0.1, "v", "C0", "$f_{CF}$ = 0.1"),
+                                         (0.9, "^", "C3", "$f_{CF}$ = 0.9")):
+            points = [(D * D, *_boundary_with_error(phase, D, tau, level)) for D in small]
+            x, y, e = (np.array(v) for v in zip(*points))
+            b.errorbar(x, y, e, fmt=fmt, color=color, ms=5, capsize=2, mfc="none" if level != 0.5 else color,
+                       label=f"brute force, {label} (± jackknife over seeds)")
+            if level == 0.5:   # what a boundary shifted by c Delta^2 from omega* would do, through the smallest Delta
+                guide = np.linspace(0.0, x.max(), 50)
+                b.plot(guide, star + (y[0] - star) / x[0] * guide, ":", color="C2", lw=1,
+                       label="$\\omega^* + c\\,\\Delta^2$ through the smallest $\\Delta$")
+    b.set_xlim(-0.05 * max(D * D for D in small or [1e-3]), None)
+    b.set_xlabel(f"noise strength $\\Delta^2$ ($\\Delta$ <= {BOUNDARY_DELTA_MAX:g})")
+    b.set_ylabel("rotation rate $\\omega$ of the boundary")
+    b.legend(fontsize=7, loc="upper left")
+    b.set_title("the phase boundary as $\\Delta \\to 0$", fontsize=9)
+    if capture is not None:
+        cap = capture.isel(seed=0) if "seed" in capture.dims else capture
+        for k, w in enumerate(cap.omega.values):
+            d = cap.sel(omega=w)
+            ok = (d.capture_probability > 0).values
+            P, se, x = d.capture_probability.values[ok], d.capture_probability_se.values[ok], 1 / d.Delta.values[ok] ** 2
+            lower = np.minimum(se, 0.999 * P)   # a log axis: clip the bar at the value's 1/1000
+            c.errorbar(x, P, [lower, se], fmt="o", color=f"C{k}", ms=4, capsize=2,
+                       label=f"splitting, $\\omega$ = {float(w):g}")
+            S = float(d.capture_action)
+            ref = int(np.argmin(np.abs(S * x - 6.0)))   # the line through the cell nearest S_cap / Delta^2 = 6
+            line = P[ref] * np.exp(-S * (x - x[ref]))
+            c.plot(x, line, "--", color=f"C{k}", lw=1, label=f"slope $S_{{cap}}$ = {S:.3g} (theory)")
+        c.set_yscale("log")
+        c.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
+        c.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+        c.set_xlabel("$1/\\Delta^2$ (Arrhenius: a straight line of slope $-S_{cap}$)")
+        c.set_ylabel("capture probability (± s.e. of the runs)")
+        c.legend(fontsize=7, loc="lower left")
+        c.set_title("capture below $\\omega_T$: splitting against $S_{cap}$", fontsize=9)
+    else:
+        c.set_visible(False)
+    return fig
+
+
 @figure("phase_diagram", "phase", "deterministic")
 def fig_phase_diagram(data):
     """Issue 12 item 5: (a) the (omega, Delta) plane by f_CF (seeds pooled) with the regime thresholds, the

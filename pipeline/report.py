@@ -641,6 +641,54 @@ def escape_action_table(data):
     return lines
 
 
+CAPTURE_FIT = (2.0, 12.0)   # S_cap / Delta^2 fitted: rare enough for Arrhenius, resolved by 16 runs
+
+
+@report("capture_action", "capture_delta", "actions")
+def capture_action_table(data):
+    """The Arrhenius slope of the AMS capture probabilities against the Freidlin-Wentzell action S_cap, and the
+    limit omega* of the phase boundary where S_cap = S_esc."""
+    ds, actions = data["capture_delta"].isel(seed=0), data["actions"]
+    lo, hi = CAPTURE_FIT
+    lines = [f"Capture of an avalanche from rest, AMS on the basin's depth ({ds.attrs['integrator']}), against "
+             f"1/Delta^2. S_cap = `theory.capture_action` (shooting into the basin, whose edge is the orbit grazing "
+             f"the wall at phi_d). The slope -d ln P / d(1/Delta^2) by weighted least squares over the cells with "
+             f"{lo:g} <= S_cap / Delta^2 <= {hi:g}.", "",
+             "| omega | Delta | S_cap / Delta^2 | P | rel. error | ln P + S_cap / Delta^2 | runs' median / mean |",
+             "|---|---|---|---|---|---|---|"]
+    fits = []
+    for w in ds.omega.values:
+        d = ds.sel(omega=w)
+        S = float(d.capture_action)
+        P, se, D = d.capture_probability.values, d.capture_probability_se.values, d.Delta.values
+        runs = d.capture_probability_run.values
+        for i in range(D.size):
+            if not (np.isfinite(P[i]) and P[i] > 0):
+                lines.append(f"| {w:.2f} | {D[i]:g} | {S / D[i] ** 2:.1f} | {P[i]:.2e} | — | — | — |")
+                continue
+            lines.append(f"| {w:.2f} | {D[i]:g} | {S / D[i] ** 2:.1f} | {P[i]:.3e} | {100 * se[i] / P[i]:.0f} % | "
+                         f"{math.log(P[i]) + S / D[i] ** 2:.2f} | {float(np.median(runs[i])) / P[i]:.2f} |")
+        use = np.isfinite(P) & (P > 0) & (S / D ** 2 >= lo) & (S / D ** 2 <= hi)
+        x, y, y_se = 1.0 / D[use] ** 2, np.log(P[use]), se[use] / P[use]
+        (_, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
+        coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(D[use]), x]), y, y_se)
+        n = int(use.sum())
+        fits += [f"| {w:.2f} | ln P = a - S / Delta^2 | {n} | {-slope:.3e} ± {slope_se:.1e} | "
+                 f"{-slope / S:.3f} ± {slope_se / S:.3f} | {chi2:.2f} / {n - 2} |",
+                 f"| {w:.2f} | ln P = a + b ln Delta - S / Delta^2 (b = {coef[1]:.2f} ± {coef_se[1]:.2f}) | {n} | "
+                 f"{-coef[2]:.3e} ± {coef_se[2]:.1e} | {-coef[2] / S:.3f} ± {coef_se[2] / S:.3f} | "
+                 f"{power_chi2:.2f} / {n - 3} |"]
+    lines += ["", "| omega | fit | cells | slope | slope / S_cap | chi^2 / dof |", "|---|---|---|---|---|---|",
+              *fits, "", "S_cap and S_esc (`theory.escape_action`) at the dataset's omegas, and where they are equal:", "",
+              "| omega | S_cap | S_esc |", "|---|---|---|"]
+    lines += [f"| {w:.2f} | {float(ds.capture_action.sel(omega=w)):.3e} | {float(ds.escape_action.sel(omega=w)):.3e} |"
+              for w in ds.omega.values]
+    lines += ["", f"omega* = {float(actions.omega_star):.4f}, where S_cap = S_esc = "
+                  f"{float(actions.action_at_omega_star):.3e} (`theory.boundary_omega`, from "
+                  f"`results/{actions.attrs['spec_name']}.nc`)."]
+    return lines
+
+
 @report("phase", "phase", "deterministic")
 def phase_table(data):
     ds, det = data["phase"], data["deterministic"]
