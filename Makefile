@@ -1,10 +1,14 @@
 # make-style front end to the drumflow CLI: only stale datasets are recomputed.
 PY ?= python
 
-.PHONY: all install test figures status bench
+.PHONY: all full install test figures status bench
 
 all:
 	$(PY) -m pipeline make
+
+# The documented full specs (experiments/full/) into results/full/: the numbers of docs/results.md.
+full:
+	$(PY) -m pipeline make --full
 
 install:
 	$(PY) -m pip install -e .

@@ -164,8 +164,14 @@ def numpy_ensemble(omegas, Delta, n_seeds, t_run, rng):
     return total / t_run, steps * omega.size
 
 
+def _full_spec(experiments, name):
+    """The full spec of `name` where experiments/full/ has one (the run docs/results.md quotes), else the quick one."""
+    full = Path(experiments) / "full" / f"{name}.toml"
+    return full if full.exists() else Path(experiments) / f"{name}.toml"
+
+
 def fig3_omegas(experiments):
-    return load(experiments / "fig3.toml").sweep.omega
+    return load(_full_spec(experiments, "fig3")).sweep.omega
 
 
 def kernel_ensemble(omegas, Delta, n_seeds, t_run):
@@ -346,7 +352,7 @@ def assembly_from_store(experiments):
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        p = subprocess.run([sys.executable, "-c", ASSEMBLY, str(experiments / "fig3.toml"), tmp],
+        p = subprocess.run([sys.executable, "-c", ASSEMBLY, str(_full_spec(experiments, "fig3")), tmp],
                            capture_output=True, text=True, check=True)
     return json.loads(p.stdout.strip().splitlines()[-1])
 
@@ -426,7 +432,7 @@ def report(experiments: Path, full: bool, out=print):
         f"max |T_av error| {np.nanmax(np.abs(T_s - ref)):.1e}")
     row("speed-up of the kernel over scipy", f"{t_s / t_k:.0f}x")
 
-    fig3 = load(experiments / "fig3.toml")
+    fig3 = load(_full_spec(experiments, "fig3"))
     spec = fig3 if full else _shortened(fig3, fig3.integrator.transient + 100.0)
     what = "canonical Fig. 3" if full else "Fig. 3 sweep, 100 time units measured instead of 2000"
     out(f"parallel speed-up: {what} ({spec.sweep.omega.size} omega x {spec.sweep.seeds} seeds)")

@@ -205,11 +205,17 @@ def cmd_figures(args) -> int:
 
 
 def cmd_make(args) -> int:
+    results, store_dir = args.results, args.store
+    if args.full:   # beside the quick run, sharing its cell store: a full spec's cells include a quick one's
+        from .cells import location
+
+        store_dir = store_dir or str(location(results, None).parent)
+        results = str(Path(results) / orch.FULL)
     if args.dry_run:
-        orch.dry_run(args.experiments, args.results, say=_say, store_dir=args.store)
+        orch.dry_run(args.experiments, results, say=_say, store_dir=store_dir, full=args.full)
         return 0
-    _, _, failed = orch.make(args.experiments, args.results, workers=args.workers, scheduler=args.scheduler,
-                             say=_say, use_cache=not args.no_cache, store_dir=args.store)
+    _, _, failed = orch.make(args.experiments, results, workers=args.workers, scheduler=args.scheduler,
+                             say=_say, use_cache=not args.no_cache, store_dir=store_dir, full=args.full)
     return EXIT_CELLS_FAILED if failed else 0
 
 
@@ -292,6 +298,9 @@ def parser() -> argparse.ArgumentParser:
                    help="move the whole cell store aside (a damaged one) and start a fresh one")
     m = verb("make", "run every stale spec, then regenerate stale figures", cmd_make)
     m.add_argument("-n", "--dry-run", action="store_true", help="say what would run and why; compute nothing")
+    m.add_argument("--full", action="store_true",
+                   help="the documented full specs (EXPERIMENTS/full/ in place of the quick ones of the same name) "
+                        "into RESULTS/full/, sharing RESULTS' cell store: docs/results.md's numbers")
     lg = verb("log", "the run history (results/runs.jsonl), oldest first", cmd_log)
     lg.add_argument("name", nargs="?", help="only the runs of this dataset")
     lg.add_argument("--json", action="store_true", help="the records as a JSON list (every field, oldest first)")

@@ -53,18 +53,29 @@ def numerics_version(study: str) -> str:
     return driver(study).version
 
 
-def specs_in(experiments) -> list[Spec]:
-    """Every spec in a folder, validated; names must be unique (each names a dataset)."""
-    paths = sorted(Path(experiments).glob("*.toml"))
-    if not paths:
-        raise UsageError(f"{experiments}: no experiment specs (*.toml) found")
-    specs = [load(p) for p in paths]
-    names = {}
-    for s in specs:
-        if s.name in names:
-            raise SpecError(s.path, "name", f"'{s.name}' is also the name in {names[s.name]}")
-        names[s.name] = s.path
+FULL = "full"   # experiments/full/: the documented full specs (make --full), results/full/ their datasets
+
+
+def _named_specs(folder) -> dict:
+    """name -> Spec of every spec in one folder, validated; names must be unique (each names a dataset)."""
+    specs = {}
+    for path in sorted(Path(folder).glob("*.toml")):
+        s = load(path)
+        if s.name in specs:
+            raise SpecError(s.path, "name", f"'{s.name}' is also the name in {specs[s.name].path}")
+        specs[s.name] = s
     return specs
+
+
+def specs_in(experiments, full=False) -> list[Spec]:
+    """Every spec in a folder, validated; with `full`, those of its full/ folder in place of the ones of the
+    same name, and those only there beside them: the documented full run (docs/results.md's numbers)."""
+    specs = _named_specs(experiments)
+    if not specs:
+        raise UsageError(f"{experiments}: no experiment specs (*.toml) found")
+    if full:
+        specs.update(_named_specs(Path(experiments) / FULL))
+    return list(specs.values())
 
 
 def dataset_path(results, spec: Spec) -> Path:
@@ -425,10 +436,10 @@ def _record(results, **fields):
               f"({fault_reason(e)})", file=sys.stderr)
 
 
-def dry_run(experiments, results, say=print, store_dir=None) -> list:
+def dry_run(experiments, results, say=print, store_dir=None, full=False) -> list:
     """What make would do and why, computing and writing nothing. Returns the stale (spec, path) pairs."""
     from . import figures
-    todo = stale(specs_in(experiments), results)
+    todo = stale(specs_in(experiments, full), results)
     for spec, out in todo:
         st = dataset_state(spec, out)
         reasons = [st] if st != "stale" else tracking.why_stale(store.read(out).attrs, spec,
@@ -456,13 +467,13 @@ def _nothing():
 
 
 def make(experiments, results, workers=None, scheduler=None, say=print, use_cache=True,
-         store_dir=None) -> tuple[list, list, int]:
+         store_dir=None, full=False) -> tuple[list, list, int]:
     """Run every stale spec, then regenerate the stale figures. Returns (specs run, figures written, cells
     failed). A dataset or figure path held by somebody's file is refused in one line (stderr) and the others
     go on; then MakeRefused (exit code 2) names how many were refused."""
     from . import figures
 
-    specs = specs_in(experiments)
+    specs = specs_in(experiments, full)
     todo = stale(specs, results)
     failed, refused = 0, []
     for spec, out in todo:
@@ -520,8 +531,8 @@ def clean(experiments, results, dry_run=False, store_dir=None) -> tuple[int, int
     dry_run: (cells that would be removed, 0), the store opened read-only."""
     if not cellstore.location(results, store_dir).exists():
         return 0, 0
-    wanted = set()
-    for spec in specs_in(experiments):
+    wanted = set()   # the full run's cells too: they may share the store (make --full)
+    for spec in {s.path: s for s in specs_in(experiments) + specs_in(experiments, full=True)}.values():
         wanted.update(cellstore.key_of(w) for w in driver(spec.study).plan(spec).what if w is not None)
     cells = (cellstore.CellStore(results, readonly=True, store=store_dir) if dry_run
              else open_cells(results, store_dir=store_dir))

@@ -33,9 +33,17 @@ def report(name, *inputs):
     return register
 
 
+FULL = "full"   # results/full/: the datasets of the full specs (experiments/full/, make --full)
+FOLDER = "_report_folder"   # an attribute blocks() sets on the datasets it read: how their folder is shown
+
+
 def _source(ds) -> str:
-    return f"*From `results/{ds.attrs['spec_name']}.nc` (spec `{Path(ds.attrs['spec_path']).name}`, " \
-           f"hash {ds.attrs['spec_hash']}).*"
+    """The block's first line: the dataset it comes from, its spec and hash; a full run's (RESULTS/full/, as
+    blocks() read it) is named so, with its spec in experiments/full/ where it has one there."""
+    folder = ds.attrs.get(FOLDER, "results")
+    spec = Path(ds.attrs["spec_path"])
+    shown = f"{FULL}/{spec.name}" if spec.parent.name == FULL else spec.name
+    return f"*From `{folder}/{ds.attrs['spec_name']}.nc` (spec `{shown}`, hash {ds.attrs['spec_hash']}).*"
 
 
 def _pm(mean, se, digits=4) -> str:
@@ -843,8 +851,10 @@ def accuracy_table(data):
     return lines
 
 
-def blocks(results, names=None) -> dict[str, str]:
-    """name -> block text for every report whose datasets exist in `results` (or the named ones)."""
+def blocks(results, names=None, missing_ok=False) -> dict[str, str]:
+    """name -> block text for every report whose datasets exist in `results` (or the named ones; missing_ok:
+    those of them whose datasets exist). A quick run's datasets may hold too few seeds or points for a table
+    (a fit of 2 points, a rate of 0 escapes): the block then says so in a line instead of the table."""
     selected = names or list(REPORTS)
     unknown = [n for n in selected if n not in REPORTS]
     if unknown:
@@ -854,17 +864,35 @@ def blocks(results, names=None) -> dict[str, str]:
         inputs, fn = REPORTS[name]
         paths = [store.dataset_path(results, d) for d in inputs]
         if not all(p.exists() for p in paths):
-            if names:
+            if names and not missing_ok:
                 raise UsageError(f"report {name} needs {next(p for p in paths if not p.exists())}")
             continue
         data = {d: store.read(p) for d, p in zip(inputs, paths)}
-        body = "\n".join([_source(data[inputs[0]]), "", *fn(data)])
+        for ds in data.values():
+            ds.attrs[FOLDER] = "results/full" if Path(results).name == FULL else "results"
+        try:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                table = fn(data)
+        except (ArithmeticError, ValueError, IndexError, np.linalg.LinAlgError) as e:
+            table = [f"Not computable from these datasets ({type(e).__name__}: {e}): too few seeds, runs or "
+                     "points for this table; the full specs' datasets have them (make full)."]
+        body = "\n".join([_source(data[inputs[0]]), "", *table])
         out[name] = f"<!-- report:{name} -->\n{body}\n<!-- /report -->"
     return out
 
 
 def check(path, results) -> list[str]:
-    """The blocks of the markdown file `path` that differ from the datasets in `results` (names)."""
+    """The blocks of the markdown file `path` that differ from the datasets in `results`, or in results/full
+    for a block that names a full run's dataset (names); a block whose datasets are missing is not checked."""
     text = Path(path).read_text()
-    current = blocks(results)
-    return [m["name"] for m in BLOCK.finditer(text) if m["name"] in current and m[0] != current[m["name"]]]
+    found = list(BLOCK.finditer(text))
+    current = {full: blocks(Path(results) / FULL if full else results,
+                            [m["name"] for m in found if in_full(m[0]) == full] or None, missing_ok=True)
+               for full in (False, True)}
+    return [m["name"] for m in found
+            if m["name"] in current[in_full(m[0])] and m[0] != current[in_full(m[0])][m["name"]]]
+
+
+def in_full(block: str) -> bool:
+    """Whether a block of the docs quotes the full run (its first line names results/full/)."""
+    return "*From `results/full/" in block

@@ -335,11 +335,7 @@ def escape_action(p: Params, omega, linear=False, eps=1e-3, n_theta=240, h=0.02,
         best = np.full(theta.shape, np.inf)
         alive = np.ones(theta.shape, bool)
         for _ in range(int(t_max / h)):
-            k1 = rhs(*state[:4])
-            k2 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k1)])
-            k3 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k2)])
-            k4 = rhs(*[x + h * d for x, d in zip(state[:4], k3)])
-            new = [x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(state, k1, k2, k3, k4)]
+            new = _rk4(rhs, state, h, inputs=4)
             hit = alive & (new[0] <= 0.0)
             if hit.any():   # S where v crosses 0, linear in the last step
                 w = state[0][hit] / (state[0][hit] - new[0][hit])
@@ -374,11 +370,14 @@ def _drift_flow(p: Params, omega, sign=1.0):
     return F
 
 
-def _rk4(F, x, h):
-    k1 = F(*x)
-    k2 = F(*[a + 0.5 * h * b for a, b in zip(x, k1)])
-    k3 = F(*[a + 0.5 * h * b for a, b in zip(x, k2)])
-    k4 = F(*[a + h * b for a, b in zip(x, k3)])
+def _rk4(F, x, h, inputs=None):
+    """One RK4 step of the list of states x (numbers or arrays); F takes the first `inputs` of them (all by
+    default) and returns every derivative, so that an integral (the action) rides along."""
+    n = len(x) if inputs is None else inputs
+    k1 = F(*x[:n])
+    k2 = F(*[a + 0.5 * h * b for a, b in zip(x[:n], k1)])
+    k3 = F(*[a + 0.5 * h * b for a, b in zip(x[:n], k2)])
+    k4 = F(*[a + h * b for a, b in zip(x[:n], k3)])
     return [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
 
 
@@ -472,11 +471,7 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
         S = np.full(pv0.shape, np.inf)
         alive = f0 + pv0 > 0.0          # else the pile does not start
         for _ in range(int(t_max / h)):
-            k1 = rhs(*state[:4])
-            k2 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k1)])
-            k3 = rhs(*[x + 0.5 * h * d for x, d in zip(state[:4], k2)])
-            k4 = rhs(*[x + h * d for x, d in zip(state[:4], k3)])
-            new = [x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(state, k1, k2, k3, k4)]
+            new = _rk4(rhs, state, h, inputs=4)
             alive &= new[0] > 0.0
             hit = alive & inside(new[0], new[1])
             if hit.any():   # S where the path crosses the edge, linear in the last step

@@ -67,6 +67,34 @@ def test_make_runs_what_is_stale_then_nothing(small, project, capsys):
     assert "nothing to do" in capsys.readouterr().out
 
 
+def test_make_full_runs_the_full_specs_beside_the_quick_ones_and_shares_their_cells(small, project, capsys):
+    """experiments/full/NAME.toml takes the place of experiments/NAME.toml under make --full, into
+    results/full/; a spec only there runs too; the quick run's cells are reused from results/.cache; clean
+    keeps the full run's cells."""
+    from .helpers import noisy
+
+    exp = project / "experiments"
+    write_spec(exp, noisy(omega="[0.3, 0.6]", seeds=2, t_end=40), "n.toml")
+    (exp / "full").mkdir()
+    write_spec(exp / "full", noisy(omega="[0.3, 0.6]", seeds=4, t_end=40), "n.toml")
+    write_spec(exp / "full", SMALL_DETERMINISTIC.replace('name = "det_small"', 'name = "only_full"'), "only_full.toml")
+    assert main(["make"]) == 0
+    assert not (project / "results" / "full").exists() and (project / "results" / "noisy.nc").exists()
+    capsys.readouterr()
+    assert main(["make", "--full"]) == 0
+    out = capsys.readouterr().out
+    assert "cells: 8 total, 4 cached, 4 to compute" in out, out
+    full = project / "results" / "full"
+    assert {p.name for p in full.glob("*.nc")} == {"noisy.nc", "det_small.nc", "only_full.nc"}
+    with xr.open_dataset(full / "noisy.nc") as ds, xr.open_dataset(project / "results" / "noisy.nc") as quick:
+        assert ds.sizes["seed"] == 4 and quick.sizes["seed"] == 2
+        assert ds.phi_mean.isel(seed=slice(0, 2)).equals(quick.phi_mean)   # the same cells, bit for bit
+    assert not (full / ".cache").exists()
+    assert main(["clean"]) == 0
+    capsys.readouterr()
+    assert main(["make", "--full"]) == 0 and "nothing to do" in capsys.readouterr().out
+
+
 def test_dataset_schema_and_cf_attributes(small, project):
     main(["run", str(small)])
     ds = store.read(project / "results" / "det_small.nc")

@@ -148,9 +148,9 @@ def test_every_range_axis_of_every_canonical_dataset_selects_by_its_decimal_valu
 
     root = Path(__file__).parents[1]
     checked = 0
-    for path in sorted((root / "experiments").glob("*.toml")):
+    for path in sorted((root / "experiments").glob("*.toml")) + sorted((root / "experiments" / "full").glob("*.toml")):
         doc = tomllib.loads(path.read_text())
-        dataset = root / "results" / f"{doc['name']}.nc"
+        dataset = root / "results" / ("full" if path.parent.name == "full" else "") / f"{doc['name']}.nc"
         for key, start, stop, num in _ranges(doc):
             typed = [round(start + i * (stop - start) / (num - 1), 10) for i in range(num)] if num > 1 else [start]
             assert list(load(path).sweep.omega if key == "sweep.omega" else typed) == typed, key

@@ -20,11 +20,15 @@ def test_docs_quote_every_report():
 @pytest.mark.parametrize("name", sorted(report.REPORTS))
 def test_report_block_is_the_datasets(name):
     inputs, _ = report.REPORTS[name]
-    missing = [d for d in inputs if not (RESULTS / f"{d}.nc").exists()]
+    full = report.in_full(BLOCKS[name])
+    results, how = (RESULTS / report.FULL, "make full") if full else (RESULTS, "make")
+    missing = [d for d in inputs if not (results / f"{d}.nc").exists()]
     if missing:
-        pytest.skip(f"results/{missing[0]}.nc is not in this clone (run make): the block cannot be checked here")
-    assert BLOCKS[name] == report.blocks(RESULTS, [name])[name], \
-        f"docs/results.md report:{name} differs from the datasets: paste `drumflow report {name}`"
+        pytest.skip(f"{results.relative_to(ROOT)}/{missing[0]}.nc is not in this clone (run {how}): the block "
+                    "cannot be checked here")
+    assert BLOCKS[name] == report.blocks(results, [name])[name], \
+        f"docs/results.md report:{name} differs from the datasets: paste `drumflow {'--results results/full ' * full}" \
+        f"report {name}`"
 
 
 def test_readme_is_short_and_cites_the_paper():
@@ -39,7 +43,7 @@ def test_report_block_was_made_from_the_current_spec(name):
     from pipeline.orchestration import numerics_version
     from pipeline.studies import load
 
-    header = re.search(r"\(spec `(?P<spec>[\w.-]+)`, hash (?P<hash>[0-9a-f]{16})\)", BLOCKS[name])
+    header = re.search(r"\(spec `(?P<spec>[\w./-]+)`, hash (?P<hash>[0-9a-f]{16})\)", BLOCKS[name])
     spec = load(ROOT / "experiments" / header["spec"])
     assert header["hash"] == spec.hash(numerics_version(spec.study)), \
         f"docs/results.md report:{name} predates the current {header['spec']} or its NUMERICS_VERSION: rerun " \

@@ -183,3 +183,17 @@ def _plain(x):
     if isinstance(x, np.generic):
         return x.item()
     return x
+
+
+def cell_per_task_plan(spec, *, study: str, numerics: str, reads: Reads, section: str, compute) -> Plan:
+    """The plan of a study whose every (omega, Delta, seed) cell is seconds of work (the splitting studies): a
+    PathCell a task, so that every worker stays busy; compute(cell, the section's view) -> the cell's dict."""
+    sweep = spec.sweep
+
+    def cell(fields, c):
+        return PathCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+
+    lanes = lane_plan(spec, study=study, numerics=numerics, cell=cell, reads=reads, extra={},
+                      axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
+                      compute=compute, const=(reads.view(spec)[section],), label="cells")
+    return lanes._replace(batched=False)

@@ -29,7 +29,7 @@ from ..labels import Variable, declare, label_model, over_cells, status_output, 
 from ..model import PHI_BOUND, Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import PathCell, Reads, lane_plan
+from ._lanes import PathCell, Reads, cell_per_task_plan
 
 NUMERICS_VERSION = "escape-2"   # 2: a flux lane relaxes uncounted after a stop (1 counted it: 10-13 % low at E_b/T 2-3.4)
 STORES_CELLS = True
@@ -190,15 +190,8 @@ def escape_cell(cell, es) -> dict:
 
 
 def plan(spec) -> Plan:
-    sweep = spec.sweep
-
-    def cell(fields, c):
-        return PathCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
-
-    lanes = lane_plan(spec, study="escape", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
-                      axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
-                      compute=escape_cell, const=(READS.view(spec)["escape"],), label="cells")
-    return lanes._replace(batched=False)   # a cell is seconds of work: one a task, every worker busy
+    return cell_per_task_plan(spec, study="escape", numerics=NUMERICS_VERSION, reads=READS, section="escape",
+                              compute=escape_cell)
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
