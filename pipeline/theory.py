@@ -500,17 +500,18 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
     return float(shoot(np.array([b]))[0])
 
 
-def boundary_omega(p: Params, lo=0.08, hi=0.20, xtol=1e-4) -> tuple[float, float]:
+def boundary_omega(p: Params, lo=0.08, hi=0.20, xtol=1e-4, gaps=None) -> tuple[float, float]:
     """omega* where S_cap = S_esc, and the action there: the limit of the phase boundary f_CF = 1/2 as
     Delta -> 0, where both rates are activated and the smaller action wins. S_cap - S_esc falls through 0
     between lo and hi (S_cap falls to 0 at omega_T, S_esc grows as gamma omega^2); regula falsi with the
-    Illinois correction, until a step moves omega by less than xtol."""
+    Illinois correction, until a step moves omega by less than xtol. gaps: S_cap - S_esc at lo and hi where
+    the caller has them (a grid), not computed again."""
     def gap(w):
         S_esc = escape_action(p, w)
         return capture_action(p, w) - S_esc, S_esc
 
     a, b = lo, hi
-    (fa, _), (fb, _) = gap(a), gap(b)
+    fa, fb = gaps if gaps is not None else (gap(a)[0], gap(b)[0])
     if not fa > 0 > fb:
         raise ValueError(f"S_cap - S_esc does not change sign between omega = {lo} and {hi}")
     side, last = 0, math.inf

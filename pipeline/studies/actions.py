@@ -24,7 +24,8 @@ from . import Plan, Study
 
 NUMERICS_VERSION = "actions-1"
 STORES_CELLS = False   # seconds of numpy per omega, no store needed
-SECONDS_PER_OMEGA = 4.0   # the two shootings on one core, measured (AMD EPYC Zen 3: 2.3 + 1.8 s quiet)
+SECONDS_PER_OMEGA = 8.0   # the two shootings, 6.3 s on one AMD EPYC Zen 3 core, doubled: numpy on arrays of a few
+#                           hundred holds the GIL, so two worker threads run them nearly one at a time
 
 OUTPUTS = {
     "escape_action": Variable(("omega",), "1", "S_esc: the quasi-potential from the continuous-flow focus to the "
@@ -64,7 +65,9 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds["status"] = ("omega", status_variable(results).values)
     gap = ds.capture_action.values - ds.escape_action.values
     change = np.nonzero((gap[:-1] > 0) & (gap[1:] <= 0))[0]
-    star = theory.boundary_omega(_params(spec), omega[change[0]], omega[change[0] + 1]) if change.size else (np.nan,) * 2
+    i = change[0] if change.size else None
+    star = theory.boundary_omega(_params(spec), omega[i], omega[i + 1], gaps=(gap[i], gap[i + 1])) \
+        if i is not None else (np.nan, np.nan)
     ds["omega_star"], ds["action_at_omega_star"] = ((), star[0]), ((), star[1])
     label_model(ds, spec)
     ds.attrs["integrator"] = "shooting (RK4) on zero-energy paths of the Freidlin-Wentzell Hamiltonian (theory.py)"
