@@ -62,13 +62,15 @@ def test_resume_after_an_interrupt_is_bit_identical_to_one_go(project, capsys, m
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_a_killed_run_keeps_its_finished_cells(project, sig):
-    # Two tasks of runner.LANES_PER_TASK lanes, each a second or more on one worker (0.6 s at t_end 750 once the
-    # lanes got faster on AVX2, and the run then ended before the signal), so that the signal lands mid-run,
-    # after the first chunk is stored: a run that ends between two polls would exit 0.
-    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=LANES_PER_TASK // 2, t_end=3000),
+    # Two tasks of runner.LANES_PER_TASK lanes, each about a second on one worker, so that the signal lands
+    # mid-run, after the first chunk is stored: a run that ends between two polls would exit 0.
+    spec = write_spec(project / "experiments", noisy(omega="[0.1, 0.2, 0.3, 0.4]", seeds=LANES_PER_TASK // 2, t_end=750),
                       "noisy.toml")
     cmd = [sys.executable, "-m", "pipeline", "run", str(spec), "--workers", "1"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project)
+    # SIGINT as a terminal delivers it: a shell without job control starts background jobs (`make test &`, a
+    # CI script run so) with SIGINT ignored, the child inherits that, and Python then installs no handler.
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=project,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     db = project / "results" / cellstore.FILE
     deadline = time.time() + 60
     while time.time() < deadline and p.poll() is None:   # until at least one chunk is stored
