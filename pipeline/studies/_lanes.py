@@ -197,3 +197,18 @@ def cell_per_task_plan(spec, *, study: str, numerics: str, reads: Reads, section
                       axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
                       compute=compute, const=(reads.view(spec)[section],), label="cells")
     return lanes._replace(batched=False)
+
+
+def check_splitting(spec, section: str) -> None:
+    """The refusals every AMS section shares (its replicas, killed, runs and levels), before anything runs."""
+    from ..errors import SpecError
+
+    s = getattr(spec, section)
+    if s.replicas < 2:
+        raise SpecError(spec.path, f"{section}.replicas", f"must be >= 2, got {s.replicas}")
+    if s.runs < 2:
+        raise SpecError(spec.path, f"{section}.runs", f"must be >= 2 (the standard error is their spread), got {s.runs}")
+    if not s.killed < s.replicas:
+        raise SpecError(spec.path, f"{section}.killed", f"must be < replicas ({s.replicas}), got {s.killed}")
+    if s.levels < 2:
+        raise SpecError(spec.path, f"{section}.levels", f"must be >= 2, got {s.levels}")

@@ -29,7 +29,7 @@ from ..labels import Variable, declare, label_model, over_cells, status_output, 
 from ..model import PHI_BOUND, Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import PathCell, Reads, cell_per_task_plan
+from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting
 
 NUMERICS_VERSION = "capture-1"
 STORES_CELLS = True
@@ -153,14 +153,7 @@ def estimate(spec) -> budget.Estimate:
 
 def check(spec) -> None:
     c = spec.capture
-    if c.replicas < 2:
-        raise SpecError(spec.path, "capture.replicas", f"must be >= 2, got {c.replicas}")
-    if c.runs < 2:
-        raise SpecError(spec.path, "capture.runs", f"must be >= 2 (the standard error is their spread), got {c.runs}")
-    if not c.killed < c.replicas:
-        raise SpecError(spec.path, "capture.killed", f"must be < replicas ({c.replicas}), got {c.killed}")
-    if c.levels < 2:
-        raise SpecError(spec.path, "capture.levels", f"must be >= 2, got {c.levels}")
+    check_splitting(spec, "capture")
     if not np.all(spec.sweep.Delta > 0):
         raise SpecError(spec.path, "sweep.Delta", "must be > 0: without noise no avalanche below omega_T is captured")
     S.check_stable(spec, c.dt, "capture.dt")

@@ -29,7 +29,7 @@ from ..labels import Variable, declare, label_model, over_cells, status_output, 
 from ..model import PHI_BOUND, Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import PathCell, Reads, cell_per_task_plan
+from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting
 
 NUMERICS_VERSION = "escape-2"   # 2: a flux lane relaxes uncounted after a stop (1 counted it: 10-13 % low at E_b/T 2-3.4)
 STORES_CELLS = True
@@ -243,14 +243,7 @@ def estimate(spec) -> budget.Estimate:
 
 def check(spec) -> None:
     es = spec.escape
-    if es.replicas < 2:
-        raise SpecError(spec.path, "escape.replicas", f"must be >= 2, got {es.replicas}")
-    if es.runs < 2:
-        raise SpecError(spec.path, "escape.runs", f"must be >= 2 (the standard error is their spread), got {es.runs}")
-    if not es.killed < es.replicas:
-        raise SpecError(spec.path, "escape.killed", f"must be < replicas ({es.replicas}), got {es.killed}")
-    if es.levels < 2:
-        raise SpecError(spec.path, "escape.levels", f"must be >= 2, got {es.levels}")
+    check_splitting(spec, "escape")
     if not es.a_level < es.exit_level:
         raise SpecError(spec.path, "escape.exit_level", f"must be above a_level ({es.a_level:g}), got {es.exit_level:g}")
     if not np.all(spec.sweep.Delta > 0):
