@@ -217,7 +217,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
                 ki_[i] = rng.KI_F[idx]
                 mag_[i] = rng.magnitude_bits(raw_[i])
             for i in range(m):
-                x, accepted = rng.ziggurat_fast_mag(magf_[i], raw_[i], wi_[i], ki_[i])
+                x, accepted = rng.ziggurat_fast_from(magf_[i] - rng.TWO52, raw_[i], wi_[i], ki_[i])
                 drawing = draw_[i] > 0.0
                 kept = xi_[i]
                 total = x if j == 0 else kept + x

@@ -61,23 +61,9 @@ def to_double(r):
     return float(r >> np.uint64(11)) * TO_DOUBLE
 
 
-@njit(inline="always", **JIT)
-def ziggurat_fast(r, wi, ki):
-    """The ziggurat's fast path on the raw word r, given its layer's WI and KI_F (wi, ki):
-    (x, accepted), x the normal when accepted (98.5 % of draws).
-
-    No branch and no lookup, so a loop over lanes vectorises it. The sign is applied by an integer
-    multiply of the 52-bit magnitude, bit-identical to numpy's negation of the product; rabs and ki
-    are integers below 2**52, exact as doubles, so the float compare is numpy's integer one.
-    """
-    rabs = (r >> np.uint64(9)) & np.uint64(0x000fffffffffffff)
-    x = float(np.int64(rabs) * (1 - 2 * np.int64((r >> np.uint64(8)) & np.uint64(1)))) * wi
-    return x, float(np.int64(rabs)) < ki
-
-
-# The ziggurat's magnitude, 52 bits, as a double without an integer conversion: AVX2 has no vector
-# int64-to-double, so float(np.int64(rabs)) splits a vector loop into a scalar conversion per lane. OR-ing
-# the bits into the mantissa of 2**52 and subtracting 2**52 is exact for every value below 2**52.
+# The ziggurat's 52-bit magnitude rabs as a double. On a scalar path float(np.int64(rabs)) converts it; a
+# loop over lanes ORs its bits into the mantissa of 2**52 and subtracts 2**52 instead (exact below 2**52),
+# since AVX2 has no vector int64-to-double and the conversion would split the loop into one per lane.
 MAG_BITS = np.uint64(0x000fffffffffffff)
 TWO52_BITS = np.uint64(0x4330000000000000)   # 2.0**52 as a double's bits
 TWO52 = 4503599627370496.0
@@ -90,12 +76,22 @@ def magnitude_bits(r):
 
 
 @njit(inline="always", **JIT)
-def ziggurat_fast_mag(mag, r, wi, ki):
-    """ziggurat_fast given mag = 2**52 + rabs as a double (magnitude_bits reinterpreted): the same x and
-    acceptance, bit for bit (the negation of numpy's product is exact either way)."""
-    rabs = mag - TWO52
+def ziggurat_fast_from(rabs, r, wi, ki):
+    """The ziggurat's fast path on the raw word r, given its magnitude rabs as a double and its layer's WI
+    and KI_F (wi, ki): (x, accepted), x the normal when accepted (98.5 % of draws).
+
+    No lookup and only selects, so a loop over lanes vectorises it. numpy negates the product for the sign
+    bit, as here; rabs and ki are integers below 2**52, exact as doubles, so the float compare is numpy's
+    integer one.
+    """
     x = rabs * wi
     return (-x if (r >> np.uint64(8)) & np.uint64(1) else x), rabs < ki
+
+
+@njit(inline="always", **JIT)
+def ziggurat_fast(r, wi, ki):
+    """ziggurat_fast_from with the magnitude converted from the word (one draw at a time)."""
+    return ziggurat_fast_from(float(np.int64((r >> np.uint64(9)) & MAG_BITS)), r, wi, ki)
 
 
 @njit(**JIT)
