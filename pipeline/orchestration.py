@@ -532,7 +532,7 @@ def clean(experiments, results, dry_run=False, store_dir=None) -> tuple[int, int
     if not cellstore.location(results, store_dir).exists():
         return 0, 0
     wanted = set()   # the full run's cells too: they may share the store (make --full)
-    for spec in {s.path: s for s in specs_in(experiments) + specs_in(experiments, full=True)}.values():
+    for spec in specs_in(experiments) + list(_named_specs(Path(experiments) / FULL).values()):
         wanted.update(cellstore.key_of(w) for w in driver(spec.study).plan(spec).what if w is not None)
     cells = (cellstore.CellStore(results, readonly=True, store=store_dir) if dry_run
              else open_cells(results, store_dir=store_dir))

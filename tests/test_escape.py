@@ -315,15 +315,11 @@ def test_the_capture_action_is_the_minimum_a_direct_optimisation_finds():
     from .helpers import PAPER as p
 
     omega, n, sub = 0.2, 30, 10
-    v, phi, phi_g = theory.basin_edge(p, omega)
-    wall = np.linspace(p.phi_d, phi_g, 202)[1:-1]
-    V, P = np.concatenate([v, np.zeros_like(wall)]), np.concatenate([phi, wall])
+    theta, r, _ = theory._edge_polar(p, omega)   # the basin's edge about the focus, by angle
     c = float(p.phi_CF(omega))
-    theta, r = np.arctan2(V - omega, P - c), np.hypot(V - omega, P - c)
-    order = np.argsort(theta)
 
     def margin(x):   # > 0 inside the basin
-        return np.interp(np.arctan2(x[0] - omega, x[1] - c), theta[order], r[order], period=2 * np.pi) - \
+        return np.interp(np.arctan2(x[0] - omega, x[1] - c), theta, r, period=2 * np.pi) - \
             np.hypot(x[0] - omega, x[1] - c)
 
     def path(u, T):

@@ -212,3 +212,17 @@ def check_splitting(spec, section: str) -> None:
         raise SpecError(spec.path, f"{section}.killed", f"must be < replicas ({s.replicas}), got {s.killed}")
     if s.levels < 2:
         raise SpecError(spec.path, f"{section}.levels", f"must be >= 2, got {s.levels}")
+
+
+def per_cell_headline(variable: str):
+    """headline(ds) of an (omega, Delta) study of one seed: `variable` at each cell, named by its omega and
+    Delta; none where a model parameter is swept."""
+    from ..model import KEYS
+
+    def headline(ds) -> dict:
+        if any(d in ds.dims for d in KEYS):
+            return {}
+        d = ds.isel(seed=0)
+        return {f"{variable}_omega{float(w):g}_Delta{float(D):g}": float(d[variable].sel(omega=w, Delta=D))
+                for w in d.omega.values for D in d.Delta.values}
+    return headline

@@ -29,7 +29,7 @@ from ..labels import Variable, declare, label_model, over_cells, status_output, 
 from ..model import PHI_BOUND, Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting
+from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting, per_cell_headline
 
 NUMERICS_VERSION = "capture-1"
 STORES_CELLS = True
@@ -169,12 +169,7 @@ def check(spec) -> None:
                                                           "avalanche is captured: no rare event to split")
 
 
-def headline(ds) -> dict:
-    if any(d in ds.dims for d in ("phi_s", "phi_d", "delta", "Omega0sq")):
-        return {}
-    d = ds.isel(seed=0)
-    return {f"capture_probability_omega{float(w):g}_Delta{float(D):g}": float(d.capture_probability.sel(omega=w, Delta=D))
-            for w in d.omega.values for D in d.Delta.values}
+headline = per_cell_headline("capture_probability")
 
 
 STUDY = Study(

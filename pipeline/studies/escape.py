@@ -29,7 +29,7 @@ from ..labels import Variable, declare, label_model, over_cells, status_output, 
 from ..model import PHI_BOUND, Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting
+from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting, per_cell_headline
 
 NUMERICS_VERSION = "escape-2"   # 2: a flux lane relaxes uncounted after a stop (1 counted it: 10-13 % low at E_b/T 2-3.4)
 STORES_CELLS = True
@@ -262,12 +262,7 @@ def check(spec) -> None:
                                     f"{float(D):g} (E_b / T = {barrier:.3g}): A and B would overlap")
 
 
-def headline(ds) -> dict:
-    if any(d in ds.dims for d in ("phi_s", "phi_d", "delta", "Omega0sq")):
-        return {}
-    d = ds.isel(seed=0)
-    return {f"escape_rate_omega{float(w):g}_Delta{float(D):g}": float(d.escape_rate.sel(omega=w, Delta=D))
-            for w in d.omega.values for D in d.Delta.values}
+headline = per_cell_headline("escape_rate")
 
 
 STUDY = Study(
