@@ -693,7 +693,7 @@ def capture_action_table(data):
               for w in ds.omega.values]
     lines += ["", f"omega* = {float(actions.omega_star):.4f}, where S_cap = S_esc = "
                   f"{float(actions.action_at_omega_star):.3e} (`theory.boundary_omega`, from "
-                  f"`results/{actions.attrs['spec_name']}.nc`)."]
+                  f"`{actions.attrs.get(FOLDER, 'results')}/{actions.attrs['spec_name']}.nc`)."]
     return lines
 
 
@@ -886,9 +886,9 @@ def check(path, results) -> list[str]:
     for a block that names a full run's dataset (names); a block whose datasets are missing is not checked."""
     text = Path(path).read_text()
     found = list(BLOCK.finditer(text))
-    current = {full: blocks(Path(results) / FULL if full else results,
-                            [m["name"] for m in found if in_full(m[0]) == full] or None, missing_ok=True)
-               for full in (False, True)}
+    wanted = {full: [m["name"] for m in found if in_full(m[0]) == full] for full in (False, True)}
+    current = {full: blocks(Path(results) / FULL if full else results, names, missing_ok=True) if names else {}
+               for full, names in wanted.items()}
     return [m["name"] for m in found
             if m["name"] in current[in_full(m[0])] and m[0] != current[in_full(m[0])][m["name"]]]
 
