@@ -368,6 +368,9 @@ def fig_phase_boundary(data):
             line = P[ref] * np.exp(-S * (x - x[ref]))
             c.plot(x, line, "--", color=f"C{k}", lw=1, label=f"slope $S_{{cap}}$ = {S:.3g} (theory)")
         c.set_yscale("log")
+        low, high = c.get_ylim()   # over many decades the log locator also labels a decade beyond the axis
+        c.set_yticks([t for t in c.get_yticks() if low <= t <= high])
+        c.set_ylim(low, high)
         c.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
         c.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
         c.set_xlabel("$1/\\Delta^2$ (Arrhenius: a straight line of slope $-S_{cap}$)")
