@@ -34,7 +34,7 @@ from numba import njit
 
 from . import kernels, model, rng, schemes, status, trig
 from .jitcache import track_sources
-from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_crossed, drift, end_flowing_phase, flow_integrals,
+from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_crossed, drift, drum_rate, end_flowing_phase, flow_integrals,
                       flowing_at_end, record_sample, relaxation_rate, rest_integrals, rest_phase, tally_extreme)
 from .schemes import SIEM
 from .status import Status
@@ -49,7 +49,8 @@ LANE = np.dtype([
     ("phi_s", "f8"), ("tan_phi_d", "f8"), ("dOm", "f8"),   # model.Coefficients of the lane's cell
     ("noise", "f8"),      # Delta sqrt(dt / m_sub): the amplitude of one normal
     ("rate", "f8"),       # model.bridge_rate(Delta, dt): crossing chance exp(-rate v v')
-    ("omega", "f8"),      # the drum, for this segment
+    ("omega", "f8"),      # the drum, for this segment: kernels.drum_rate(omega, omega_rate, t), t the path's time
+    ("omega_rate", "f8"), # d omega / dt (a ramp; 0: a constant drum)
     ("level", "f8"),      # the Schmitt band's centre, for this segment
     ("t_stop", "f8"),     # the segment ends within half a step of t_stop
     ("traj_row", "i8"),   # row of `traj` this lane samples into, -1: none
@@ -98,8 +99,8 @@ class StepOutcome(IntEnum):
 STEPPED, ENDED, FAILED = StepOutcome.STEPPED, StepOutcome.ENDED, StepOutcome.FAILED
 
 # Rows of the per-lane table the common-case pass reads (one 2-D array: few runtime alias checks).
-(P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
- P_MODE, P_GO, P_DRAW, N_ROWS) = range(16)
+(P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_OMEGA_RATE, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
+ P_MODE, P_GO, P_DRAW, N_ROWS) = range(17)
 # P_GO: running and flowing; P_DRAW: that, with noise. Derived from P_RUN and P_FLOWING by _set_go
 # whenever those change, so that the hot loops read one row instead of three.
 
@@ -177,6 +178,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         ln, st, acc = lanes[i], states[i], accs[i]
         started[i] = ln.status == Status.OK
         P[P_TAN, i], P[P_DOM, i], P[P_PHI_S, i], P[P_OMEGA, i] = ln.tan_phi_d, ln.dOm, ln.phi_s, ln.omega
+        P[P_OMEGA_RATE, i] = ln.omega_rate
         P[P_NOISE, i], P[P_T_LAST, i] = ln.noise, ln.t_stop - 0.5 * dt   # within half a step of t_stop
         P[P_RUN, i] = 1.0 if started[i] else 0.0
         P[P_FLOWING, i] = 1.0 if st.flowing else 0.0
@@ -237,7 +239,8 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         for i in range(m):
             v, phi, t, ext = v_[i], phi_[i], t_[i], ext_[i]
             dOm = P[P_DOM, i]
-            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, P[P_OMEGA, i], P[P_NOISE, i], xi_[i], dt, explicit)
+            omega = drum_rate(P[P_OMEGA, i], P[P_OMEGA_RATE, i], t + 0.5 * dt)   # its mean over the step
+            v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, omega, P[P_NOISE, i], xi_[i], dt, explicit)
             mode = P[P_MODE, i]
             ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i])
                         & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
@@ -301,8 +304,9 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
         _set_go(P, i)
         return ENDED
     flowing = P[P_FLOWING, i] > 0.0
-    phi_s, omega = ln.phi_s, ln.omega
+    phi_s = ln.phi_s
     if flowing:
+        omega = drum_rate(ln.omega, ln.omega_rate, t + 0.5 * dt)
         v1, phi1, c = flow_step(v, phi, ln.tan_phi_d, ln.dOm, omega, ln.noise, xi, dt, cfg.explicit)
         unstable = dt * relaxation_rate(v, c, ln.dOm) > SIEM.stability
         if unstable or not (-cfg.phi_bound < phi1 < cfg.phi_bound):   # also catches NaN
@@ -328,9 +332,9 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
         anoise_[i] += ln.noise * xi
     else:
         # Rest: rigid rotation up to phi_s or the end of the segment (Eq. 5 with v = 0), exactly.
-        h, phi1 = rest_phase(phi, phi_s, omega, t, ln.t_stop)
+        h, phi1 = rest_phase(phi, phi_s, ln.omega, ln.omega_rate, t, ln.t_stop)
         v1, stop = v, False
-        dphi, dphi2 = rest_integrals(phi, phi1, h)
+        dphi, dphi2 = rest_integrals(phi, phi1, h, drum_rate(ln.omega, ln.omega_rate, t), ln.omega_rate)
         time_[i] += h
         acc.rest += h
         aphi_[i] += dphi

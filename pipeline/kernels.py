@@ -372,17 +372,45 @@ class PathConfig(NamedTuple):
 # The scalar reference (reference.evolve) and the lanes (ensemble) take every step through these, inlined
 # at numba's level as flow_step is, so the two cannot drift apart and neither pays a call.
 
-@njit(inline="always", **JIT)
-def rest_phase(phi, phi_s, omega, t, t_stop):
-    """Rigid rotation at rest (Eq. 5 with v = 0) up to phi_s or t_stop, exactly: (its length, phi at its end)."""
-    h = min(max(phi_s - phi, 0.0) / omega, t_stop - t)
-    return h, phi + omega * h
+GL3 = math.sqrt(0.6)   # the outer nodes of three-point Gauss-Legendre on [-1, 1]
 
 
 @njit(inline="always", **JIT)
-def rest_integrals(phi, phi1, h):
-    """The exact integrals of phi and phi^2 over a rest phase of length h (phi linear in t)."""
-    return 0.5 * (phi + phi1) * h, (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+def drum_rate(omega, omega_rate, t):
+    """The drum's rate at time t, omega(t) = omega + omega_rate t (a ramp; omega_rate = 0 leaves omega's
+    bits as they are, so a constant drum's numbers do not depend on ramps existing)."""
+    return omega + omega_rate * t
+
+
+@njit(inline="always", **JIT)
+def rest_phase(phi, phi_s, omega, omega_rate, t, t_stop):
+    """Rigid rotation at rest (Eq. 5 with v = 0) up to phi_s or t_stop, exactly: (its length, phi at its end).
+    On a ramp, phi(t + s) = phi + w s + omega_rate s^2 / 2 with w = drum_rate(omega, omega_rate, t), and
+    phi_s is reached at s = 2 d / (w + sqrt(w^2 + 2 omega_rate d)), d = phi_s - phi (the root that does not
+    cancel); a drum slowing to a halt first (w^2 + 2 omega_rate d < 0) never releases the pile."""
+    d = max(phi_s - phi, 0.0)
+    if omega_rate == 0.0:
+        h = min(d / omega, t_stop - t)
+        return h, phi + omega * h
+    w = drum_rate(omega, omega_rate, t)
+    disc = w * w + 2.0 * omega_rate * d
+    release = 2.0 * d / (w + math.sqrt(disc)) if disc >= 0.0 and w + math.sqrt(max(disc, 0.0)) > 0.0 else np.inf
+    h = min(release, t_stop - t)
+    return h, phi + (w + 0.5 * omega_rate * h) * h
+
+
+@njit(inline="always", **JIT)
+def rest_integrals(phi, phi1, h, w, omega_rate):
+    """The exact integrals of phi and phi^2 over a rest phase of length h: phi linear in t on a constant drum
+    (omega_rate = 0), quadratic on a ramp (phi + w s + omega_rate s^2 / 2, w the drum's rate at its start),
+    where three-point Gauss-Legendre is exact for both (phi^2 is of degree 4)."""
+    if omega_rate == 0.0:
+        return 0.5 * (phi + phi1) * h, (phi * phi + phi * phi1 + phi1 * phi1) * h / 3.0
+    c = 0.5 * omega_rate
+    s0, s1, s2 = 0.5 * h * (1.0 - GL3), 0.5 * h, 0.5 * h * (1.0 + GL3)
+    p0, p1, p2 = phi + (w + c * s0) * s0, phi + (w + c * s1) * s1, phi + (w + c * s2) * s2
+    return (5.0 * (p0 + p2) + 8.0 * p1) * h / 18.0, (5.0 * (p0 * p0 + p2 * p2) + 8.0 * p1 * p1) * h / 18.0
+
 
 
 @njit(inline="always", **JIT)

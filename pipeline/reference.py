@@ -14,7 +14,7 @@ from numba import njit
 
 from . import kernels, model, schemes, status
 from .jitcache import track_sources
-from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, JIT, STATE, PathConfig, bridge_crossed, bridge_rate, drift,
+from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, JIT, STATE, PathConfig, bridge_crossed, bridge_rate, drift, drum_rate,
                       end_flowing_phase, flow_integrals, flowing_at_end, record_sample, relaxation_rate,
                       rest_integrals, rest_phase, schmitt, tally_extreme)
 from .schemes import SIEM
@@ -43,16 +43,17 @@ def new_accumulators():
 
 
 @njit(**JIT)
-def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sample_dt):
+def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sample_dt, omega_rate=0.0):
     """Advance one path of Eqs. (4)-(5) with Langevin force to t_stop; returns a Status.
 
     state, accumulators: one-element STATE and ACCUMULATORS arrays, updated in place;
     gauss, unif: numpy Generators for the normals and the bridge uniforms; cfg: NoisyConfig;
-    traj: (n, 3) array of (t, v, phi) samples every sample_dt (NO_TRAJECTORY: none).
+    traj: (n, 3) array of (t, v, phi) samples every sample_dt (NO_TRAJECTORY: none). The drum turns at
+    kernels.drum_rate(omega, omega_rate, t) = omega + omega_rate t: constant by default, a ramp otherwise.
 
     Flowing (chi = 1): semi-implicit Euler-Maruyama, v first, then phi with the new v,
         v'   = v + drift(v, phi) dt + Delta sqrt(dt) xi,     xi ~ N(0, 1) from `gauss`
-        phi' = phi + (omega - v') dt
+        phi' = phi + (omega(t + dt/2) - v') dt      (on a ramp omega's exact mean over the step)
     With cfg.path.explicit, explicit Euler-Maruyama instead: phi' = phi + (omega - v) dt (a reading of
     the paper, studies/readings.py).
     Strong order 1 (the noise is additive while flowing). Updating phi with the new v keeps the
@@ -85,9 +86,9 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
     t_last = t_stop - 0.5 * dt   # end within half a step of t_stop: no extra step from round-off in t
     while t < t_last:
         if not st.flowing:
-            # Rigid rotation at rest: phi(t) = phi + omega (t - t0), exactly.
-            tau, phi1 = rest_phase(phi, phi_s, omega, t, t_stop)
-            dphi, dphi2 = rest_integrals(phi, phi1, tau)
+            # Rigid rotation at rest: phi(t) = phi + the drum's turn since t0, exactly.
+            tau, phi1 = rest_phase(phi, phi_s, omega, omega_rate, t, t_stop)
+            dphi, dphi2 = rest_integrals(phi, phi1, tau, drum_rate(omega, omega_rate, t), omega_rate)
             a_time += tau
             acc.rest += tau
             a_phi += dphi
@@ -113,7 +114,7 @@ def evolve(state, accumulators, gauss, unif, cfg, omega, t_stop, level, traj, sa
                 xi += gauss.standard_normal()
             v1 += noise * xi
             a_noise += noise * xi
-        phi1 = phi + (omega - (v if explicit else v1)) * dt
+        phi1 = phi + (drum_rate(omega, omega_rate, t + 0.5 * dt) - (v if explicit else v1)) * dt
         if not (-phi_bound < phi1 < phi_bound):   # also catches NaN
             status = Status.DOMAIN_EXIT
             break

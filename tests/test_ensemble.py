@@ -174,6 +174,29 @@ def test_each_lane_is_the_scalar_kernels_path_on_the_same_streams(omega, Delta, 
         assert np.all(lanes.stops > 5)    # intermittent: the explicit step's stops were exercised too
 
 
+@pytest.mark.parametrize("Delta", [0.05, 0.0])
+def test_on_a_ramp_each_lane_is_the_scalar_kernels_path(Delta):
+    """omega(t) changing every step (the hysteresis study's ramps): up from 0.08 at 2e-3 per unit time,
+    through stick-slip (rest phases on a turning-faster drum) into continuous flow, then down again, each
+    lane against reference.evolve on the same streams to 1e-12, and the down ramp ending where it must."""
+    eps, seeds = 2e-3, [0, 1, 2]
+    # (omega at t = 0, omega_rate, t_stop): up from 0.08 to 0.38 over [0, 150], then down to 0.08 by 300
+    segments = [(0.08, eps, 75.0), (0.08, eps, 150.0), (0.08 + 2 * eps * 150.0, -eps, 300.0)]
+    lanes = noisy_lanes(0.08, Delta, seeds, 1e-3)
+    for w, r, t_stop in segments:
+        assert np.all(lanes.run(w, t_stop, float(PAPER.phi_CF(w + r * t_stop)), r) == Status.OK)
+    for k, seed in enumerate(seeds):
+        ref, _, _ = noisy_path(0.08, Delta, seed, 1e-3)
+        for w, r, t_stop in segments:
+            assert ref.run(w, t_stop, float(PAPER.phi_CF(w + r * t_stop)), r) == Status.OK
+        got, expected = lanes.statistics()[k], ref.statistics()
+        for name in STATS:
+            assert _close(got[name], expected[name]), (name, got[name], expected[name])
+        assert lanes.stops[k] == ref.stops and _close(lanes.t[k], ref.t) and _close(lanes.phi[k], ref.phi)
+    assert np.all(lanes.stops > 5) and np.all(lanes.accs["rest"] > 10.0)   # rest phases on a ramp were taken
+    assert np.all(np.abs(lanes.t - 300.0) <= 0.5e-3)   # within half a step of the end, as every segment
+
+
 def test_a_cell_is_the_same_alone_as_among_other_cells_in_any_order():
     """A lane's numbers depend on nothing but its own cell: alone, or in lanes with cells of other omega,
     Delta and model parameters, at any position, its statistics are bit-identical. (Chunking, worker

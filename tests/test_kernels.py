@@ -86,3 +86,30 @@ def test_path_state_is_typed():
     assert K.STATE["flowing"] == np.bool_ and K.STATE["streak"].kind == "i" and K.STATE["mode"].kind == "i"
     for name in ("stops", "n_max", "n_min", "streak_max"):
         assert K.ACCUMULATORS[name].kind == "i", name
+
+
+@pytest.mark.parametrize("omega, omega_rate", [(0.1, 0.0), (0.1, 1e-3), (0.3, -2e-3), (0.05, 0.2)])
+def test_a_rest_phase_on_a_ramp_is_exact(omega, omega_rate):
+    """At rest phi is the drum's turn: phi(t0 + s) = phi + the integral of omega(t) = omega + omega_rate t.
+    The phase ends on phi_s (or at t_stop), and its integrals of phi and phi^2 equal adaptive quadrature's."""
+    from scipy.integrate import quad
+    from pipeline.kernels import drum_rate, rest_integrals, rest_phase
+
+    phi0, phi_s, t0, t_stop = 0.77, 0.87, 12.0, 1e3
+    h, phi1 = rest_phase(phi0, phi_s, omega, omega_rate, t0, t_stop)
+    w = drum_rate(omega, omega_rate, t0)
+    turn = quad(lambda s: drum_rate(omega, omega_rate, t0 + s), 0.0, h, epsabs=1e-15)[0]
+    assert abs(phi0 + turn - phi_s) < 1e-14 and abs(phi1 - phi_s) < 1e-14
+    phi = lambda s: phi0 + quad(lambda u: drum_rate(omega, omega_rate, t0 + u), 0.0, s, epsabs=1e-15)[0]
+    i1, i2 = rest_integrals(phi0, phi1, h, w, omega_rate)
+    assert abs(i1 - quad(phi, 0.0, h, epsabs=1e-14)[0]) < 1e-13
+    assert abs(i2 - quad(lambda s: phi(s) ** 2, 0.0, h, epsabs=1e-14)[0]) < 1e-13
+
+
+def test_a_drum_that_halts_before_phi_s_never_releases_the_pile():
+    """Slowing at omega_rate from omega, the drum turns the pile by at most omega^2 / (2 |omega_rate|): short
+    of phi_s, the rest phase lasts to t_stop (no release, no NaN)."""
+    from pipeline.kernels import rest_phase
+
+    h, phi1 = rest_phase(0.77, 0.87, 0.01, -1e-3, 0.0, 5.0)   # turns by at most 0.05 < 0.1
+    assert h == 5.0 and abs(phi1 - (0.77 + 0.01 * 5.0 - 0.5e-3 * 25.0)) < 1e-15

@@ -122,10 +122,12 @@ class Paths:
         self.lanes["n_phases"] = 0
         return out
 
-    def run(self, omega, t_stop, level) -> np.ndarray:
-        """Advance every path still OK to t_stop at drum rate omega, extremes about level (scalars or
-        one per path); returns each path's Status as an array."""
-        self.lanes["omega"], self.lanes["t_stop"], self.lanes["level"] = omega, t_stop, level
+    def run(self, omega, t_stop, level, omega_rate=0.0) -> np.ndarray:
+        """Advance every path still OK to t_stop at drum rate omega + omega_rate t (t the paths' time: a
+        constant drum by default, a ramp otherwise), extremes about level (scalars or one per path); returns
+        each path's Status as an array."""
+        self.lanes["omega"], self.lanes["omega_rate"] = omega, omega_rate
+        self.lanes["t_stop"], self.lanes["level"] = t_stop, level
         E.evolve_lanes(self.states, self.accs, self.lanes, self.words, self.cfg, self.traj, self.sample_dt,
                        self.phases)
         return self.lanes["status"].copy()
@@ -201,9 +203,9 @@ class ReferencePath:
         self.state["next_sample"] = self.state["t"]
         return self.traj
 
-    def run(self, omega, t_stop, level) -> Status:
+    def run(self, omega, t_stop, level, omega_rate=0.0) -> Status:
         return Status(R.evolve(self.state, self.acc, self.gauss, self.unif, self.cfg, omega, t_stop, level,
-                               self.traj, self.sample_dt))
+                               self.traj, self.sample_dt, omega_rate))
 
     @property
     def t(self) -> float:
