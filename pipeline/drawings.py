@@ -553,6 +553,68 @@ def fig4(data):
     return fig
 
 
+@figure("hysteresis_map", "hysteresis", "phase")
+def fig_hysteresis_map(data):
+    """Issue 22: (a) the loop area of f_CF against the ramp rate per Delta, measured and from the two-state master
+    equation, the regime where the latter must fail shaded; (b, c) the windowed f_CF up and down at one Delta, at
+    a slow and a fast ramp, beside the prediction."""
+    from .analysis import loop_area, ramp_prediction, renewal_ramp
+
+    hy, phase = data["hysteresis"], data.get("phase")
+    pred = ramp_prediction(hy, phase) if phase is not None else None
+    renewal = renewal_ramp(hy, phase) if phase is not None else None
+    area, area_se = loop_area(hy, "f_CF")
+    eps = np.sort(hy.epsilon.values)
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
+    # The master equation needs the phases to relax within a window: a ramp that crosses the window in less than
+    # one relaxation time 2/gamma (at the window's middle omega of the range) is beyond it.
+    p = Params(float(hy.phi_s), float(hy.phi_d), float(hy.delta), float(hy.Omega0sq))
+    middle = 0.5 * (float(hy.attrs["omega_low"]) + float(hy.attrs["omega_high"]))
+    fast = float(hy.attrs["window_width"]) * p.linearised(middle)[0] / 2.0
+    a.axvspan(fast, eps.max() * 2, color="0.92", zorder=0)
+    a.annotate("ramp crosses a window\nfaster than $2/\\gamma$", (fast, 0.62), xycoords=("data", "axes fraction"),
+               fontsize=7, xytext=(3, 0), textcoords="offset points")
+    for k, D in enumerate(hy.Delta.values):
+        y, e = -area.sel(Delta=D, epsilon=eps).values, area_se.sel(Delta=D, epsilon=eps).values
+        label = "$\\Delta$ = 0 (noiseless loop)" if D == 0 else f"$\\Delta$ = {D:g}"
+        a.errorbar(eps, y, e, fmt="o" if D > 0 else "s", color="k" if D == 0 else f"C{k}", ms=5, capsize=2,
+                   label=label + ", measured")
+        if pred is not None and D > 0 and np.isclose(pred.Delta.values, D).any():
+            q = pred.sel(Delta=D, method="nearest").sel(epsilon=eps)
+            m, s_ = -q.loop_area_f_CF_predicted.values, q.loop_area_f_CF_predicted_se.values
+            a.plot(eps, m, "--", color=f"C{k}", lw=1)
+            a.fill_between(eps, m - s_, m + s_, color=f"C{k}", alpha=0.2, lw=0)
+            r = renewal.sel(Delta=D, method="nearest").sel(epsilon=eps)
+            a.plot(eps, -r.loop_area_f_CF_renewal.values, ":", color=f"C{k}", lw=1.2)
+    a.plot([], [], "--", color="0.4", lw=1, label="master equation (phase study's rates, ± propagated)")
+    a.plot([], [], ":", color="0.4", lw=1.2, label="renewal picture along the ramp (same rates)")
+    a.axhline(0.0, color="0.5", lw=0.6)
+    a.set_xscale("log")
+    a.set_xlim(eps.min() / 1.5, eps.max() * 1.5)
+    a.set_xlabel(f"ramp rate $\\epsilon = |d\\omega/dt|$ ({RATE} per {TIME})")
+    a.set_ylabel("loop area $-A = \\int (f_{CF}^{down} - f_{CF}^{up})\\, d\\omega$ (± s.e. over seeds)")
+    a.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)   # below: data fill the axes
+    a.set_title("hysteresis loop of $f_{CF}$ against the ramp rate", fontsize=9)
+    D = max(noisy_Deltas(hy)) if noisy_Deltas(hy) else float(hy.Delta.values[0])
+    for ax, e in ((b, eps.min()), (c, eps.max())):
+        d = hy.sel(Delta=D, epsilon=e)
+        for direction, color in (("up", "C3"), ("down", "C0")):
+            f = d.f_CF.sel(direction=direction)
+            m, s_ = seed_mean(f)
+            ax.errorbar(d.omega, m, s_, fmt="o", ms=3, color=color, capsize=1.5, label=f"{direction}, measured")
+            if pred is not None and np.isclose(pred.Delta.values, D).any():
+                q = pred.f_CF_predicted.sel(Delta=D, method="nearest").sel(epsilon=e, direction=direction)
+                ax.plot(pred.omega, q, "-", color=color, lw=1, label=f"{direction}, master equation")
+                r = renewal.f_CF_renewal.sel(Delta=D, method="nearest").sel(epsilon=e, direction=direction)
+                ax.plot(renewal.omega, r, ":", color=color, lw=1.2, label=f"{direction}, renewal picture")
+        ax.set_xlabel("rotation rate $\\omega$ (the window's middle)")
+        ax.set_ylabel("$f_{CF}$ in the window (± s.e. over seeds)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.legend(fontsize=7, loc="upper left")
+        ax.set_title(f"$\\Delta$ = {D:g}, $\\epsilon$ = {e:g}", fontsize=9)
+    return fig
+
+
 @figure("ramp_rate", "ramp_rate", "deterministic", requires=("time_per_step",))
 def fig_ramp_rate(data):
     """The deterministic up-ramp switching point against the ramp's slowness."""

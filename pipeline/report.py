@@ -294,6 +294,63 @@ def hysteresis_table(data):
     return lines
 
 
+@report("hysteresis_map", "hysteresis", "phase", "omega_T_scheme")
+def hysteresis_map_table(data):
+    """The loop areas of continuous noisy ramps against the master equation, and the noiseless switch's gap."""
+    from .analysis import CROSSOVER_FRACTION, crossover_epsilon, loop_area, ramp_prediction, renewal_ramp
+
+    hy, phase, schemes = data["hysteresis"], data["phase"], data["omega_T_scheme"]
+    pred, renewal = ramp_prediction(hy, phase), renewal_ramp(hy, phase)
+    area, area_se = loop_area(hy, "f_CF")
+    rate, rate_se = loop_area(hy, "stop_rate")
+    eps = np.sort(hy.epsilon.values)
+    lo, hi = float(hy.attrs["omega_low"]), float(hy.attrs["omega_high"])
+    lines = [f"Ramps from omega {lo:g} to {hi:g} and back, {hy.sizes['window']} windows, {hy.sizes['seed']} seeds, "
+             f"cf_duration {hy.attrs['cf_duration']:g}. Loop areas A = sum over windows of (up - down) times the "
+             "window's width, mean ± s.e. over seeds; predicted: the two-state master equation with the phase "
+             f"study's rates (`{_folder(phase)}/phase.nc`, its {phase.sizes['seed']} seeds), ± propagated from "
+             "their errors; z = (measured - predicted) / combined error. Renewal: the renewal picture run along the "
+             "ramp (256 realisations, `analysis.renewal_ramp`), ± its Monte Carlo error. A / A(0): over the noiseless loop at the same rate.",
+             "", "| Delta | epsilon | A of f_CF | master equation | z | renewal picture | z | A / A(0) | A of the stop rate |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for D in hy.Delta.values:
+        for e in eps:
+            a, a_se = float(area.sel(Delta=D, epsilon=e)), float(area_se.sel(Delta=D, epsilon=e))
+            predicted, z, by_renewal, z_renewal = "—", "—", "—", "—"
+            if pred is not None and np.isclose(pred.Delta.values, D).any() and D > 0:
+                q = pred.sel(Delta=D, epsilon=e, method="nearest")
+                b, b_se = float(q.loop_area_f_CF_predicted), float(q.loop_area_f_CF_predicted_se)
+                predicted, z = _pm(b, b_se, 4), f"{(a - b) / math.hypot(a_se, b_se):+.1f}"
+                r = renewal.sel(Delta=D, epsilon=e, method="nearest")
+                c, c_se = float(r.loop_area_f_CF_renewal), float(r.loop_area_f_CF_renewal_se)
+                by_renewal, z_renewal = _pm(c, c_se, 4), f"{(a - c) / math.hypot(a_se, c_se):+.1f}"
+            share = a / float(area.sel(Delta=0.0, epsilon=e)) if 0.0 in hy.Delta.values else math.nan
+            lines.append(f"| {D:g} | {e:g} | {_pm(a, a_se, 4)} | {predicted} | {z} | {by_renewal} | {z_renewal} | "
+                         f"{share:.2f} | "
+                         f"{_pm(rate.sel(Delta=D, epsilon=e), rate_se.sel(Delta=D, epsilon=e), 5)} |")
+    if 0.0 in hy.Delta.values:
+        cross = crossover_epsilon(area)
+        lines += ["", f"Crossover epsilon* (A / A(0) = {CROSSOVER_FRACTION:g}, interpolated in ln epsilon): " + ", ".join(
+            f"Delta {D:g}: " + (f"{float(v):.2g}" if math.isfinite(float(v)) else
+                                ("below " if bool((area.sel(Delta=D) / area.sel(Delta=0.0) >= CROSSOVER_FRACTION).all())
+                                 else "above ") + f"the rates here")
+            for D, v in zip(cross.Delta.values, cross.values)) + "."]
+        dt = float(hy.attrs["integrator_dt"])
+        omega_T = float(schemes.omega_T.sel(scheme="semi_implicit_euler").sel(dt=dt, method="nearest"))
+        up = hy.switch_omega.sel(direction="up", Delta=0.0).isel(seed=0)
+        lines += ["", f"Delta = 0: the up ramp's last stop against the scheme's own omega_T = {omega_T:.6f} "
+                      f"(semi-implicit Euler at dt = {dt:g}, `{_folder(schemes)}/omega_T_scheme.nc`):", "",
+                  "| epsilon | switch | omega_T - switch | / epsilon |", "|---|---|---|---|"]
+        for e in eps:
+            w = float(up.sel(epsilon=e))
+            lines.append(f"| {e:g} | {w:.6f} | {omega_T - w:.3e} | {(omega_T - w) / e:.1f} |")
+    return lines
+
+
+def _folder(ds) -> str:
+    return ds.attrs.get(FOLDER, "results")
+
+
 @report("ramp_rate", "ramp_rate")
 def ramp_rate_table(data):
     rr = data["ramp_rate"]

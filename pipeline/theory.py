@@ -248,6 +248,44 @@ def renewal_f_CF(p_short, h, tau, short_flow, rest):
         return np.where(np.isinf(cycle), 1.0, flow / cycle)
 
 
+def two_state_rates(p_short, h, tau, short_flow, rest):
+    """(k_in, k_out): the rates of a memoryless two-state picture (stick-slip <-> continuous flow) whose sojourns
+    have the renewal picture's means, elementwise. A continuous-flow sojourn lasts tau + 1/h, so k_out =
+    1 / (tau + 1/h); a stick-slip one is the rest after the long phase and p / q short cycles of short_flow +
+    rest, so k_in = q / (q rest + p (short_flow + rest)), q = 1 - p_short. Its stationary k_in / (k_in + k_out)
+    is renewal_f_CF. h = 0 (no escape) gives k_out = 0; q = 0 (every phase short) gives k_in = 0."""
+    p, h = np.asarray(p_short, float), np.asarray(h, float)
+    q = 1.0 - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k_out = np.where(h > 0, h / (1.0 + h * tau), 0.0)
+        k_in = np.where(q > 0, q / (q * rest + p * (short_flow + rest)), 0.0)
+    return k_in, k_out
+
+
+def two_state_ramp(k_in, k_out, step, P0=0.0):
+    """The master equation dP/dt = k_in (1 - P) - k_out P of the continuous-flow occupation P along a ramp, its
+    rates constant over each step of length `step` (arrays (..., steps), the last axis in time order), solved
+    exactly over each step. Returns (P at the end of each step, the mean of P over each step); broadcasts over
+    the leading axes (error draws, say). The rates are assumed adiabatic in omega and the phases memoryless
+    (docs/results.md says where that fails)."""
+    k_in, k_out = np.broadcast_arrays(np.asarray(k_in, float), np.asarray(k_out, float))
+    total = k_in + k_out
+    with np.errstate(divide="ignore", invalid="ignore"):
+        P_eq = np.where(total > 0, k_in / total, 0.0)
+        x = total * step
+        decay = np.exp(-x)
+        # the step's mean of a relaxing exponential: (1 - e^-x) / x, and its limit 1 - x/2 where x is tiny
+        mean_factor = np.where(x > 1e-8, -np.expm1(-x) / np.where(x > 0, x, 1.0), 1.0 - 0.5 * x)
+    end, mean = np.empty_like(P_eq), np.empty_like(P_eq)
+    P = np.broadcast_to(np.asarray(P0, float), P_eq.shape[:-1]).copy()
+    for j in range(P_eq.shape[-1]):
+        e = P_eq[..., j]
+        mean[..., j] = e + (P - e) * mean_factor[..., j]
+        P = e + (P - e) * decay[..., j]
+        end[..., j] = P
+    return end, mean
+
+
 def no_run_probability(p, n_trials, N):
     """P(no run of N successes in n_trials Bernoulli(p) trials), elementwise over arrays p, n_trials.
 

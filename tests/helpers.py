@@ -237,6 +237,20 @@ CASES = {
         runs = 2
         levels = 50
         """),
+    # continuous ramps up and back down, noiseless and noisy, at two rates: windows, switch points, loop areas
+    "hysteresis": ("hysteresis", MODEL + """
+        [sweep]
+        Delta = [0.0, 0.05]
+        seeds = 2
+        base_seed = 22
+        [hysteresis]
+        epsilon = [2e-3, 5e-3]
+        omega_low = 0.15
+        omega_high = 0.35
+        windows = 4
+        [integrator]
+        dt = 2e-3
+        """),
     # the two actions on either side of omega*, and omega* between them
     "actions": ("actions", MODEL + """
         [sweep]

@@ -14,7 +14,7 @@ LAYERS = [
      "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase", "studies.readings",
-     "studies.linear_width", "studies.escape", "studies.capture", "studies.actions"},
+     "studies.linear_width", "studies.escape", "studies.capture", "studies.actions", "studies.hysteresis"},
     {"analysis", "calibrate"},
     {"figures", "drawings", "report", "tracking", "browser", "compare"},
     {"orchestration"},

@@ -34,7 +34,7 @@ def keys(spec):
 def test_every_study_module_declares_itself():
     registry = studies.registry()
     assert set(registry) == {"deterministic", "noisy", "ramp", "accuracy", "schemes", "continuous_ramp", "phase",
-                             "readings", "linear_width", "escape", "capture", "actions"}
+                             "readings", "linear_width", "escape", "capture", "actions", "hysteresis"}
     datasets = [d for s in registry.values() for d in s.datasets]
     assert len(datasets) == len(set(datasets)), "a canonical dataset belongs to one study"
     for name, s in registry.items():
@@ -54,6 +54,7 @@ LANES = [
     ("ramp", "observables.avalanche_criterion=7", "observables.extrema_band=0.02"),
     ("phase", "phases.f_CF_regimes=[0.2, 0.8]", "phases.criterion=[5, 21]"),
     ("readings", "readings.width_omega=0.25", "readings.cf_duration=40"),
+    ("hysteresis", "observables.avalanche_criterion=7", "hysteresis.windows=6"),
 ]
 
 
@@ -65,7 +66,7 @@ def test_a_cells_key_changes_with_what_its_compute_reads_and_nothing_else(case, 
     assert all(a != b for a, b in zip(base, changed)), f"{declared} is read: every key must change"
 
 
-@pytest.mark.parametrize("case", ["noisy", "ramp", "phase", "readings"])
+@pytest.mark.parametrize("case", ["noisy", "ramp", "phase", "readings", "hysteresis"])
 def test_compute_is_handed_only_the_declared_keys(case):
     spec = case_spec(case)
     plan = studies.study(spec.study).plan(spec)
