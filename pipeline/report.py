@@ -333,7 +333,7 @@ def hysteresis_map_table(data):
         lines += ["", f"Crossover epsilon* (A / A(0) = {CROSSOVER_FRACTION:g}, interpolated in ln epsilon): " + ", ".join(
             f"Delta {D:g}: " + (f"{float(v):.2g}" if math.isfinite(float(v)) else
                                 ("below " if bool((area.sel(Delta=D) / area.sel(Delta=0.0) >= CROSSOVER_FRACTION).all())
-                                 else "above ") + f"the rates here")
+                                 else "above ") + "the rates here")
             for D, v in zip(cross.Delta.values, cross.values)) + "."]
         dt = float(hy.attrs["integrator_dt"])
         omega_T = float(schemes.omega_T.sel(scheme="semi_implicit_euler").sel(dt=dt, method="nearest"))

@@ -28,15 +28,16 @@ seeds = {seeds}
 base_seed = 5
 [hysteresis]
 epsilon = {epsilon}
-omega_low = 0.1
-omega_high = 0.3
+omega_low = {omega_low}
+omega_high = {omega_high}
 windows = 10
 """
+RANGE = {"omega_low": 0.1, "omega_high": 0.3}
 
 
 def _run(tmp_path, capsys, **keys):
     tmp_path.mkdir(parents=True, exist_ok=True)
-    spec = write_spec(tmp_path, SPEC.format(**{"Delta": "[0.0]", "seeds": 1, "epsilon": "[1e-3]", **keys}))
+    spec = write_spec(tmp_path, SPEC.format(**{"Delta": "[0.0]", "seeds": 1, "epsilon": "[1e-3]", **RANGE, **keys}))
     assert main(["run", str(spec), "--results", str(tmp_path / "results"), "--no-cache"]) == 0
     capsys.readouterr()
     return xr.open_dataset(tmp_path / "results" / "h.nc")
@@ -169,11 +170,30 @@ def test_the_prediction_propagates_the_rates_errors_and_is_exact_for_constant_ra
     # the error is that of the rates
     assert float(exact.loop_area_f_CF_predicted_se.max()) < 1e-5
     assert float(noisy.loop_area_f_CF_predicted_se.max()) > 100 * float(exact.loop_area_f_CF_predicted_se.max())
+    # The renewal picture along the same ramp: once the first phases are forgotten, every window holds the renewal
+    # model's stationary f_CF, within 4 of its Monte Carlo standard errors.
+    renewal = analysis.renewal_ramp(hy, phase(0.0, 10 ** 10), realisations=2000)
+    late = renewal.sel(Delta=0.05, epsilon=1e-3).isel(window=slice(2, None))
+    z = (late.f_CF_renewal - f) / late.f_CF_renewal_se
+    assert float(np.abs(z).max()) < 4.0, z.values
+
+
+def test_at_delta_0_05_and_the_staircases_rate_the_loop_is_zero_within_its_error(tmp_path, capsys):
+    """The slow limit (issue 22, item 2): at Delta 0.05 and the staircase's rate 2.5e-5 (0.005 per 200 time units),
+    over the intermittent band 0.15-0.40, the loop areas of f_CF and of the stop rate are zero within 3 standard
+    errors over 16 seeds, while f_CF itself crosses from below 0.1 to above 0.9 on both branches."""
+    ds = _run(tmp_path, capsys, Delta="[0.05]", seeds=16, epsilon="[2.5e-5]", omega_low=0.15, omega_high=0.4)
+    area = ds.loop_area_f_CF.sel(Delta=0.05, epsilon=2.5e-5)
+    rate = ds.loop_area_stop_rate.sel(Delta=0.05, epsilon=2.5e-5)
+    for a in (area, rate):
+        assert abs(float(a.mean())) < 3 * float(a.std(ddof=1)) / 4.0, a.values
+    f = ds.f_CF.sel(Delta=0.05, epsilon=2.5e-5).mean("seed")
+    assert float(f.isel(window=0).max()) < 0.1 and float(f.isel(window=-1).min()) > 0.9
 
 
 @pytest.mark.parametrize("epsilon, says", [("[5.0]", "under 10 steps"), ("[-1e-3]", "> 0")])
 def test_a_ramp_too_fast_for_its_windows_or_backwards_is_refused_in_one_line(tmp_path, capsys, epsilon, says):
-    spec = write_spec(tmp_path, SPEC.format(Delta="[0.0]", seeds=1, epsilon=epsilon))
+    spec = write_spec(tmp_path, SPEC.format(Delta="[0.0]", seeds=1, epsilon=epsilon, **RANGE))
     assert main(["run", str(spec), "--results", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert "hysteresis.epsilon" in err and says in err and "Traceback" not in err
@@ -187,7 +207,7 @@ def test_a_ramp_too_fast_for_its_windows_or_backwards_is_refused_in_one_line(tmp
     (("windows = 10", "windows = 10\nwindow = 3"), "hysteresis.window", ""),
 ])
 def test_an_impossible_ramp_is_refused_before_anything_runs(tmp_path, capsys, edit, key, says):
-    text = SPEC.format(Delta="[0.0]", seeds=1, epsilon="[1e-5]").replace(*edit)
+    text = SPEC.format(Delta="[0.0]", seeds=1, epsilon="[1e-5]", **RANGE).replace(*edit)
     spec = write_spec(tmp_path, text)
     assert main(["run", str(spec), "--results", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
