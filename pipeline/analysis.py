@@ -6,10 +6,12 @@ synthetic cases in tests/test_analysis.py.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import xarray as xr
 
-from .observables import seed_mean
+from .observables import crossing, seed_mean
 
 
 def noisy_Deltas(ds: xr.Dataset) -> list[float]:
@@ -274,3 +276,74 @@ def renewal_ramp(hysteresis: xr.Dataset, phase: xr.Dataset, realisations: int = 
     return xr.Dataset({"f_CF_renewal": (dims, f), "f_CF_renewal_se": (dims, f_se),
                        "loop_area_f_CF_renewal": (("epsilon", "Delta"), area),
                        "loop_area_f_CF_renewal_se": (("epsilon", "Delta"), area_se)}, coords=coords)
+
+
+# ------------------------------------------------------------------------ the phase boundary (issue 21, item 5)
+
+RELIABLE_MEDIAN_OVER_MEAN = 0.5   # an AMS cell whose runs' median is below this share of their mean is left out
+
+
+def boundary_with_error(phase, D, tau, level):
+    """omega where the seeds' mean f_CF crosses `level` at one Delta, and its jackknife error over the seeds
+    (NaN where a leave-one-out mean does not cross)."""
+    f = phase.f_CF.sel(Delta=D, cf_duration=tau).transpose("seed", "omega").values
+    at = crossing(phase.omega, f.mean(axis=0), level)
+    n = f.shape[0]
+    out = [crossing(phase.omega, np.delete(f, i, axis=0).mean(axis=0), level) for i in range(n)]
+    if at is None or any(o is None for o in out):
+        return math.nan, math.nan
+    return at, math.sqrt((n - 1) / n * np.sum((np.array(out) - np.mean(out)) ** 2))
+
+
+def reliable(runs: xr.DataArray) -> xr.DataArray:
+    """AMS cells whose runs agree in scale: median over mean of the runs at least RELIABLE_MEDIAN_OVER_MEAN (a
+    score far from the committor gives runs spread over decades, whose mean is then no estimate)."""
+    return (runs.median("run") / runs.mean("run")) >= RELIABLE_MEDIAN_OVER_MEAN
+
+
+def ams_boundary(escape: xr.Dataset, capture: xr.Dataset, deterministic: xr.Dataset, tau: float = 50.0,
+                 draws: int = 400, seed: int = 0) -> xr.Dataset:
+    """The phase boundary f_CF = 1/2 per Delta from the splitting rates through the renewal model: the escape
+    rate h (escape study) and the capture chance q (capture study) on one (omega, Delta) grid, the mean
+    avalanche T_av and rest T_rpr of the noiseless cycle (deterministic study; the Delta -> 0 limit of the
+    measured ones), tau the cf_duration (which hardly matters here: 1/h >> tau). The crossing is found by
+    linear interpolation of ln(f / (1 - f)) in omega between the grid points either side, its error by
+    `draws` draws of ln h and ln q (normal, with the runs' relative errors). Cells whose runs spread over
+    decades (reliable) are left out; a Delta whose crossing lies next to such a cell gets NaN.
+    Returns omega_boundary and omega_boundary_se over Delta, and f_CF_renewal over (omega, Delta)."""
+    from . import theory
+
+    e, c = escape.isel(seed=0), capture.isel(seed=0)
+    omega = e.omega.values
+    s = deterministic.T_av.interp(omega=omega).values
+    r = deterministic.T_rpr.interp(omega=omega).values
+    ok = (reliable(c.capture_probability_run) & reliable(e.escape_rate_run)).transpose("omega", "Delta").values
+    ln_h, ln_q = np.log(e.escape_rate.values), np.log(c.capture_probability.transpose("omega", "Delta").values)
+    rel_h = (e.escape_rate_se / e.escape_rate).values
+    rel_q = (c.capture_probability_se / c.capture_probability).transpose("omega", "Delta").values
+    rs = np.random.default_rng(seed)
+    z_h, z_q = rs.standard_normal((draws, *ln_h.shape)), rs.standard_normal((draws, *ln_h.shape))
+    z_h[0] = z_q[0] = 0.0   # draw 0: the central values
+
+    def logit(lh, lq):
+        q = np.exp(lq)
+        f = theory.renewal_f_CF(1.0 - q, np.exp(lh), tau, s[:, None], r[:, None])
+        with np.errstate(divide="ignore"):   # f = 1 where no escape is possible: +inf, above any crossing
+            return np.log(f / (1.0 - f))
+
+    g = logit(ln_h[None] + z_h * rel_h, ln_q[None] + z_q * rel_q)   # (draws, omega, Delta)
+    out, err = [], []
+    for j in range(len(e.Delta)):
+        at = []
+        for k in range(draws):
+            x = crossing(omega, g[k, :, j], 0.0)
+            at.append(np.nan if x is None else x)
+        at = np.array(at)
+        i = np.searchsorted(omega, at[0]) if np.isfinite(at[0]) else 0
+        usable = np.isfinite(at[0]) and ok[max(i - 1, 0), j] and ok[min(i, len(omega) - 1), j]
+        out.append(at[0] if usable else np.nan)
+        err.append(np.nanstd(at[1:], ddof=1) if usable else np.nan)
+    f = 1.0 / (1.0 + np.exp(-g[0]))
+    return xr.Dataset({"omega_boundary": ("Delta", np.array(out)), "omega_boundary_se": ("Delta", np.array(err)),
+                       "f_CF_renewal": (("omega", "Delta"), np.where(ok, f, np.nan))},
+                      coords={"omega": omega, "Delta": e.Delta.values})

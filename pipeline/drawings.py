@@ -10,7 +10,8 @@ import matplotlib.ticker
 import numpy as np
 
 from . import theory
-from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, canonical_cf_duration, enough_escapes,
+from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, boundary_with_error, canonical_cf_duration,
+                       enough_escapes,
                        first_noisy_Delta, hysteresis_width, largest_avalanching_omega, nearest, noisy_Deltas,
                        switch_point, transition_by_criterion)
 from .figures import MODEL_KEYS, figure
@@ -306,24 +307,16 @@ def fig_escape_rates(data):
 BOUNDARY_DELTA_MAX = 0.03   # the phase boundary panel: the Deltas nearest the limit (beyond, f_CF = 1/2 is at 0.26+)
 
 
-def _boundary_with_error(phase, D, tau, level):
-    """omega where the seeds' mean f_CF crosses `level` at one Delta, and its jackknife error over the seeds
-    (NaN where a leave-one-out mean does not cross)."""
-    f = phase.f_CF.sel(Delta=D, cf_duration=tau).transpose("seed", "omega").values
-    at = crossing(phase.omega, f.mean(axis=0), level)
-    n = f.shape[0]
-    out = [crossing(phase.omega, np.delete(f, i, axis=0).mean(axis=0), level) for i in range(n)]
-    if at is None or any(o is None for o in out):
-        return math.nan, math.nan
-    return at, math.sqrt((n - 1) / n * np.sum((np.array(out) - np.mean(out)) ** 2))
-
-
-@figure("phase_boundary", "actions", "phase", "capture_delta")
+@figure("phase_boundary", "actions", "phase", "capture_delta", "boundary_escape", "boundary_capture", "deterministic")
 def fig_phase_boundary(data):
     """Issue 21, items 4-5: (a) the actions of escape and capture against omega, and omega* where they are equal;
-    (b) the phase boundary f_CF = 1/2 (and the band 0.1-0.9) by brute force against Delta^2, beside omega* at
-    Delta = 0; (c) the capture probabilities by splitting against 1/Delta^2, beside the slope S_cap."""
+    (b) the phase boundary f_CF = 1/2 (and the band 0.1-0.9) by brute force against Delta^2, and from the splitting
+    rates through the renewal model where the full run has them, beside omega* at Delta = 0; (c) the capture
+    probabilities by splitting against 1/Delta^2, beside the slope S_cap."""
+    from .analysis import ams_boundary
+
     actions, phase, capture = data["actions"], data.get("phase"), data.get("capture_delta")
+    rates = [data.get(name) for name in ("boundary_escape", "boundary_capture", "deterministic")]
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
     star = float(actions.omega_star)
     a.plot(actions.omega, actions.escape_action, "o-", color="C0", ms=4, label="$S_{esc}$: escape from continuous flow")
@@ -341,7 +334,7 @@ def fig_phase_boundary(data):
         tau = canonical_cf_duration(phase)
         for level, fmt, color, label in ((0.5, "o", "C2", "$f_{CF}$ = 1/2"), (0.1, "v", "C0", "$f_{CF}$ = 0.1"),
                                          (0.9, "^", "C3", "$f_{CF}$ = 0.9")):
-            points = [(D * D, *_boundary_with_error(phase, D, tau, level)) for D in small]
+            points = [(D * D, *boundary_with_error(phase, D, tau, level)) for D in small]
             x, y, e = (np.array(v) for v in zip(*points))
             b.errorbar(x, y, e, fmt=fmt, color=color, ms=5, capsize=2, mfc="none" if level != 0.5 else color,
                        label=f"brute force, {label} (± jackknife over seeds)")
@@ -349,10 +342,25 @@ def fig_phase_boundary(data):
                 guide = np.linspace(0.0, x.max(), 50)
                 b.plot(guide, star + (y[0] - star) / x[0] * guide, ":", color="C2", lw=1,
                        label="$\\omega^* + c\\,\\Delta^2$ through the smallest $\\Delta$")
+    if all(d is not None for d in rates) and phase is not None:
+        by_ams = ams_boundary(*rates, canonical_cf_duration(phase))
+        b.errorbar(by_ams.Delta ** 2, by_ams.omega_boundary, by_ams.omega_boundary_se, fmt="D", ms=5, color="C4",
+                   capsize=2, label="splitting rates + renewal model, $f_{CF}$ = 1/2")
+        # The approach to omega*, magnified: the shift over Delta^2 against ln(1/Delta), constant if the width
+        # were Delta^2 alone (docs/results.md: the prefactors' powers of Delta add the logarithm).
+        known = np.isfinite(by_ams.omega_boundary.values)
+        if known.sum() >= 2:
+            D = by_ams.Delta.values[known]
+            ins = b.inset_axes([0.2, 0.67, 0.3, 0.3])
+            ins.errorbar(np.log(1 / D), (by_ams.omega_boundary.values[known] - star) / D ** 2,
+                         by_ams.omega_boundary_se.values[known] / D ** 2, fmt="D", ms=3, color="C4", capsize=1.5)
+            ins.set_xlabel("ln(1/$\\Delta$)", fontsize=6, labelpad=1)
+            ins.set_ylabel("($\\omega_b - \\omega^*$)/$\\Delta^2$", fontsize=6, labelpad=1)
+            ins.tick_params(labelsize=6)
     b.set_xlim(-0.05 * max(D * D for D in small or [1e-3]), None)
     b.set_xlabel(f"noise strength $\\Delta^2$ ($\\Delta$ <= {BOUNDARY_DELTA_MAX:g})")
     b.set_ylabel("rotation rate $\\omega$ of the boundary")
-    b.legend(fontsize=7, loc="upper left")
+    b.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)   # below: the inset takes the corner
     b.set_title("the phase boundary as $\\Delta \\to 0$", fontsize=9)
     if capture is not None:
         cap = capture.isel(seed=0) if "seed" in capture.dims else capture

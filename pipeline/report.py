@@ -709,6 +709,84 @@ def escape_action_table(data):
 CAPTURE_FIT = (2.0, 12.0)   # S_cap / Delta^2 fitted: rare enough for Arrhenius, resolved by 16 runs
 
 
+@report("boundary_ams", "boundary_escape", "boundary_capture", "deterministic", "phase", "actions")
+def boundary_ams_table(data):
+    """The phase boundary f_CF = 1/2 against Delta from the splitting rates through the renewal model, beside brute
+    force and omega*."""
+    from .analysis import RELIABLE_MEDIAN_OVER_MEAN, reliable, ams_boundary, boundary_with_error
+
+    esc, cap, phase, actions = data["boundary_escape"], data["boundary_capture"], data["phase"], data["actions"]
+    tau = canonical_cf_duration(phase)
+    b = ams_boundary(esc, cap, data["deterministic"], tau)
+    star = float(actions.omega_star)
+    c, e = cap.isel(seed=0), esc.isel(seed=0)
+    lines = [f"The escape rate h (`{_folder(esc)}/boundary_escape.nc`, {esc.attrs['integrator']}) and the capture chance q "
+             f"(`{_folder(cap)}/boundary_capture.nc`, {cap.attrs['integrator']}) through the renewal model "
+             f"(`theory.renewal_f_CF`, cf_duration {tau:g}, the noiseless avalanche and rest of `deterministic.nc`). "
+             f"Cells whose runs' median is under {RELIABLE_MEDIAN_OVER_MEAN:g} of their mean are left out (—).", "",
+             "| omega | " + " | ".join(f"Delta {float(D):g}: h, q, f_CF" for D in b.Delta.values) + " |",
+             "|---|" + "---|" * b.sizes["Delta"]]
+    for w in b.omega.values:
+        row = []
+        for D in b.Delta.values:
+            f = float(b.f_CF_renewal.sel(omega=w, Delta=D))
+            h, q = float(e.escape_rate.sel(omega=w, Delta=D)), float(c.capture_probability.sel(omega=w, Delta=D))
+            row.append(f"{h:.2e}, {q:.2e}, " + (f"{f:.3f}" if math.isfinite(f) else "—"))
+        lines.append(f"| {w:g} | " + " | ".join(row) + " |")
+    lines += ["", f"The boundary f_CF = 1/2 (± from the rates' errors), against brute force (`{_folder(phase)}/phase.nc`, "
+                  f"± jackknife over seeds) and omega* = {star:.4f} (`theory.boundary_omega`):", "",
+              "| Delta | S_esc(omega*) / Delta^2 | boundary, splitting + renewal | brute force | (boundary - omega*) / Delta^2 |",
+              "|---|---|---|---|---|"]
+    S = float(actions.action_at_omega_star)
+    for D in b.Delta.values:
+        at, at_se = float(b.omega_boundary.sel(Delta=D)), float(b.omega_boundary_se.sel(Delta=D))
+        brute = "—"
+        if np.isclose(phase.Delta.values, D).any():
+            x, x_se = boundary_with_error(phase, float(phase.Delta.sel(Delta=D, method="nearest")), tau, 0.5)
+            brute = _pm(x, x_se, 3)
+        shift = f"{(at - star) / D ** 2:.0f} ± {at_se / D ** 2:.0f}" if math.isfinite(at) else "—"
+        lines.append(f"| {D:g} | {S / D ** 2:.1f} | {_pm(at, at_se, 4)} | {brute} | {shift} |")
+    # The approach to omega*: Arrhenius rates with prefactors Delta^b put the boundary where S_esc - S_cap =
+    # Delta^2 (ln K + (b_c - b_e) ln(1/Delta)), so (boundary - omega*) / Delta^2 = a + c ln(1/Delta), with
+    # c = (b_c - b_e) / (d(S_esc - S_cap)/d omega at omega*).
+    known = np.isfinite(b.omega_boundary.values)
+    if known.sum() >= 3:
+        D = b.Delta.values[known]
+        y, y_se = (b.omega_boundary.values[known] - star) / D ** 2, b.omega_boundary_se.values[known] / D ** 2
+        (a0, c1), (_, c1_se), chi2 = _weighted_fit(np.log(1.0 / D), y, y_se, intercept=True)
+        gap = (actions.escape_action - actions.capture_action).values
+        slope = float(np.interp(star, actions.omega.values, np.gradient(gap, actions.omega.values)))
+        lines += ["", f"(boundary - omega*) / Delta^2 = a + c ln(1/Delta) over the {int(known.sum())} Deltas: c = "
+                      f"{c1:.0f} ± {c1_se:.0f}, a = {a0:.0f} (chi^2 {chi2:.1f} / {int(known.sum()) - 2}); with "
+                      f"d(S_esc - S_cap)/d omega = {slope:.4f} at omega* (`actions.nc`), the prefactors' powers of Delta "
+                      f"differ by b_c - b_e = {c1 * slope:.2f} ± {c1_se * slope:.2f}."]
+    # Below omega_T both ways out are activated: the Arrhenius slope of each rate against its action, per omega.
+    lines += ["", "Arrhenius slopes below omega_T, over the reliable cells of each omega: -d ln h / d(1/Delta^2) against "
+                  "S_esc (`theory.escape_action`) and -d ln q / d(1/Delta^2) against S_cap (`theory.capture_action`), "
+                  "with a constant prefactor and with a prefactor Delta^b:", "",
+              "| omega | rate | cells | slope / S, constant prefactor (chi^2 / dof) | slope / S, Delta^b (b) (chi^2 / dof) |",
+              "|---|---|---|---|---|"]
+    for w in b.omega.values:
+        for name, rate, se, runs, S_w in (
+                ("h", e.escape_rate, e.escape_rate_se, e.escape_rate_run, float(e.escape_action.sel(omega=w))),
+                ("q", c.capture_probability, c.capture_probability_se, c.capture_probability_run,
+                 float(c.capture_action.sel(omega=w)))):
+            r, r_se, keep = rate.sel(omega=w).values, se.sel(omega=w).values, reliable(runs.sel(omega=w)).values
+            use = keep & np.isfinite(r) & (r > 0)
+            n = int(use.sum())
+            if n < 4:
+                lines.append(f"| {w:g} | {name} | {n} | — | — |")
+                continue
+            D = b.Delta.values[use]
+            x, y, y_se = 1.0 / D ** 2, np.log(r[use]), r_se[use] / r[use]
+            (_, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
+            coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(D), x]), y, y_se)
+            lines.append(f"| {w:g} | {name} | {n} | {-slope / S_w:.3f} ± {slope_se / S_w:.3f} ({chi2:.1f} / {n - 2}) | "
+                         f"{-coef[2] / S_w:.3f} ± {coef_se[2] / S_w:.3f} ({coef[1]:.1f} ± {coef_se[1]:.1f}) "
+                         f"({power_chi2:.1f} / {n - 3}) |")
+    return lines
+
+
 @report("capture_action", "capture_delta", "actions")
 def capture_action_table(data):
     """The Arrhenius slope of the AMS capture probabilities against the Freidlin-Wentzell action S_cap, and the

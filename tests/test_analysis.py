@@ -77,3 +77,49 @@ def test_the_noisy_deltas_leave_out_the_deterministic_reference():
     assert noisy_Deltas(ds) == [0.05, 0.1] and first_noisy_Delta(ds) == 0.05
     only_zero = xr.Dataset(coords={"Delta": [0.0]})
     assert noisy_Deltas(only_zero) == [] and first_noisy_Delta(only_zero) == 0.0
+
+
+def _boundary_inputs(omega, h, q, rel=0.05, runs=16, spread=None):
+    """Synthetic escape, capture and deterministic datasets on one (omega, Delta = 0.005) grid: the runs scattered
+    by `rel` about h and q (or, where `spread` is True, over decades, as a score far from the committor gives)."""
+    rs = np.random.default_rng(1)
+    dims = ("omega", "Delta", "seed", "run")
+    n = len(omega)
+
+    def runs_about(x):
+        r = x[:, None] * (1 + rel * rs.standard_normal((n, runs)))
+        if spread is not None:
+            r[spread] = x[spread, None] * 10 ** rs.uniform(-3, 1, (int(np.sum(spread)), runs))
+        return r[:, None, None, :]
+
+    coords = {"omega": omega, "Delta": [0.005], "seed": [0], "run": np.arange(runs)}
+    h_runs, q_runs = runs_about(h), runs_about(q)
+    esc = xr.Dataset({"escape_rate_run": (dims, h_runs), "escape_rate": (dims[:3], h_runs.mean(-1)),
+                      "escape_rate_se": (dims[:3], h_runs.std(-1, ddof=1) / np.sqrt(runs))}, coords=coords)
+    cap = xr.Dataset({"capture_probability_run": (dims, q_runs), "capture_probability": (dims[:3], q_runs.mean(-1)),
+                      "capture_probability_se": (dims[:3], q_runs.std(-1, ddof=1) / np.sqrt(runs))}, coords=coords)
+    det = xr.Dataset({"T_av": ("omega", np.full(n, 4.0)), "T_rpr": ("omega", np.full(n, 1.5))}, coords={"omega": omega})
+    return esc, cap, det
+
+
+def test_the_splitting_boundary_is_where_the_renewal_f_CF_of_the_rates_is_one_half():
+    """Rates log-linear in omega, escape falling and capture rising: the boundary equals the root of the renewal
+    model's f_CF - 1/2 (brentq on the same rates) to 1e-4 on a 0.005 grid, its error follows the runs' spread,
+    and a crossing next to a cell whose runs spread over decades is refused (NaN)."""
+    from scipy.optimize import brentq
+
+    from pipeline import analysis, theory
+
+    omega = np.linspace(0.10, 0.16, 13)
+    h_of = lambda w: 1e-4 * np.exp(-80.0 * (w - 0.10))
+    q_of = lambda w: 1e-4 * np.exp(60.0 * (w - 0.10))
+    esc, cap, det = _boundary_inputs(omega, h_of(omega), q_of(omega), rel=1e-9)
+    out = analysis.ams_boundary(esc, cap, det, tau=50.0)
+    root = brentq(lambda w: float(theory.renewal_f_CF(1 - q_of(w), h_of(w), 50.0, 4.0, 1.5)) - 0.5, 0.10, 0.16)
+    assert abs(float(out.omega_boundary.sel(Delta=0.005)) - root) < 1e-4
+    assert float(out.omega_boundary_se.sel(Delta=0.005)) < 1e-6
+    noisy = analysis.ams_boundary(*_boundary_inputs(omega, h_of(omega), q_of(omega), rel=0.2), tau=50.0)
+    assert 1e-4 < float(noisy.omega_boundary_se.sel(Delta=0.005)) < 1e-2
+    near = np.abs(omega - root) < 0.006
+    spread = analysis.ams_boundary(*_boundary_inputs(omega, h_of(omega), q_of(omega), rel=0.05, spread=near), tau=50.0)
+    assert np.isnan(float(spread.omega_boundary.sel(Delta=0.005)))
