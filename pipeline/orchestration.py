@@ -136,7 +136,8 @@ def compute(spec: Spec, executor, cells=None, say=print, calibration=None, probe
     try:
         try:
             executor.map(plan.compute, [plan.cells[i] for i in todo], *plan.const, label=plan.label,
-                         on_result=finished, batched=plan.batched)
+                         on_result=finished, batched=plan.batched,
+                         cost=None if plan.cost is None else [plan.cost[i] for i in todo])
         finally:   # whatever ends the map, what finished is stored
             pending.flush()
     except KeyboardInterrupt:   # the store says what was kept: an interrupt may land after a commit

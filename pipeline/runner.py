@@ -46,8 +46,11 @@ class Progress:
     FIRST_LINE = 10.0
     HEARTBEAT = 30.0
 
-    def __init__(self, label, total, show=True, log=None):
+    def __init__(self, label, total, show=True, log=None, weight=None):
         self.label, self.total, self.done, self.shown, self.show = label, total, 0, -1, show
+        # The time left is elapsed x (what is left) / (what is done), in cells, or in the cells' costs where
+        # the plan gives them: cells of unequal cost (the slowest ramps last) would make a count mislead.
+        self.weight, self.weight_done = weight, 0.0
         self.tty = sys.stderr.isatty()
         self.log = log
         self.t0 = self.last = time.perf_counter()
@@ -73,8 +76,9 @@ class Progress:
             if now - self.last >= due and self.done < self.total:
                 self._line(", running")
 
-    def advance(self, n):
+    def advance(self, n, weight=None):
         self.done += n
+        self.weight_done += weight or 0.0
         pct = 100 * self.done // max(self.total, 1)
         if self.tty or pct // 10 > self.shown // 10 or self.done == self.total:
             self.shown = pct
@@ -84,8 +88,9 @@ class Progress:
         with self._lock:
             self.last = now = time.perf_counter()
             elapsed = now - self.t0
-            left = (f", ~{elapsed * (self.total - self.done) / self.done:.0f} s left"
-                    if 0 < self.done < self.total else "")
+            done, total = (self.weight_done, self.weight) if self.weight else (self.done, self.total)
+            left = (f", ~{elapsed * (total - done) / done:.0f} s left"
+                    if 0 < self.done < self.total and done > 0 else "")
             text = f"  {self.label}: {self.done}/{self.total} ({100 * self.done // max(self.total, 1):3d}%), " \
                    f"{elapsed:.1f} s{left}{note}"
             if self.log is not None:
@@ -137,7 +142,7 @@ class Executor:
                 self._client.close(timeout=CONNECT_TIMEOUT)
         self._client = None
 
-    def map(self, func, cells, *const, label="cells", on_result=None, batched=False, serial=False):
+    def map(self, func, cells, *const, label="cells", on_result=None, batched=False, serial=False, cost=None):
         """[func(cell, *const) for cell in cells], computed as dask tasks.
 
         batched: func takes a whole chunk, func(cells, *const) -> results (the lockstep ensembles).
@@ -145,6 +150,7 @@ class Executor:
         in `cells` and their results.
         serial: one task a cell, one at a time (timings: a thread that waits for the GIL while another
         runs Python adds milliseconds to a timed kernel call).
+        cost: per cell, its relative cost, for the progress line's estimate of the time left (None: alike).
         """
         cells = list(cells)
         if not cells:
@@ -165,12 +171,13 @@ class Executor:
         # Either way, results do not depend on the chunking.
         chunks = [[cells[i] for i in pos] for pos in positions]
         ordered = [None] * len(cells)
-        progress = Progress(label, len(cells), self.progress, self.log)
+        weights = None if cost is None else [float(sum(cost[i] for i in pos)) for pos in positions]
+        progress = Progress(label, len(cells), self.progress, self.log, weight=None if cost is None else sum(weights))
 
         def finished(k, results):
             for i, r in zip(positions[k], results):
                 ordered[i] = r
-            progress.advance(len(results))
+            progress.advance(len(results), None if weights is None else weights[k])
             if on_result is not None:
                 on_result(positions[k], results)
 

@@ -385,3 +385,20 @@ def test_progress_speaks_while_long_tasks_run(monkeypatch):
     running = [line for line in lines if line.endswith(", running")]
     assert 2 <= len(running) <= 4 and all("paths: 0/4 (  0%)" in line for line in running), lines
     assert lines[-1].startswith("  paths: 4/4 (100%)")
+
+
+def test_the_time_left_weighs_cells_by_their_cost_where_the_plan_gives_it(monkeypatch):
+    """Half the cells done but a tenth of the cost (the quick ramps first): the estimate of the time left is
+    about nine times the time so far, not once it, as a count of cells would say."""
+    from pipeline.runner import Progress
+
+    clock = iter([0.0, 10.0, 10.0, 10.0])
+    monkeypatch.setattr(time, "perf_counter", lambda: next(clock))
+    lines = []
+    p = Progress("paths", 4, show=False, log=lines.append, weight=10.0)
+    p.advance(2, 1.0)
+    assert lines[-1] == "  paths: 2/4 ( 50%), 10.0 s, ~90 s left", lines
+    clock = iter([0.0, 10.0, 10.0])
+    q = Progress("paths", 4, show=False, log=lines.append)
+    q.advance(2)
+    assert lines[-1] == "  paths: 2/4 ( 50%), 10.0 s, ~10 s left", lines

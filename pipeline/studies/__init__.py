@@ -61,6 +61,8 @@ class Plan(NamedTuple):
     label: str = "cells"        # what a cell is, for the progress line
     grid: Any = None            # the stacked cell grid, for assemble
     batched: bool = False       # compute takes a list of cells and returns their results (lockstep lanes)
+    cost: Any = None            # optional, per cell: its relative cost (path-steps, say), which the progress line's
+                                # estimate of the time left weighs cells by (None: all alike)
 
 
 def _no_check(spec) -> None:

@@ -190,8 +190,21 @@ def escape_cell(cell, es) -> dict:
 
 
 def plan(spec) -> Plan:
-    return cell_per_task_plan(spec, study="escape", numerics=NUMERICS_VERSION, reads=READS, section="escape",
-                              compute=escape_cell)
+    cells = cell_per_task_plan(spec, study="escape", numerics=NUMERICS_VERSION, reads=READS, section="escape",
+                               compute=escape_cell)
+    return cells._replace(cost=[_cell_steps(Params(*c.params), c.omega, c.Delta, spec.escape) for c in cells.cells])
+
+
+def _cell_steps(p, omega, Delta, es) -> float:
+    """A cell's expected path-steps, per run: the flux lanes; an escape AMS of about replicas x (1 + ln(1/P)) paths
+    of a relaxation time 2/gamma, ln(1/P) ~ E_b/T - exit_level; a capture AMS of about 5 x replicas paths of half
+    the cf_duration."""
+    gamma, _ = p.linearised(float(omega))
+    log_p = max(theory.escape_barrier(p, float(omega), float(Delta)) - es.exit_level, 1.0)
+    flux = es.flux_lanes * (es.flux_time + es.relax_time) / es.dt
+    ams = es.replicas * (1 + log_p) * (2.0 / gamma) / es.dt
+    capture = 5 * es.replicas * 0.5 * es.cf_duration / es.dt if es.capture else 0.0
+    return es.runs * (flux + ams + capture)
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
@@ -223,20 +236,11 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
 
 
 def estimate(spec) -> budget.Estimate:
-    """Per run: the flux lanes; an escape AMS of about replicas x (1 + ln(1/P)) paths of a relaxation time 2/gamma,
-    ln(1/P) ~ E_b/T - exit_level; a capture AMS of about 5 x replicas paths of half the cf_duration."""
+    """The sum of the cells' _cell_steps."""
     es, sweep = spec.escape, spec.sweep
     cells = budget.param_sets(spec) * len(sweep.omega) * len(sweep.Delta) * sweep.seeds
-    steps = 0.0
-    for _, p in spec.param_grid():
-        for w in sweep.omega:
-            gamma, _ = p.linearised(float(w))
-            for D in sweep.Delta:
-                log_p = max(theory.escape_barrier(p, float(w), float(D)) - es.exit_level, 1.0)
-                flux = es.flux_lanes * (es.flux_time + es.relax_time) / es.dt
-                ams = es.replicas * (1 + log_p) * (2.0 / gamma) / es.dt
-                capture = 5 * es.replicas * 0.5 * es.cf_duration / es.dt if es.capture else 0.0
-                steps += es.runs * sweep.seeds * (flux + ams + capture)
+    steps = sum(sweep.seeds * _cell_steps(p, w, D, es) for _, p in spec.param_grid() for w in sweep.omega
+                for D in sweep.Delta)
     return budget.Estimate(cells, steps, steps * budget.NS_PER_NOISY_STEP * 1e-9, cells * budget.BYTES_PER_CELL,
                            steps_per_cell=steps / max(cells, 1), kernel_steps=(("few_lanes", steps),))
 

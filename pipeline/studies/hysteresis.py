@@ -184,9 +184,10 @@ def plan(spec) -> Plan:
         return HysteresisCell(fields, float(c["epsilon"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
 
     view = READS.view(spec)
-    return lane_plan(spec, study="hysteresis", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
-                     axes=axes, compute=hysteresis_cells,
-                     const=(view["integrator"].dt, view["observables"], view["hysteresis"]), label="ramp paths")
+    lanes = lane_plan(spec, study="hysteresis", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+                      axes=axes, compute=hysteresis_cells,
+                      const=(view["integrator"].dt, view["observables"], view["hysteresis"]), label="ramp paths")
+    return lanes._replace(cost=[1.0 / c.epsilon for c in lanes.cells])   # a path's steps go as 1 / epsilon
 
 
 _EPSILON = ("1", "ramp rate, the size of d omega / dt")
