@@ -11,7 +11,13 @@ import math
 import numpy as np
 import xarray as xr
 
+from .model import Params
 from .observables import crossing, seed_mean
+
+
+def params_of(ds: xr.Dataset) -> Params:
+    """The model parameters a dataset holds as scalar coordinates."""
+    return Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
 
 
 def noisy_Deltas(ds: xr.Dataset) -> list[float]:
@@ -159,6 +165,13 @@ def _ramp_inputs(hysteresis: xr.Dataset, phase: xr.Dataset):
         hysteresis.sizes["window"]
 
 
+def _window_coords(hysteresis: xr.Dataset, Deltas):
+    """The dimensions and coordinates of a prediction over (direction, epsilon, Delta, window)."""
+    return ("direction", "epsilon", "Delta", "window"), {
+        "direction": hysteresis.direction.values, "epsilon": hysteresis.epsilon.values, "Delta": Deltas,
+        "window": hysteresis.window.values, "omega": ("window", hysteresis.omega.values)}
+
+
 def _inputs_at(phase, D, tau):
     return two_state_inputs(phase, float(phase.Delta.sel(Delta=D, method="nearest")),
                             float(phase.cf_duration.sel(cf_duration=tau, method="nearest")))
@@ -205,9 +218,7 @@ def ramp_prediction(hysteresis: xr.Dataset, phase: xr.Dataset, draws: int = 200,
             windows = mean.reshape(draws, 2, W, substeps).mean(axis=-1)
             f_pred[0, a, b] = windows[:, 0].T
             f_pred[1, a, b] = windows[:, 1, ::-1].T
-    dims = ("direction", "epsilon", "Delta", "window")
-    coords = {"direction": hysteresis.direction.values, "epsilon": eps, "Delta": Deltas,
-              "window": hysteresis.window.values, "omega": ("window", hysteresis.omega.values)}
+    dims, coords = _window_coords(hysteresis, Deltas)
     area = ((f_pred[0] - f_pred[1]) * width).sum(axis=-2)   # (epsilon, Delta, draws)
     return xr.Dataset({
         "f_CF_predicted": (dims, f_pred[..., 0]), "f_CF_predicted_se": (dims, f_pred[..., 1:].std(axis=-1, ddof=1)),
@@ -270,9 +281,7 @@ def renewal_ramp(hysteresis: xr.Dataset, phase: xr.Dataset, realisations: int = 
             f_se[0, a, b], f_se[1, a, b] = up.std(axis=0, ddof=1) / n, down.std(axis=0, ddof=1) / n
             loop = ((up - down) * width).sum(axis=1)
             area[a, b], area_se[a, b] = loop.mean(), loop.std(ddof=1) / n
-    dims = ("direction", "epsilon", "Delta", "window")
-    coords = {"direction": hysteresis.direction.values, "epsilon": eps, "Delta": Deltas,
-              "window": hysteresis.window.values, "omega": ("window", hysteresis.omega.values)}
+    dims, coords = _window_coords(hysteresis, Deltas)
     return xr.Dataset({"f_CF_renewal": (dims, f), "f_CF_renewal_se": (dims, f_se),
                        "loop_area_f_CF_renewal": (("epsilon", "Delta"), area),
                        "loop_area_f_CF_renewal_se": (("epsilon", "Delta"), area_se)}, coords=coords)

@@ -11,11 +11,9 @@ import numpy as np
 
 from . import theory
 from .analysis import (MIN_ESCAPES, avalanching, avalanching_fraction, boundary_with_error, canonical_cf_duration,
-                       enough_escapes,
-                       first_noisy_Delta, hysteresis_width, largest_avalanching_omega, nearest, noisy_Deltas,
-                       switch_point, transition_by_criterion)
+                       enough_escapes, first_noisy_Delta, hysteresis_width, largest_avalanching_omega, nearest,
+                       noisy_Deltas, params_of, switch_point, transition_by_criterion)
 from .figures import MODEL_KEYS, figure
-from .model import Params
 from .observables import crossing, seed_mean
 
 PAPER_OMEGA_T = 0.35   # quoted in the caption of the paper's Fig. 2
@@ -576,7 +574,7 @@ def fig_hysteresis_map(data):
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
     # The master equation needs the phases to relax within a window: a ramp that crosses the window in less than
     # one relaxation time 2/gamma (at the window's middle omega of the range) is beyond it.
-    p = Params(float(hy.phi_s), float(hy.phi_d), float(hy.delta), float(hy.Omega0sq))
+    p = params_of(hy)
     middle = 0.5 * (float(hy.attrs["omega_low"]) + float(hy.attrs["omega_high"]))
     fast = float(hy.attrs["window_width"]) * p.linearised(middle)[0] / 2.0
     a.axvspan(fast, eps.max() * 2, color="0.92", zorder=0)
@@ -656,7 +654,7 @@ def fig_omega_T_scheme(data):
         w = ds.omega_T.sel(scheme=scheme)
         ax.plot(ds.dt, w, "o-", color=f"C{k}", ms=4, label=SCHEMES.get(str(scheme), str(scheme)))
         if scheme == "euler" and exact is not None and "delta" in exact.dims:
-            p = Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
+            p = params_of(ds)
             mapped = [theory.euler_omega_T(p, float(dt), exact.delta.values, exact.omega_T.values) for dt in ds.dt.values]
             ax.plot(ds.dt, mapped, "--", color=f"C{k}", lw=1.2,
                     label="exact flow at $\\delta_{eff} = \\delta\\,(1 - k\\,dt/\\gamma)$ (Euler's damping)")

@@ -34,8 +34,9 @@ from numba import njit
 
 from . import kernels, model, rng, schemes, status, trig
 from .jitcache import track_sources
-from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_crossed, drift, drum_rate, end_flowing_phase, flow_integrals,
-                      flowing_at_end, record_sample, relaxation_rate, rest_integrals, rest_phase, tally_extreme)
+from .kernels import (ACCUMULATORS, BRIDGE_CUTOFF, STATE, bridge_crossed, drift, drum_rate, end_flowing_phase,
+                      flow_integrals, flowing_at_end, record_sample, relaxation_rate, rest_integrals, rest_phase,
+                      tally_extreme)
 from .schemes import SIEM
 from .status import Status
 

@@ -394,7 +394,7 @@ def rest_phase(phi, phi_s, omega, omega_rate, t, t_stop):
         return h, phi + omega * h
     w = drum_rate(omega, omega_rate, t)
     disc = w * w + 2.0 * omega_rate * d
-    release = 2.0 * d / (w + math.sqrt(disc)) if disc >= 0.0 and w + math.sqrt(max(disc, 0.0)) > 0.0 else np.inf
+    release = 2.0 * d / (w + math.sqrt(disc)) if disc >= 0.0 and w + math.sqrt(disc) > 0.0 else np.inf
     h = min(release, t_stop - t)
     return h, phi + (w + 0.5 * omega_rate * h) * h
 
@@ -410,7 +410,6 @@ def rest_integrals(phi, phi1, h, w, omega_rate):
     s0, s1, s2 = 0.5 * h * (1.0 - GL3), 0.5 * h, 0.5 * h * (1.0 + GL3)
     p0, p1, p2 = phi + (w + c * s0) * s0, phi + (w + c * s1) * s1, phi + (w + c * s2) * s2
     return (5.0 * (p0 + p2) + 8.0 * p1) * h / 18.0, (5.0 * (p0 * p0 + p2 * p2) + 8.0 * p1 * p1) * h / 18.0
-
 
 
 @njit(inline="always", **JIT)

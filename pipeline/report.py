@@ -15,10 +15,9 @@ import numpy as np
 
 from . import store, theory
 from .analysis import (MIN_ESCAPES, avalanching_fraction, canonical_cf_duration, enough_escapes, first_noisy_Delta,
-                       hysteresis_width, largest_avalanching_omega, noisy_Deltas, transition_by_criterion)
+                       hysteresis_width, largest_avalanching_omega, noisy_Deltas, params_of, transition_by_criterion)
 from .observables import crossing, seed_mean
 from .errors import UsageError
-from .model import Params
 
 PAPER_OMEGA_T = 0.35   # the caption of the paper's Fig. 2
 CRITERIA = (25, 50, 100, 200)
@@ -37,10 +36,15 @@ FULL = "full"   # results/full/: the datasets of the full specs (experiments/ful
 FOLDER = "_report_folder"   # an attribute blocks() sets on the datasets it read: how their folder is shown
 
 
+def _folder(ds) -> str:
+    """The folder a dataset was read from, as blocks() shows it (results, or results/full)."""
+    return ds.attrs.get(FOLDER, "results")
+
+
 def _source(ds) -> str:
     """The block's first line: the dataset it comes from, its spec and hash; a full run's (RESULTS/full/, as
     blocks() read it) is named so, with its spec in experiments/full/ where it has one there."""
-    folder = ds.attrs.get(FOLDER, "results")
+    folder = _folder(ds)
     spec = Path(ds.attrs["spec_path"])
     shown = f"{FULL}/{spec.name}" if spec.parent.name == FULL else spec.name
     return f"*From `{folder}/{ds.attrs['spec_name']}.nc` (spec `{shown}`, hash {ds.attrs['spec_hash']}).*"
@@ -51,11 +55,6 @@ def _pm(mean, se, digits=4) -> str:
     if not math.isfinite(mean):
         return "—"
     return f"{mean:.{digits}f} ± {se:.{digits}f}" if math.isfinite(se) else f"{mean:.{digits}f}"
-
-
-def _params(ds) -> Params:
-    """The model parameters a dataset holds as scalar coordinates."""
-    return Params(float(ds.phi_s), float(ds.phi_d), float(ds.delta), float(ds.Omega0sq))
 
 
 @report("omega_T", "deterministic")
@@ -134,7 +133,7 @@ def readings_table(data):
 def euler_mapping_table(data):
     """Explicit Euler's omega_T against the exact omega_T at the delta whose damping matches Euler's."""
     ds, exact = data["omega_T_scheme"], data["omega_T_delta"]
-    p = _params(ds)
+    p = params_of(ds)
     lines = ["Explicit Euler's omega_T at each step, and the exact (RK4) omega_T(delta) of `omega_T_delta` at "
              "delta_eff = delta (1 - k dt / gamma), solved for omega = omega_T(delta_eff(omega)) "
              "(`theory.euler_omega_T`; — : the root leaves the delta table).", "",
@@ -347,10 +346,6 @@ def hysteresis_map_table(data):
     return lines
 
 
-def _folder(ds) -> str:
-    return ds.attrs.get(FOLDER, "results")
-
-
 @report("ramp_rate", "ramp_rate")
 def ramp_rate_table(data):
     rr = data["ramp_rate"]
@@ -407,6 +402,15 @@ def _weighted_fit(x, y, se, intercept=False):
     """Weighted least squares of y on x (through the origin unless `intercept`): (coefficients, their standard
     errors, chi^2)."""
     return _weighted_lstsq(np.column_stack([np.ones_like(x), x] if intercept else [x]), y, se)
+
+
+def _arrhenius(Delta, rate, rate_se):
+    """ln rate against 1/Delta^2 by weighted least squares, twice: with a constant prefactor,
+    ((a, slope), (a_se, slope_se), chi2) of ln rate = a + slope / Delta^2, and with a prefactor Delta^b,
+    (coef, coef_se, chi2) of ln rate = coef[0] + coef[1] ln Delta + coef[2] / Delta^2."""
+    x, y, y_se = 1.0 / Delta ** 2, np.log(rate), rate_se / rate
+    return (_weighted_fit(x, y, y_se, intercept=True),
+            _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(Delta), x]), y, y_se))
 
 
 def _weighted_lstsq(design, y, se):
@@ -534,7 +538,7 @@ def width_band_table(data):
 @report("extremes_offset", "extremes_offset")
 def extremes_offset_table(data):
     ds = data["extremes_offset"]
-    p = _params(ds)
+    p = params_of(ds)
     lines = [f"Stick-slip, {ds.sizes['seed']} seeds of {ds.attrs['measured_time']:g} time units: (<phi_min>(Delta) - "
              "<phi_min>(0)) / Delta^2 and the same for <phi_max> (the Delta = 0 run of the same step, so the "
              "step's own bias cancels), mean ± s.e.; the prediction c Delta^2 of `theory.avalanche_extremes_offset`; "
@@ -563,7 +567,7 @@ def _span(values, digits=2) -> str:
 @report("escape", "phase")
 def escape_table(data):
     ds = data["phase"]
-    p = _params(ds)
+    p = params_of(ds)
     tau = canonical_cf_duration(ds)
     lines = [f"Escapes from continuous flow (flowing phases longer than {tau:g}), seeds pooled ({ds.sizes['seed']} "
              f"of {ds.attrs['measured_time']:g}); at each Delta the omegas with at least {MIN_ESCAPES} escapes and a "
@@ -659,16 +663,15 @@ def escape_action_table(data):
     """The Arrhenius slope of the AMS rates against the Freidlin-Wentzell action, and the action against the
     linearised barrier gamma omega^2."""
     ds, canonical = data["escape_delta"].isel(seed=0), data["escape"].isel(seed=0)
-    p = _params(ds)
+    p = params_of(ds)
     lines = []
     for w in ds.omega.values:
         d = ds.sel(omega=w)
         ok = np.isfinite(d.escape_rate.values) & (d.escape_rate.values > 0)
         Delta, h, se = d.Delta.values[ok], d.escape_rate.values[ok], d.escape_rate_se.values[ok]
         y, y_se, x = np.log(h), se / h, 1.0 / Delta ** 2
-        (a, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
+        ((a, slope), (_, slope_se), chi2), (coef, coef_se, power_chi2) = _arrhenius(Delta, h, se)
         fixed, fixed_se, fixed_chi2 = _weighted_fit(x, y + 2 * np.log(Delta), y_se, intercept=True)
-        coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(Delta), x]), y, y_se)
         S = float(d.escape_action)
         gamma, _ = p.linearised(float(w))
         lines += [f"omega = {w:g}: AMS rates ({ds.attrs['integrator']}) against 1/Delta^2; the slope -d ln h / "
@@ -777,10 +780,8 @@ def boundary_ams_table(data):
             if n < 4:
                 lines.append(f"| {w:g} | {name} | {n} | — | — |")
                 continue
-            D = b.Delta.values[use]
-            x, y, y_se = 1.0 / D ** 2, np.log(r[use]), r_se[use] / r[use]
-            (_, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
-            coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(D), x]), y, y_se)
+            ((_, slope), (_, slope_se), chi2), (coef, coef_se, power_chi2) = _arrhenius(b.Delta.values[use], r[use],
+                                                                                       r_se[use])
             lines.append(f"| {w:g} | {name} | {n} | {-slope / S_w:.3f} ± {slope_se / S_w:.3f} ({chi2:.1f} / {n - 2}) | "
                          f"{-coef[2] / S_w:.3f} ± {coef_se[2] / S_w:.3f} ({coef[1]:.1f} ± {coef_se[1]:.1f}) "
                          f"({power_chi2:.1f} / {n - 3}) |")
@@ -812,9 +813,7 @@ def capture_action_table(data):
             lines.append(f"| {w:.2f} | {D[i]:g} | {S / D[i] ** 2:.1f} | {P[i]:.3e} | {100 * se[i] / P[i]:.0f} % | "
                          f"{math.log(P[i]) + S / D[i] ** 2:.2f} | {float(np.median(runs[i])) / P[i]:.2f} |")
         use = np.isfinite(P) & (P > 0) & (S / D ** 2 >= lo) & (S / D ** 2 <= hi)
-        x, y, y_se = 1.0 / D[use] ** 2, np.log(P[use]), se[use] / P[use]
-        (_, slope), (_, slope_se), chi2 = _weighted_fit(x, y, y_se, intercept=True)
-        coef, coef_se, power_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(x), np.log(D[use]), x]), y, y_se)
+        ((_, slope), (_, slope_se), chi2), (coef, coef_se, power_chi2) = _arrhenius(D[use], P[use], se[use])
         n = int(use.sum())
         fits += [f"| {w:.2f} | ln P = a - S / Delta^2 | {n} | {-slope:.3e} ± {slope_se:.1e} | "
                  f"{-slope / S:.3f} ± {slope_se / S:.3f} | {chi2:.2f} / {n - 2} |",
@@ -828,7 +827,7 @@ def capture_action_table(data):
               for w in ds.omega.values]
     lines += ["", f"omega* = {float(actions.omega_star):.4f}, where S_cap = S_esc = "
                   f"{float(actions.action_at_omega_star):.3e} (`theory.boundary_omega`, from "
-                  f"`{actions.attrs.get(FOLDER, 'results')}/{actions.attrs['spec_name']}.nc`)."]
+                  f"`{_folder(actions)}/{actions.attrs['spec_name']}.nc`)."]
     return lines
 
 
@@ -936,7 +935,7 @@ def renewal_misses_table(data):
     ds = data["phase"]
     tau = canonical_cf_duration(ds)
     young, old = float(ds.cf_duration.min()), float(ds.cf_duration.max())
-    p = _params(ds)
+    p = params_of(ds)
     lines = [f"Per omega of the intermittent band (0.01 < f_CF < 0.99), seeds pooled: the relaxation time 2/gamma "
              f"of the linearised flow; the escape hazard of phases older than {old:g} over that of phases older "
              f"than {young:g} (± from the Poisson errors of both); at cf_duration {tau:g}, escapes against long "

@@ -689,10 +689,12 @@ def check_model(spec: Spec) -> None:
                                                              f"is 0.1); must be finite and far below 1e300")
 
 
-def check_stable(spec: Spec, dt: float | None = None, key: str = "integrator.dt") -> None:
-    """Refuse a noisy step `dt` (default: spec.integrator.dt, named by `key`) beyond the a priori bound."""
+def check_stable(spec: Spec, dt: float | None = None, key: str = "integrator.dt",
+                 omega_max: float | None = None) -> None:
+    """Refuse a noisy step `dt` (default: spec.integrator.dt, named by `key`) beyond the a priori bound, up to
+    the spec's largest omega (or `omega_max`, for a study whose omegas are not a [ramp] or [sweep] axis)."""
     dt = spec.integrator.dt if dt is None else dt
-    stable = max_stable_dt(spec)
+    stable = max_stable_dt(spec, omega_max)
     if dt > stable:
         raise SpecError(spec.path, key,
                         f"dt={dt:g} cannot be stable: the explicit velocity update needs "
@@ -706,10 +708,12 @@ def stable_dt(p: Params, omega_max: float) -> float:
     return math.inf if worst == 0 else SIEM.stability / worst
 
 
-def max_stable_dt(spec: Spec) -> float:
-    """A priori bound on a stable step of the noisy kernel over the whole spec (Params.max_relaxation_rate)."""
-    omega = spec.ramp.omega if spec.ramp is not None else spec.sweep.omega
-    return min(stable_dt(p, float(np.max(omega))) for _, p in spec.param_grid())
+def max_stable_dt(spec: Spec, omega_max: float | None = None) -> float:
+    """A priori bound on a stable step of the noisy kernel over the whole spec (Params.max_relaxation_rate), up to
+    its largest omega, or to omega_max."""
+    if omega_max is None:
+        omega_max = float(np.max(spec.ramp.omega if spec.ramp is not None else spec.sweep.omega))
+    return min(stable_dt(p, omega_max) for _, p in spec.param_grid())
 
 
 # ---------------------------------------------------------------- the schema, as docs

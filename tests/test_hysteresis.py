@@ -13,16 +13,12 @@ from pipeline import analysis, theory
 from pipeline.cli import main
 from pipeline.studies.hysteresis import cf_overlap, window_times
 
-from .helpers import write_spec
+from .helpers import MODEL, write_spec
 
 SPEC = """
 name = "h"
 study = "hysteresis"
-[model]
-phi_s = 0.87
-phi_d = 0.77
-delta = 0.1
-[sweep]
+""" + MODEL + """[sweep]
 Delta = {Delta}
 seeds = {seeds}
 base_seed = 5

@@ -30,7 +30,7 @@ import xarray as xr
 from .. import budget
 from .. import spec as S
 from ..errors import SpecError
-from ..labels import Variable, cf, declare, label_model, status_output, status_variable
+from ..labels import Variable, declare, label_model, status_output, status_variable
 from ..model import Params
 from ..status import Status
 from . import Plan, Study
@@ -177,7 +177,7 @@ def _ramp_paths(cells, epsilon, dt, observables, ramp):
 
 def plan(spec) -> Plan:
     sweep, h = spec.sweep, spec.hysteresis
-    axes = {"epsilon": cf(np.asarray(h.epsilon, float), ("epsilon",), *_EPSILON),
+    axes = {"epsilon": xr.DataArray(np.asarray(h.epsilon, float), dims=("epsilon",)),   # labelled by OUTPUTS
             "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)}
 
     def cell(fields, c):
@@ -188,9 +188,6 @@ def plan(spec) -> Plan:
                       axes=axes, compute=hysteresis_cells,
                       const=(view["integrator"].dt, view["observables"], view["hysteresis"]), label="ramp paths")
     return lanes._replace(cost=[1.0 / c.epsilon for c in lanes.cells])   # a path's steps go as 1 / epsilon
-
-
-_EPSILON = ("1", "ramp rate, the size of d omega / dt")
 
 
 def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
@@ -243,11 +240,7 @@ def check(spec) -> None:
         raise SpecError(spec.path, "hysteresis.epsilon", f"{float(np.max(h.epsilon)):g} crosses a window in "
                                                           f"{fastest:.3g} time units, under 10 steps of dt={dt:g}: "
                                                           f"fewer windows or a slower ramp")
-    stable = min(S.stable_dt(p, h.omega_high) for _, p in spec.param_grid())
-    if dt > stable:
-        raise SpecError(spec.path, "integrator.dt",
-                        f"dt={dt:g} cannot be stable: the explicit velocity update needs dt <= "
-                        f"{S.round_down(stable):g} up to omega_high = {h.omega_high:g}")
+    S.check_stable(spec, omega_max=h.omega_high)
 
 
 def headline(ds) -> dict:
