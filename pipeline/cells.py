@@ -8,22 +8,29 @@ read. So a resumed, extended or shrunk sweep recomputes only the cells it has no
 
 Storage is SQLite through the standard library's sqlite3: a committed transaction is atomic and
 survives a crash of the process at any instant (no half-written entry), several processes can share
-the file (WAL mode, with a busy timeout), and it needs no dependency. A cell's result is numpy's
-own .npy format (one structured record per cell), read back without unpickling anything.
+the file (WAL mode, with a busy timeout), and it needs no dependency. The cells of one commit are a
+chunk: one row holding their keys, their results (numpy's .npy format: one header for the chunk and
+one structured record per cell, read back without unpickling anything) and their `what` texts, under
+one checksum; a small table maps each key to its chunk and place. A cell in a chunk that fails its
+checksum is never served.
 """
 from __future__ import annotations
 
 import functools
 import hashlib
 import io
+import itertools
 import json
 import os
 import sqlite3
 import struct
+import sys
 import threading
 import time
+import zlib
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -31,18 +38,29 @@ from .errors import Fault, fault_reason, write_fault
 from .gcpause import paused
 
 FILE = Path(".cache") / "cells.sqlite"   # under the results folder
-# Of the table and the encoding; a store of another version is emptied, not misread. 3: each row's checksum.
-SCHEMA_VERSION = 3
-SCHEMA = """
-CREATE TABLE IF NOT EXISTS cells (
-    key      TEXT PRIMARY KEY,   -- sha256 of `what`
+# Of the tables and the encoding; a store of another version is emptied (with a line saying so), not misread.
+# 3: a row per cell, with its checksum. 4: a row per chunk of cells: a cell's own row held its .npy header
+# (448 of its 560 bytes, for a noisy cell) and its `what` (282 more), and storing was writing those bytes;
+# the index of keys holds 64-bit integers, a B-tree a third the size of one of 32-character texts.
+SCHEMA_VERSION = 4
+SCHEMA = ("""
+CREATE TABLE IF NOT EXISTS chunks (
+    id       INTEGER PRIMARY KEY,
     study    TEXT NOT NULL,
     numerics TEXT NOT NULL,
-    what     TEXT NOT NULL,      -- canonical JSON of everything that determines the cell's numbers
-    result   BLOB NOT NULL,      -- the result, numbers and arrays by name, as one .npy record
-    checksum TEXT NOT NULL,      -- blake2b of key, what and result: a cell that fails it is never served
+    n        INTEGER NOT NULL,   -- cells in the chunk
+    header   BLOB NOT NULL,      -- the .npy header of the cells' record type, once
+    records  BLOB NOT NULL,      -- the cells' records end to end: header + a record is the cell's .npy file
+    keys     BLOB NOT NULL,      -- the cells' keys, packed (pack_texts)
+    what     BLOB NOT NULL,      -- zlib of their canonical JSON texts, packed: everything that determines them
+    checksum TEXT NOT NULL,      -- blake2b of study, numerics, header, records, keys and what
     created  REAL NOT NULL
-)"""
+)""", """
+CREATE TABLE IF NOT EXISTS cells (
+    id       INTEGER PRIMARY KEY,   -- key_id(key): the key's first 64 bits; the whole key is in the chunk
+    chunk    INTEGER NOT NULL,      -- the id of the chunk that holds it
+    slot     INTEGER NOT NULL       -- its place there
+)""")
 TIMEOUT = 60.0   # seconds a process waits for another one's lock on the store
 KEYS_PER_QUERY = 500   # SQLite's default limit on host parameters is 999
 # A commit writes every page it touched, and random keys touch an index page per cell: with 16 KiB pages
@@ -118,6 +136,19 @@ def key_of(what_text: str) -> str:
     return hashlib.sha256(what_text.encode()).hexdigest()[:32]
 
 
+def key_id(key: str) -> int:
+    """A key's place in the store's index: its first 16 hex digits as a signed 64-bit integer (any other text
+    hashed first). Two keys of one id (about 1 in 4e7 for a million cells) cost a recomputation, never a wrong
+    cell: a cell is served only when its chunk holds its whole key at its place."""
+    try:
+        value = int(key[:16], 16) if len(key) >= 16 else None
+    except ValueError:
+        value = None
+    if value is None:
+        value = int.from_bytes(hashlib.blake2b(key.encode(), digest_size=8).digest(), "big")
+    return value - (1 << 63)
+
+
 def canonical_columns(constant: dict, columns: dict) -> list[str]:
     """canonical({**constant, name: column[i] for each column}) for every i, written from one template:
     the constant part is encoded once, and each column on its own. The texts, and so the keys, are exactly
@@ -147,15 +178,33 @@ def _encode_column(values) -> list[str]:
     return list(map(encoded.__getitem__, ids))
 
 
-def checksum(key: str, what_text: str, blob: bytes) -> str:
-    """Of a row's identity and bytes: any change to the stored key, values or result shows in it. Each part
-    is hashed with its length in front, so that no two rows' parts run together alike."""
-    k, w, b = key.encode(), what_text.encode(), bytes(blob)
-    framed = b"".join((_LENGTH(len(k)), k, _LENGTH(len(w)), w, _LENGTH(len(b)), b))
-    return hashlib.blake2b(framed, digest_size=16).hexdigest()
+def checksum(*parts) -> str:
+    """blake2b of the parts (text as UTF-8), each with its length in front, so that no two sets of parts run
+    together alike: any change to a stored chunk's identity or bytes shows in it."""
+    framed = []
+    for part in parts:
+        b = part.encode() if isinstance(part, str) else bytes(part)
+        framed += (_LENGTH(len(b)), b)
+    return hashlib.blake2b(b"".join(framed), digest_size=16).hexdigest()
 
 
 _LENGTH = struct.Struct("<Q").pack   # a part's length, 8 bytes little-endian
+
+
+def pack_texts(texts) -> bytes:
+    """Texts as one blob: their UTF-8 lengths (uint32), then their bytes end to end."""
+    encoded = [t.encode() for t in texts]
+    return np.fromiter(map(len, encoded), np.uint32, len(encoded)).tobytes() + b"".join(encoded)
+
+
+def unpack_texts(blob: bytes, n: int) -> list[str]:
+    """pack_texts' texts back; ValueError for a blob that does not hold n of them."""
+    lengths = np.frombuffer(blob, np.uint32, n)
+    ends = (4 * n + np.cumsum(lengths, dtype=np.int64)).tolist()
+    if (ends[-1] if n else 4 * n) != len(blob):
+        raise ValueError("packed texts of the wrong length")
+    starts = [4 * n, *ends[:-1]]
+    return [blob[a:b].decode() for a, b in zip(starts, ends)]
 
 
 def encode(result: dict) -> bytes:
@@ -164,28 +213,42 @@ def encode(result: dict) -> bytes:
 
 
 def encode_many(results) -> list[bytes]:
-    """encode() of each result, byte for byte, with one record array and one header per record type: the
-    results of a chunk share their fields, and np.save of each cell alone took 30 us."""
-    out, groups, scalar = [None] * len(results), {}, {}
-    for i, r in enumerate(results):
-        # Python scalars of the same names and types make the same record type; anything else (an array, a
-        # numpy scalar) is typed by its own values.
-        sig = (tuple(r), tuple(map(type, r.values())))
-        if scalar.setdefault(sig, _SCALARS.issuperset(sig[1])):
-            groups.setdefault(sig, []).append(i)
-        else:
-            groups.setdefault(_record_type(r), []).append(i)
-    for sig, members in groups.items():
-        dtype = sig if isinstance(sig, np.dtype) else _record_type(results[members[0]])
-        if _all_scalar(dtype):
-            records = np.array([tuple(results[i].values()) for i in members], dtype=dtype)
-        else:
-            records = np.zeros(len(members), dtype=dtype)
-            for name in dtype.names:
-                records[name] = [np.asarray(results[i][name]) for i in members]
-        header, data, size = _npy_prefix(dtype), records.tobytes(), dtype.itemsize
+    """encode() of each result, byte for byte (np.save of the cell's record alone)."""
+    out = [None] * len(results)
+    for members, header, records in record_groups(results):
+        size = len(records) // len(members)
         for k, i in enumerate(members):
-            out[i] = header + data[k * size:(k + 1) * size]
+            out[i] = header + records[k * size:(k + 1) * size]
+    return out
+
+
+def record_groups(results) -> list[tuple[list[int], bytes, bytes]]:
+    """(members, header, records) for each record type among the results: the indices of the results of that
+    type, the .npy header of a 0-d array of it, and their records end to end, with one record array per
+    type (the results of a chunk share their fields, and np.save of each cell alone took 30 us)."""
+    by_names, out, mixed = {}, [], []
+    for i, r in enumerate(results):
+        by_names.setdefault(tuple(r), []).append(i)
+    for names, members in by_names.items():
+        columns = [[results[i][name] for i in members] for name in names]
+        # Python scalars of one type in each field make one record type, column by column.
+        if names and all(len(t) == 1 and t <= _SCALARS for t in (set(map(type, c)) for c in columns)):
+            dtype = _record_type(results[members[0]])
+            records = np.zeros(len(members), dtype=dtype)
+            for name, column in zip(names, columns):
+                records[name] = column
+            out.append((members, _npy_prefix(dtype), records.tobytes()))
+        else:
+            mixed += members
+    # Anything else (an array, a numpy scalar, a field of two types) is typed by each result's own values.
+    groups = {}
+    for i in mixed:
+        groups.setdefault(_record_type(results[i]), []).append(i)
+    for dtype, members in groups.items():
+        records = np.zeros(len(members), dtype=dtype)
+        for name in dtype.names:
+            records[name] = [np.asarray(results[i][name]) for i in members]
+        out.append((members, _npy_prefix(dtype), records.tobytes()))
     return out
 
 
@@ -239,17 +302,20 @@ def _all_scalar(dtype) -> bool:
 
 
 class CellStore:
-    """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction).
+    """Cells of one results folder: get the cached ones, put finished ones (each put is one transaction, a
+    chunk per study and record type).
 
     Safe to share between threads (one connection, its calls serialised by a lock: two drumflow.run calls
-    in one notebook may share a store). Every row read is verified (verify); a failing row is never
-    served: `get` drops it, counts it in `rejected`, and the caller recomputes it. Whatever SQLite itself
-    cannot read or write becomes a StoreFault: one line, with the remedy.
+    in one notebook may share a store). Every chunk read is verified (read_chunk); a cell of a failing
+    chunk, or whose key is not the one at its place, is never served: `get` drops it, counts it in
+    `rejected`, and the caller recomputes it. Whatever SQLite itself cannot read or write becomes a
+    StoreFault: one line, with the remedy.
     """
 
     def __init__(self, results, readonly=False, store=None):
         self.path = location(results, store)
-        self.rejected = 0   # stored rows that failed their check, so far
+        self.rejected = 0   # stored cells that failed their check, so far
+        self.other_layout = None   # a read-only store written in another SCHEMA_VERSION: read as empty
         self._lock = threading.RLock()
         with self._faults(opening=True):
             if readonly:   # a dry run: nothing is created or written
@@ -258,7 +324,9 @@ class CellStore:
                 wal = self.path.with_name(self.path.name + "-wal").exists()
                 self.db = sqlite3.connect(f"file:{self.path}?{'mode=ro' if wal else 'immutable=1'}", uri=True,
                                           timeout=TIMEOUT, check_same_thread=False)
-                self.db.execute("SELECT count(*) FROM sqlite_master").fetchone()   # a file that is no database
+                version = self.db.execute("PRAGMA user_version").fetchone()[0]   # a file that is no database
+                if version != SCHEMA_VERSION:
+                    self.other_layout = version
                 return
             self.path.parent.mkdir(parents=True, exist_ok=True)
             refuse_network_filesystem(self.path)
@@ -297,7 +365,7 @@ class CellStore:
                              f"({fault_reason(e)}); use --no-cache to run without it", exit_code) from None
 
     def _initialise(self):
-        """WAL mode and the table, retried while another process holds the lock. SQLite answers
+        """WAL mode and the tables, retried while another process holds the lock. SQLite answers
         'database is locked' at once, without waiting out the busy timeout, when two connections set up
         a new file together (the journal-mode switch, or a read that would have to become a write), so
         the busy timeout alone lost 5 races in 100 between two `make`s started at the same instant."""
@@ -309,14 +377,20 @@ class CellStore:
                 self.db.isolation_level = None
                 self.db.execute("BEGIN IMMEDIATE")   # the write lock first, so the check and the reset are one step
                 try:
-                    if self.db.execute("PRAGMA user_version").fetchone()[0] != SCHEMA_VERSION:
-                        self.db.execute("DROP TABLE IF EXISTS cells")
+                    version = self.db.execute("PRAGMA user_version").fetchone()[0]
+                    if version != SCHEMA_VERSION:
+                        dropped = self._drop_tables()
                         self.db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-                    self.db.execute(SCHEMA)
+                    for table in SCHEMA:
+                        self.db.execute(table)
                     self.db.execute("COMMIT")
                 except BaseException:
                     self.db.execute("ROLLBACK")
                     raise
+                if version != SCHEMA_VERSION and dropped:
+                    print(f"drumflow: note: {self.path}: the cell store was written in layout {version} and this "
+                          f"drumflow writes layout {SCHEMA_VERSION}: its {dropped} cells are dropped, and computed "
+                          f"again where a run needs them", file=sys.stderr)
                 return
             except sqlite3.OperationalError as e:
                 if "locked" not in str(e) or time.monotonic() > deadline:
@@ -325,21 +399,57 @@ class CellStore:
             finally:
                 self.db.isolation_level = ""
 
+    def _drop_tables(self) -> int:
+        """Drop every table of another layout; returns how many cells they held."""
+        tables = [t for (t,) in self.db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")]
+        dropped = self.db.execute("SELECT count(*) FROM cells").fetchone()[0] if "cells" in tables else 0
+        for t in tables:
+            self.db.execute(f'DROP TABLE "{t}"')
+        return dropped
+
+    def _where(self, keys):
+        """(key, chunk, slot) of the stored keys among `keys`, in queries of KEYS_PER_QUERY."""
+        for i in range(0, len(keys), KEYS_PER_QUERY):
+            by_id = {key_id(k): k for k in keys[i:i + KEYS_PER_QUERY]}
+            rows = self.db.execute(f"SELECT id, chunk, slot FROM cells WHERE id IN ({','.join('?' * len(by_id))})",
+                                   list(by_id)).fetchall()
+            yield from [(by_id[cid], chunk, slot) for cid, chunk, slot in rows]
+
+    def _stored(self):
+        """(key, chunk, slot) of every stored cell, chunk by chunk; the keys as their chunks hold them (None
+        for a chunk whose keys do not unpack)."""
+        rows = self.db.execute("SELECT chunk, slot FROM cells ORDER BY chunk, slot").fetchall()
+        keys = {}
+        for cid, n, packed in self.db.execute("SELECT id, n, keys FROM chunks"):
+            try:
+                keys[cid] = unpack_texts(bytes(packed), n)
+            except Exception:
+                pass
+        for cid, slot in rows:
+            held = keys.get(cid)
+            yield (held[slot] if held is not None and 0 <= slot < len(held) else None), cid, slot
+
+    def _chunks(self):
+        """chunk id -> its Chunk (None when it fails its check), each read once."""
+        def read(cid):
+            row = self.db.execute(f"SELECT {CHUNK_COLUMNS} FROM chunks WHERE id = ?", (cid,)).fetchone()
+            return None if row is None else read_chunk(*row)
+        return _Memo(read)
+
     def get(self, keys) -> dict[str, dict]:
-        """key -> result for the keys that are stored and pass their check; rows that fail it are deleted
+        """key -> result for the keys that are stored and pass their check; cells that fail it are deleted
         (in a writable store) and counted in `rejected`."""
+        if self.other_layout is not None:
+            return {}
         keys, out, bad = list(keys), {}, []
         with self._faults(), paused():
-            for i in range(0, len(keys), KEYS_PER_QUERY):
-                chunk = keys[i:i + KEYS_PER_QUERY]
-                rows = self.db.execute(f"SELECT key, what, result, checksum FROM cells WHERE key IN "
-                                       f"({','.join('?' * len(chunk))})", chunk).fetchall()
-                for key, what, blob, check in rows:
-                    result = verified(key, what, blob, check)
-                    if result is None:
-                        bad.append(key)
-                    else:
-                        out[key] = result
+            chunks = self._chunks()
+            for key, cid, slot in self._where(keys):
+                result = served(chunks[cid], key, slot)
+                if result is None:
+                    bad.append(key)
+                else:
+                    out[key] = result
         if bad:
             self.rejected += len(bad)
             try:
@@ -351,39 +461,68 @@ class CellStore:
     def put(self, entries) -> int:
         """Store (key, study, numerics, what, result) entries (what: its canonical text) in one transaction; returns how many.
         Called after computing began: a fault here is exit code 1, with every earlier put kept."""
-        now = time.time()
-        rows = []
-        entries = list(entries)
-        blobs = encode_many([result for *_, result in entries])
-        for (k, study, numerics, text, _), blob in zip(entries, blobs):
-            rows.append((k, study, numerics, text, blob, checksum(k, text, blob), now))
+        entries, now, rows = list(entries), time.time(), []
+        by_study = {}
+        for e in entries:
+            by_study.setdefault(e[1:3], []).append(e)
+        for (study, numerics), group in by_study.items():
+            for members, header, records in record_groups([e[4] for e in group]):
+                keys = pack_texts(group[i][0] for i in members)
+                what = zlib.compress(pack_texts(group[i][3] for i in members), 1)
+                rows.append(((study, numerics, len(members), header, records, keys, what,
+                              checksum(study, numerics, header, records, keys, what), now),
+                             [group[i][0] for i in members]))
         with self._faults(exit_code=1), self.db:
-            self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
-        return len(rows)
+            for chunk, keys in rows:
+                cid = self.db.execute(f"INSERT INTO chunks ({CHUNK_COLUMNS}, created) VALUES "
+                                      f"(?, ?, ?, ?, ?, ?, ?, ?, ?)", chunk).lastrowid
+                self.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?)",
+                                    zip(map(key_id, keys), itertools.repeat(cid), range(len(keys))))
+        return len(entries)
+
+    def items(self):
+        """(key, study, numerics, what, result) of every stored cell that passes its check, chunk by chunk."""
+        if self.other_layout is not None:
+            return
+        with self._faults():
+            chunks = self._chunks()
+            for key, cid, slot in list(self._stored()):
+                c = chunks[cid]
+                result = served(c, key, slot)
+                if result is not None:
+                    yield key, c.study, c.numerics, c.what()[slot], result
 
     def keys(self) -> set[str]:
+        if self.other_layout is not None:
+            return set()
         with self._faults():
-            return {k for (k,) in self.db.execute("SELECT key FROM cells")}
+            return {k for k, _, _ in self._stored() if k is not None}
 
     def delete(self, keys) -> int:
+        """Remove the cells of `keys`, and the chunks no cell is left in."""
         keys = list(keys)
         with self._faults(), self.db:
             for i in range(0, len(keys), KEYS_PER_QUERY):
                 chunk = keys[i:i + KEYS_PER_QUERY]
-                self.db.execute(f"DELETE FROM cells WHERE key IN ({','.join('?' * len(chunk))})", chunk)
+                self.db.execute(f"DELETE FROM cells WHERE id IN ({','.join('?' * len(chunk))})",
+                                list(map(key_id, chunk)))
+            self.db.execute("DELETE FROM chunks WHERE id NOT IN (SELECT chunk FROM cells)")
         return len(keys)
 
     def check(self) -> tuple[int, int]:
         """(cells, cells failing their check), after SQLite's own quick_check of every page: a StoreFault
         when the file itself is damaged."""
+        if self.other_layout is not None:
+            return 0, 0
         with self._faults():
             problems = [r for (r,) in self.db.execute("PRAGMA quick_check")]
             if problems != ["ok"]:
                 raise sqlite3.DatabaseError(f"database disk image is malformed: {problems[0]}")
             n = bad = 0
-            for key, what, blob, check in self.db.execute("SELECT key, what, result, checksum FROM cells"):
+            chunks = self._chunks()
+            for key, cid, slot in list(self._stored()):
                 n += 1
-                bad += verified(key, what, blob, check) is None
+                bad += key is None or served(chunks[cid], key, slot) is None
             return n, bad
 
     def size(self) -> int:
@@ -391,7 +530,10 @@ class CellStore:
         return sum(p.stat().st_size for p in self.path.parent.glob(self.path.name + "*"))
 
     def compact(self):
+        """Drop the chunks whose every cell was stored again since, and give the free pages back."""
         with self._faults():
+            with self.db:
+                self.db.execute("DELETE FROM chunks WHERE id NOT IN (SELECT chunk FROM cells)")
             self.db.execute("VACUUM")   # in WAL mode it writes to the log, which the checkpoint then truncates
             self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
 
@@ -400,17 +542,60 @@ class CellStore:
             self.db.close()
 
 
-def verified(key, what, blob, check) -> dict | None:
-    """A stored row's result, or None when any part of it fails: its checksum, its key against its own
-    values, or its decoding."""
+CHUNK_COLUMNS = "study, numerics, n, header, records, keys, what, checksum"
+
+
+class Chunk(NamedTuple):
+    """A verified chunk: its cells' keys in order, result(slot), and what() (their texts, unpacked on demand)."""
+    study: str
+    numerics: str
+    keys: list
+    result: Callable
+    what: Callable
+
+
+def read_chunk(study, numerics, n, header, records, keys, what, check) -> Chunk | None:
+    """A stored chunk, or None when any part of it fails: its checksum, its packing or its header."""
     try:
-        if not isinstance(what, str) or not isinstance(check, str) or blob is None:
+        if checksum(study, numerics, header, records, keys, what) != check:
             return None
-        if checksum(key, what, blob) != check or key_of(what) != key:
+        keys, header, records = unpack_texts(bytes(keys), n), bytes(header), bytes(records)
+        size = len(records) // n if n else 0
+        if size * n != len(records):
             return None
-        return decode(blob)
-    except Exception:   # a header that no longer parses: damaged in a way the checksum missed
+        parsed = _npy_header(header)
+        if parsed is not None and parsed[1] == len(header) and not parsed[0].hasobject \
+                and parsed[0].itemsize == size and _all_scalar(parsed[0]):
+            names, rows = parsed[0].names, np.frombuffer(records, parsed[0], n).tolist()
+            result = lambda slot: dict(zip(names, rows[slot]))   # noqa: E731 -- one item() a chunk, not one a cell
+        else:
+            result = lambda slot: decode(header + records[slot * size:(slot + 1) * size])   # noqa: E731
+        return Chunk(study, numerics, keys, result,
+                     functools.lru_cache(maxsize=1)(lambda: unpack_texts(zlib.decompress(what), n)))
+    except Exception:   # a packing or header that no longer parses: damaged in a way the checksum missed
         return None
+
+
+def served(chunk: Chunk | None, key: str, slot: int) -> dict | None:
+    """The result at `slot` of a verified chunk, if the key stored there is `key`; else None."""
+    try:
+        if chunk is None or not 0 <= slot < len(chunk.keys) or chunk.keys[slot] != key:
+            return None
+        return chunk.result(slot)
+    except Exception:
+        return None
+
+
+class _Memo(dict):
+    """A dict that fills itself: memo[k] is fn(k), computed once."""
+
+    def __init__(self, fn):
+        super().__init__()
+        self.fn = fn
+
+    def __missing__(self, key):
+        value = self[key] = self.fn(key)
+        return value
 
 
 def set_aside(results, store=None) -> Path | None:

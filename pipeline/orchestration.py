@@ -523,6 +523,9 @@ def store_status(results, store_dir=None) -> str:
         size = ro.size()
     finally:
         ro.close()
+    if ro.other_layout is not None:
+        return (f"{path}: a cell store of layout {ro.other_layout}, {size / 1e6:.1f} MB; this drumflow writes layout "
+                f"{cellstore.SCHEMA_VERSION}, and its next run empties it")
     return f"{path}: {n} cells, {size / 1e6:.1f} MB" + (
         f"; {bad} fail their check and will be recomputed" if bad else ", every one verified")
 

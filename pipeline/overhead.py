@@ -2,18 +2,22 @@
 assembly of a large noisy sweep, each beside the code it replaced (issue 18), for `drumflow bench`.
 
 The sweep is Fig. 3's with n_omegas x n_seeds cells and a t_end so short that no kernel runs here: the
-results stored are shaped like real cells (bench._synthetic_noisy_result). "Before" is the code of commit
-0a302c9, kept here only as the reference it is measured against: a dict and a json.dumps per cell, the
-garbage collector running, np.save per stored cell and one commit per task of 128 cells. The keys of
-both ways are compared, so the side-by-side is also a check that the stored cells' keys did not change.
+results stored are shaped like real cells (bench._synthetic_noisy_result). Each stage is timed beside the
+code it replaced, kept here only as the reference it is measured against:
+- planning and hashing beside commit 0a302c9's: a dict and a json.dumps per cell, the garbage collector
+  running. The keys of both ways are compared, so the side-by-side is also a check that the stored cells'
+  keys did not change;
+- storing beside the store's layout 3 (a row per cell: its .npy bytes, its what and its checksum), in
+  commits of the same size.
 """
 from __future__ import annotations
 
 import dataclasses
-import io
+import sqlite3
 import tempfile
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 
@@ -22,9 +26,6 @@ from .gcpause import paused
 from .labels import cell_values
 from .orchestration import COMMIT_CELLS
 from .studies import noisy
-
-TASK = 128   # cells a task stored, before
-
 
 def large_sweep(fig3, n_omegas: int, n_seeds: int):
     sweep = dataclasses.replace(fig3.sweep, omega=np.linspace(0.01, 1.0, n_omegas), seeds=n_seeds)
@@ -46,21 +47,27 @@ def keys_before(spec, plan) -> list[str]:
     return keys
 
 
-def encode_before(result) -> bytes:
-    values = {k: np.asarray(v) for k, v in result.items()}
-    record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
-    for k, v in values.items():
-        record[k] = v
-    buf = io.BytesIO()
-    np.save(buf, record, allow_pickle=False)
-    return buf.getvalue()
+LAYOUT3 = """CREATE TABLE cells (key TEXT PRIMARY KEY, study TEXT NOT NULL, numerics TEXT NOT NULL, what TEXT NOT NULL,
+    result BLOB NOT NULL, checksum TEXT NOT NULL, created REAL NOT NULL)"""
 
 
-def _put_before(store, entries):
-    rows = [(k, s, n, t, b, cellstore.checksum(k, t, b), 0.0)
-            for (k, s, n, t, r) in entries for b in (encode_before(r),)]
-    with store.db:
-        store.db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
+def layout3_store(folder) -> sqlite3.Connection:
+    """An empty store of the layout before (SCHEMA_VERSION 3: a row per cell), with the same pragmas."""
+    db = sqlite3.connect(Path(folder) / "cells.sqlite")
+    db.execute(f"PRAGMA page_size={cellstore.PAGE_SIZE}")
+    db.execute(f"PRAGMA cache_size=-{cellstore.CACHE_KIB}")
+    db.execute("PRAGMA journal_mode=WAL")
+    db.execute("PRAGMA synchronous=NORMAL")
+    db.execute(LAYOUT3)
+    return db
+
+
+def put_layout3(db, entries):
+    """CellStore.put of layout 3: each cell's .npy bytes and what in a row of its own, with its checksum."""
+    blobs = cellstore.encode_many([r for *_, r in entries])
+    rows = [(k, s, n, t, b, cellstore.checksum(k, t, b), 0.0) for (k, s, n, t, _), b in zip(entries, blobs)]
+    with db:
+        db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
 
 
 def _timed(fn):
@@ -86,11 +93,12 @@ def measure(fig3, n_omegas=200, n_seeds=1000, synthetic=None) -> dict:
     results = [(synthetic or _synthetic_noisy_result)(rng) for _ in range(n)]
     entries = [(k, "noisy", noisy.NUMERICS_VERSION, w, r) for k, w, r in zip(keys, plan.what, results)]
     with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as tmp_before:
-        store, store_before = cellstore.CellStore(tmp), cellstore.CellStore(tmp_before)
+        store, store_before = cellstore.CellStore(tmp), layout3_store(tmp_before)
         miss_s, _ = _timed(lambda: store.get(keys))
-        commit = COMMIT_CELLS
-        put_s, _ = _timed(lambda: [store.put(entries[i:i + commit]) for i in range(0, n, commit)])
-        put_before_s, _ = _timed(lambda: [_put_before(store_before, entries[i:i + TASK]) for i in range(0, n, TASK)])
+        put_s = put_before_s = 0.0
+        for i in range(0, n, COMMIT_CELLS):   # the two layouts' commits alternate, so that both see the same disk
+            put_s += _timed(lambda: store.put(entries[i:i + COMMIT_CELLS]))[0]
+            put_before_s += _timed(lambda: put_layout3(store_before, entries[i:i + COMMIT_CELLS]))[0]
         hit_s, got = _timed(lambda: store.get(keys))
         assert len(got) == n
         store.close()

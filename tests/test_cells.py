@@ -402,3 +402,26 @@ def test_the_time_left_weighs_cells_by_their_cost_where_the_plan_gives_it(monkey
     q = Progress("paths", 4, show=False, log=lines.append)
     q.advance(2)
     assert lines[-1] == "  paths: 2/4 ( 50%), 10.0 s, ~10 s left", lines
+
+
+def test_a_store_of_the_layout_before_is_emptied_with_one_line_not_misread(project, capsys):
+    """A store written by a drumflow of SCHEMA_VERSION 3 (a row per cell): status names its layout, a read-only
+    look finds no cells in it, and the next run says in one line that it drops them, then computes them."""
+    from pipeline import overhead
+
+    folder = project / "results" / ".cache"
+    folder.mkdir(parents=True)
+    db = overhead.layout3_store(folder)
+    with db:
+        db.execute("INSERT INTO cells VALUES ('k', 'noisy', 'v', '{}', x'00', 'c', 0)")
+        db.execute("PRAGMA user_version = 3")
+    db.close()
+    write_spec(project / "experiments", noisy(seeds=2), "noisy.toml")
+    assert main(["status"]) == 0
+    assert "a cell store of layout 3" in capsys.readouterr().out
+    assert cellstore.CellStore(project / "results", readonly=True).get(["k"]) == {}
+    code, io = run(project, capsys, noisy(seeds=2))
+    note = [line for line in io.err.splitlines() if "layout" in line]
+    assert code == 0 and len(note) == 1 and "written in layout 3" in note[0] and "its 1 cells are dropped" in note[0]
+    assert cells_line(io.out) == (4, 0, 4)
+    assert stored_cells(project / "results" / cellstore.FILE) == 4

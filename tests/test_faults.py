@@ -8,6 +8,7 @@ Python API's arguments.
 """
 from __future__ import annotations
 
+import io
 import os
 import random
 import sqlite3
@@ -125,27 +126,53 @@ def rerun(spec, capsys):
     return code, out.out, out.err
 
 
+def first_chunk(con):
+    """(id, cells, header, records) of a store's first chunk, read by SQLite directly."""
+    return con.execute("SELECT id, n, header, records FROM chunks ORDER BY id").fetchone()
+
+
 def test_a_hand_edited_value_is_recomputed_with_a_warning(stored, capsys):
+    """A value edited in place fails its chunk's checksum: every cell of that chunk is recomputed, none served."""
     spec, reference, db = stored
     con = sqlite3.connect(db)
-    key, blob = con.execute("SELECT key, result FROM cells").fetchone()
-    result = cellstore.decode(blob)
-    result["phi_mean"] *= 1.001
+    cid, n, header, records = first_chunk(con)
+    f = io.BytesIO(bytes(header))
+    np.lib.format.read_magic(f)
+    dtype = np.lib.format.read_array_header_1_0(f)[2]
+    edited = np.frombuffer(bytes(records), dtype, n).copy()
+    edited["phi_mean"][0] *= 1.001
     with con:
-        con.execute("UPDATE cells SET result = ? WHERE key = ?", (cellstore.encode(result), key))
+        con.execute("UPDATE chunks SET records = ? WHERE id = ?", (edited.tobytes(), cid))
+    total = con.execute("SELECT count(*) FROM cells").fetchone()[0]
+    con.close()
+    code, out, err = rerun(spec, capsys)
+    assert code == 0 and f"{n} stored cells failed their check" in one_line(err)
+    assert f"{total - n} cached, {n} to compute" in out
+    assert numbers(store.read(spec.parent.parent / "results" / "tiny.nc")) == reference
+
+
+def test_a_cell_indexed_at_another_place_is_recomputed_alone(stored, capsys):
+    """The index is outside the chunks' checksums: a cell whose index row points at another cell's place fails
+    the key check there, and only it is recomputed."""
+    spec, reference, db = stored
+    con = sqlite3.connect(db)
+    with con:
+        con.execute("UPDATE cells SET slot = (slot + 1) % (SELECT n FROM chunks WHERE id = chunk) "
+                    "WHERE id = (SELECT min(id) FROM cells)")
+    total, = con.execute("SELECT count(*) FROM cells").fetchone()
     con.close()
     code, out, err = rerun(spec, capsys)
     assert code == 0 and "1 stored cells failed their check" in one_line(err)
-    assert "3 cached, 1 to compute" in out
+    assert f"{total - 1} cached, 1 to compute" in out
     assert numbers(store.read(spec.parent.parent / "results" / "tiny.nc")) == reference
 
 
 def test_a_renamed_field_is_recomputed_not_a_keyerror(stored, capsys):
     spec, reference, db = stored
     con = sqlite3.connect(db)
-    key, blob = con.execute("SELECT key, result FROM cells").fetchone()
+    cid, _, header, _ = first_chunk(con)
     with con:
-        con.execute("UPDATE cells SET result = ? WHERE key = ?", (bytes(blob).replace(b"phi_mean", b"phi_meaN", 1), key))
+        con.execute("UPDATE chunks SET header = ? WHERE id = ?", (bytes(header).replace(b"phi_mean", b"phi_meaN", 1), cid))
     con.close()
     code, out, err = rerun(spec, capsys)
     assert code == 0 and "failed their check" in one_line(err)
@@ -214,10 +241,11 @@ def test_status_reports_the_store_and_its_failing_cells(stored, capsys):
     assert "4 cells" in capsys.readouterr().out
     con = sqlite3.connect(db)
     with con:
-        con.execute("UPDATE cells SET checksum = 'x' WHERE rowid = (SELECT min(rowid) FROM cells)")
+        con.execute("UPDATE chunks SET checksum = 'x' WHERE id = (SELECT min(id) FROM chunks)")
+    n, = con.execute("SELECT n FROM chunks WHERE id = (SELECT min(id) FROM chunks)").fetchone()
     con.close()
     main(["status"])
-    assert "1 fail their check" in capsys.readouterr().out
+    assert f"{n} fail their check" in capsys.readouterr().out
 
 
 def test_the_store_honours_the_umask(project):

@@ -6,8 +6,10 @@ the store's fast paths (templated keys, chunked encoding, the checksum) against 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import string
+import tempfile
 
 import numpy as np
 
@@ -16,7 +18,6 @@ from hypothesis import strategies as st
 
 from pipeline import cells as cellstore
 from pipeline import tracking
-from pipeline.overhead import encode_before
 from pipeline.errors import SpecError
 from pipeline.studies import parse
 
@@ -120,28 +121,63 @@ def test_a_constant_that_looks_like_a_template_mark_still_gives_json_dumps():
         json.dumps({"a": "\x000\x00", "b": 1.5}, sort_keys=True), json.dumps({"a": "\x000\x00", "b": 2}, sort_keys=True)]
 
 
-@settings(max_examples=100, deadline=None)
-@given(st.lists(st.one_of(
+RESULTS = st.lists(st.one_of(
     st.fixed_dictionaries({"status": st.integers(0, 5), "x": st.floats(), "n": st.integers(-2**40, 2**40)}),
+    st.fixed_dictionaries({"status": st.integers(0, 5), "x": st.one_of(st.floats(), st.integers(-5, 5))}),
     st.fixed_dictionaries({"status": st.integers(0, 5), "flag": st.booleans()}),
     st.fixed_dictionaries({"status": st.integers(0, 5), "traj": st.integers(0, 3).map(lambda n: np.arange(2.0 * n))})),
-    min_size=1, max_size=10))
+    min_size=1, max_size=10)
+
+
+def npy_of(result) -> bytes:
+    """np.save of a cell's record alone: what the store wrote for a cell, written the plain way."""
+    values = {k: np.asarray(v) for k, v in result.items()}
+    record = np.zeros((), dtype=[(k, v.dtype, v.shape) for k, v in values.items()])
+    for k, v in values.items():
+        record[k] = v
+    buf = io.BytesIO()
+    np.save(buf, record, allow_pickle=False)
+    return buf.getvalue()
+
+
+def same(back, r):
+    assert back.keys() == r.keys()
+    for k in r:
+        np.testing.assert_array_equal(back[k], r[k])
+        assert type(back[k]) is (np.ndarray if isinstance(r[k], np.ndarray) else type(r[k]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(RESULTS)
 def test_encoding_a_chunk_of_results_gives_each_cells_own_npy_record(results):
-    """The store encodes a chunk's results together (one record array per record type); each blob must be what
-    np.save writes for that cell alone, and decode back to the same values."""
+    """The store encodes a chunk's results together (one record array per record type); each cell's header and
+    record must be what np.save writes for that cell alone, and decode back to the same values."""
     for r, blob in zip(results, cellstore.encode_many(results)):
-        assert blob == encode_before(r)   # np.save of the cell's record alone, as the store wrote it before
-        back = cellstore.decode(blob)
-        assert back.keys() == r.keys()
-        for k in r:
-            np.testing.assert_array_equal(back[k], r[k])
-            assert type(back[k]) is (np.ndarray if isinstance(r[k], np.ndarray) else type(r[k]))
+        assert blob == npy_of(r)
+        same(cellstore.decode(blob), r)
 
 
-def test_the_row_checksum_is_blake2b_of_the_length_framed_parts():
-    """Stored rows carry this checksum (SCHEMA_VERSION 3): computing it faster must not change it."""
-    key, what, blob = "0123abcd", '{"omega": 0.5}', b"\x93NUMPY\x01\x00"
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(RESULTS)
+def test_a_chunk_of_mixed_results_comes_back_from_the_store_as_it_went_in(results):
+    """Through put and get: each cell's values and their Python types, whatever record types a chunk mixes."""
+    keys = [cellstore.key_of(str(i)) for i in range(len(results))]
+    with tempfile.TemporaryDirectory() as tmp:
+        store = cellstore.CellStore(tmp)
+        store.put([(k, "noisy", "v", str(i), r) for i, (k, r) in enumerate(zip(keys, results))])
+        got = store.get(keys)
+        assert [w for _, _, _, w, _ in store.items()] != [] and store.check() == (len(results), 0)
+        store.close()
+    assert got.keys() == set(keys)
+    for k, r in zip(keys, results):
+        same(got[k], r)
+
+
+def test_the_chunk_checksum_is_blake2b_of_the_length_framed_parts():
+    """Stored chunks carry this checksum (SCHEMA_VERSION 4): computing it faster must not change it."""
+    parts = ("noisy", "noisy-7", b"\x93NUMPY\x01\x00", b"\x00" * 8, b"\x01\x00\x00\x00k", b"x\x9c")
     h = hashlib.blake2b(digest_size=16)
-    for part in (key.encode(), what.encode(), blob):
-        h.update(len(part).to_bytes(8, "little") + part)
-    assert cellstore.checksum(key, what, blob) == h.hexdigest()
+    for part in parts:
+        b = part.encode() if isinstance(part, str) else part
+        h.update(len(b).to_bytes(8, "little") + b)
+    assert cellstore.checksum(*parts) == h.hexdigest()

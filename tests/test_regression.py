@@ -76,15 +76,12 @@ def test_the_regression_computes_even_with_a_store_that_serves_other_numbers(tmp
     case = "noisy"
     first = run_case(case, tmp_path, cache=True)
     db = cellstore.CellStore(tmp_path / "results")
-    rows = db.db.execute("SELECT key, what, result FROM cells").fetchall()
+    rows = list(db.items())
     assert rows, "the first run stored its cells"
-    with db.db:
-        for key, what, blob in rows:
-            result = cellstore.decode(blob)
-            result = {k: (v * 1.001 if k == "phi_mean" else v) for k, v in result.items()}
-            new = cellstore.encode(result)
-            db.db.execute("UPDATE cells SET result = ?, checksum = ? WHERE key = ?",
-                          (new, cellstore.checksum(key, what, new), key))
+    db.put([(key, study, numerics, what, {k: (v * 1.001 if k == "phi_mean" else v) for k, v in result.items()})
+            for key, study, numerics, what, result in rows])
+    got = db.get([key for key, *_ in rows])
+    assert all(got[key]["phi_mean"] == result["phi_mean"] * 1.001 for key, *_, result in rows)
     db.close()
     capsys.readouterr()
     second = run_case(case, tmp_path)
