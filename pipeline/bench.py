@@ -121,8 +121,9 @@ def _sincos_loop(n, x, s, c):
 
 def where_the_time_goes(lanes=256, t_run=40.0, rounds=3):
     """ns per path-step of the lockstep kernel in continuous flow, split: sin and cos alone in a loop;
-    the normals, as the kernel with Delta = 0.05 less the kernel with Delta = 0 (same steps, no draws,
-    paired in each round); and the rest of the step, the kernel with Delta = 0 (sin and cos included)."""
+    the normals, as the kernel with Delta = 0.05 less the kernel with Delta = 0 (same steps; at Delta = 0
+    the kernel skips its draw pass, so the difference is the whole pass, paired in each round); and the
+    rest of the step, the kernel with Delta = 0 (sin and cos included)."""
     omega = 0.8
     x = np.full(lanes, float(P.phi_CF(omega)))
     _sincos_loop(1, x, np.zeros(lanes), np.zeros(lanes))

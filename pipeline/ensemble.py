@@ -194,6 +194,9 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         time_[i], aphi_[i], aphi2_[i], av_[i], peak_[i] = 0.0, 0.0, 0.0, 0.0, acc.phi_peak
     failed = 0
     running = np.sum(started)
+    # A call whose lanes all have Delta = 0 draws nothing, and the first pass would only copy each lane's
+    # stream and xi onto themselves: it is skipped, a third of a noiseless round (docs/benchmarks.md).
+    draws = m_sub if np.any(P[P_NOISE, :n] > 0.0) else 0
     while running > 0:
         # 1. xi: the sum of m_sub normals for each lane that flows and runs (others draw nothing), numpy's
         # ziggurat (rng.py) in four loops per normal: advance the streams of the drawing lanes (selects:
@@ -201,7 +204,7 @@ def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         # tables for each word (a scalar loop: vector gathers cost more than the whole rest here); the
         # fast path as selects (98.5 % of draws); then the rejected draws, finished one by one. The
         # first and third loops vectorise.
-        for j in range(m_sub):
+        for j in range(draws):
             for i in range(m):
                 a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
                 drawing = (P[P_DRAW, i] > 0.0) & (t_[i] < P[P_T_LAST, i])
