@@ -66,6 +66,9 @@ STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
 # body. Fewer than MIN_PADDED lanes are cheaper unpadded (measured: docs/benchmarks.md).
 LANE_BLOCK = 32
 MIN_PADDED = 8
+# Lanes a round takes at once: 256 lanes' round arrays are about 90 KB, over a 32 KB L1; in blocks of
+# 64, a stick-slip lane-step took 15 % less time on Zen 3 (docs/benchmarks.md).
+ROUND_LANES = 32
 GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
 
 
@@ -136,6 +139,18 @@ def _schmitt_window(P, i, mode, level, band):
 
 @njit(**JIT)
 def evolve_lanes(states, accs, lanes, words, cfg, traj, sample_dt, phases):
+    """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds of ROUND_LANES lanes at a time;
+    returns the lanes that failed (see _evolve_block). Lanes are independent, so the blocks change no
+    number: they keep a round's working set (some 40 arrays of a value a lane) in the core's L1 cache."""
+    n, failed = states.shape[0], 0
+    for a in range(0, n, ROUND_LANES):
+        b = min(n, a + ROUND_LANES)
+        failed += _evolve_block(states[a:b], accs[a:b], lanes[a:b], words[:, a:b], cfg, traj, sample_dt, phases)
+    return failed
+
+
+@njit(**JIT)
+def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     """Advance every OK lane to its lanes[i].t_stop, in lockstep rounds; returns the lanes that failed.
 
     The physics of each lane is reference.evolve's (see there): semi-implicit Euler-Maruyama while
