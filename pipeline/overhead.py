@@ -114,6 +114,9 @@ def measure(fig3, n_omegas=200, n_seeds=1000, synthetic=None) -> dict:
             "assembly peak / dataset": peak / ds.nbytes, "dataset MB": ds.nbytes / 1e6}
 
 
+BEFORE = {"plan + hash": "0a302c9's code", "store": "layout 3"}   # what each stage is timed beside
+
+
 def rows(fig3, full: bool):
     """(what, value, target) rows for the bench report."""
     m = measure(fig3, *((1000, 1000) if full else (200, 1000)))
@@ -123,7 +126,7 @@ def rows(fig3, full: bool):
                           ("lookup (every cell stored, verified)", ""), ("store", "target <= 10 us"),
                           ("assembly", "target <= 5 us")):
         now, before = m[stage]
-        was = f"  (before: {1e6 * before:.1f} us, {before / now:.1f}x)" if before else ""
+        was = f"  ({BEFORE[stage]}: {1e6 * before:.1f} us, {before / now:.1f}x)" if before else ""
         out.append((f"  {stage}", f"{1e6 * now:.2f} us/cell", target + was))
     plan_hash, miss = m["plan + hash"][0], m["lookup (empty store)"][0]
     out.append(("  plan + hash + lookup (a fresh sweep)", f"{1e6 * (plan_hash + miss):.2f} us/cell", "target <= 5 us"))

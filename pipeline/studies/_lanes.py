@@ -5,6 +5,7 @@ the top, and the lanes (_paths) only inside its compute.
 """
 from __future__ import annotations
 
+from operator import attrgetter
 from types import SimpleNamespace
 from typing import NamedTuple
 
@@ -82,6 +83,12 @@ def stat_outputs(names, dims, suffix="", attrs=STAT_ATTRS) -> dict:
 
 # ------------------------------------------------------------------------ one plan for every lane study
 
+def cell_identity(cell) -> dict:
+    """{name: value} of the cell's IDENTITY: the values that key it in the store and seed its streams (every
+    lane cell type names them in IDENTITY and takes this as its identity())."""
+    return {name: getattr(cell, name) for name in cell.IDENTITY}
+
+
 class PathCell(NamedTuple):
     """One path of a lane study over (omega, Delta, seed): its model fields and the values that key it and its
     streams (the phase study's cell; a study with more per cell declares its own, as noisy does)."""
@@ -92,8 +99,8 @@ class PathCell(NamedTuple):
     seed: int
     base_seed: int
 
-    def identity(self) -> dict:
-        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
+    IDENTITY = ("omega", "Delta", "seed")   # the values that key the cell and its streams (cell_identity)
+    identity = cell_identity
 
     @property
     def streams(self):
@@ -150,12 +157,21 @@ def lane_plan(spec, *, study: str, numerics: str, axes: dict, cell, reads: Reads
                 p = spec.params_at(dict(zip(dims[:n_params], values[:n_params])))
                 fields = fields_of[values[:n_params]] = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
             cells.append(cell(fields, dict(zip(dims, values))))
-        identities = [c.identity() for c in cells]
-        names = tuple(identities[0]) if cells else ()
         what = canonical_columns({"study": study, "numerics": numerics, **reads.values(spec), **extra},
-                                 {"params": [c.params for c in cells], **{n: [i[n] for i in identities] for n in names},
+                                 {"params": [c.params for c in cells], **_identity_columns(cells),
                                   "base_seed": [c.base_seed for c in cells]})
     return Plan(cells, what, CellLabels(cells, spec.param_dims), compute, const, label, grid, batched=True)
+
+
+def _identity_columns(cells) -> dict:
+    """{name: [each cell's value]} of the cells' identities: read as attributes where the cell type names them
+    in IDENTITY (a dict a cell was a fifth of planning 1e6 cells), else from each identity()."""
+    if not cells:
+        return {}
+    if hasattr(cells[0], "IDENTITY"):
+        return {name: list(map(attrgetter(name), cells)) for name in cells[0].IDENTITY}
+    identities = [c.identity() for c in cells]
+    return {name: [i[name] for i in identities] for name in identities[0]}
 
 
 class CellLabels:

@@ -34,7 +34,7 @@ from ..labels import Variable, declare, label_model, status_output, status_varia
 from ..model import Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import Reads, integrator_note, lane_plan, statistics_variables, step_advice
+from ._lanes import Reads, cell_identity, integrator_note, lane_plan, statistics_variables, step_advice
 
 NUMERICS_VERSION = "hysteresis-1"
 STORES_CELLS = True
@@ -87,8 +87,8 @@ class HysteresisCell(NamedTuple):
     seed: int
     base_seed: int
 
-    def identity(self) -> dict:
-        return {"epsilon": self.epsilon, "Delta": self.Delta, "seed": self.seed}
+    IDENTITY = ("epsilon", "Delta", "seed")   # the values that key the cell and its streams (cell_identity)
+    identity = cell_identity
 
     @property
     def streams(self):

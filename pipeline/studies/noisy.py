@@ -19,7 +19,7 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study
-from ._lanes import (STAT_ATTRS, Reads, integrator_note, lane_plan, stat_outputs, statistics_variables,
+from ._lanes import (STAT_ATTRS, Reads, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables,
                      step_advice)
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
@@ -144,8 +144,8 @@ class NoisyCell(NamedTuple):
     base_seed: int
     record: tuple | None     # (trajectory_dt, trajectory_t) when [output] asks for its trajectory
 
-    def identity(self) -> dict:
-        return {"omega": self.omega, "Delta": self.Delta, "seed": self.seed}
+    IDENTITY = ("omega", "Delta", "seed")   # the values that key the cell and its streams (cell_identity)
+    identity = cell_identity
 
     @property
     def streams(self):

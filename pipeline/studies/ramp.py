@@ -17,7 +17,7 @@ from ..labels import Variable, declare, label_model, status_output, status_varia
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
-from ._lanes import Reads, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
+from ._lanes import Reads, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
 
 NUMERICS_VERSION = "ramp-lanes-4"   # 4: range axes at their decimal values (spec FORMAT_VERSION 4): a range's
 # omegas, and with them the streams, changed; the kernel did not. 3: lockstep lanes, SFC64 streams, polynomial sin/cos
@@ -70,8 +70,8 @@ class RampCell(NamedTuple):
     time_per_step: float
     base_seed: int
 
-    def identity(self) -> dict:
-        return {"Delta": self.Delta, "seed": self.seed, "time_per_step": self.time_per_step}
+    IDENTITY = ("Delta", "seed", "time_per_step")   # the values that key the cell and its streams (cell_identity)
+    identity = cell_identity
 
     @property
     def streams(self):

@@ -36,7 +36,7 @@ from ..labels import Variable, cf, declare, label_model, over_cells, status_outp
 from ..schemes import BY_NAME, EULER_MARUYAMA, NOISY, SIEM
 from ..status import Status
 from . import Plan, Study, phase
-from ._lanes import Reads, lane_plan, statistics_variables
+from ._lanes import Reads, cell_identity, lane_plan, statistics_variables
 
 NUMERICS_VERSION = "readings-1"
 STORES_CELLS = True
@@ -91,9 +91,8 @@ class ReadingCell(NamedTuple):
     seed: int
     base_seed: int
 
-    def identity(self) -> dict:
-        return {"scheme": self.scheme, "noise": self.noise, "omega": self.omega, "Delta": self.Delta,
-                "seed": self.seed}
+    IDENTITY = ("scheme", "noise", "omega", "Delta", "seed")   # the values that key the cell and its streams (cell_identity)
+    identity = cell_identity
 
     @property
     def streams(self):   # shared by the readings of one (omega, Delta, seed): common random numbers
