@@ -357,33 +357,11 @@ def escape_action(p: Params, omega, linear=False, eps=1e-3, n_theta=240, h=0.02,
     phi_CF = float(p.phi_CF(omega))
     t_max = t_max if t_max is not None else 40.0 / gamma   # the path's energy grows as exp(gamma t) from eps^2
 
-    def rhs(v, phi, pv, pphi):
-        if linear:
-            f, f_v, f_phi = -gamma * (v - omega) + k * (phi - phi_CF), -gamma, k
-        else:
-            s, c = np.sin(phi), np.cos(phi)
-            f = s - c * (p.tan_phi_d + p.dOm * v * v)
-            f_v, f_phi = -2.0 * p.dOm * v * c, c + s * (p.tan_phi_d + p.dOm * v * v)
-        dv, dphi = f + pv, omega - v
-        return dv, dphi, -(f_v * pv - pphi), -f_phi * pv, pv * dv + pphi * dphi
+    from .shooting import escape_shots   # numba: only where an action is computed
 
     def shoot(theta):
-        u0, y0 = eps * np.cos(theta) / math.sqrt(gamma), eps * np.sin(theta) / math.sqrt(gamma * k)
-        state = [omega + u0, phi_CF + y0, 2 * gamma * u0, 2 * gamma * k * y0, np.full(theta.shape, eps * eps)]
-        best = np.full(theta.shape, np.inf)
-        alive = np.ones(theta.shape, bool)
-        for _ in range(int(t_max / h)):
-            new = _rk4(rhs, state, h, inputs=4)
-            hit = alive & (new[0] <= 0.0)
-            if hit.any():   # S where v crosses 0, linear in the last step
-                w = state[0][hit] / (state[0][hit] - new[0][hit])
-                best[hit] = state[4][hit] + w * (new[4][hit] - state[4][hit])
-                alive &= ~hit
-            state = new
-            alive &= np.isfinite(state[0]) & (state[4] < 4.0 * np.nanmin(np.append(best, gamma * omega * omega)))
-            if not alive.any():
-                break
-        return best
+        return escape_shots(theta, float(omega), gamma, k, phi_CF, p.tan_phi_d, p.dOm, linear, eps, h,
+                            int(t_max / h))
 
     theta = np.linspace(0.0, 2 * math.pi, n_theta, endpoint=False)
     S = shoot(theta)
@@ -466,16 +444,13 @@ def basin_radii(p: Params, omega, n=720) -> np.ndarray:
     return np.interp(-math.pi + 2 * math.pi * np.arange(n) / n, theta, r, period=2 * math.pi)
 
 
-def _in_basin(p: Params, omega):
-    """inside(v, phi) -> bool array: within the basin of continuous flow, by the edge's radius interpolated in
-    the angle about the focus; and phi_g."""
-    theta, r, phi_g = _edge_polar(p, omega)
-    c = float(p.phi_CF(omega))
-
-    def inside(vq, phiq):
-        angle = np.arctan2(vq - omega, phiq - c)
-        return np.hypot(vq - omega, phiq - c) < np.interp(angle, theta, r, period=2 * math.pi)
-    return inside, phi_g
+def _periodic(xp, fp, period):
+    """xp and fp as np.interp(x, xp, fp, period=period) prepares them: xp mod period, sorted, and one point
+    more at each end from the other (numpy's function_base.interp), for shooting._interp."""
+    xp = np.asarray(xp, float) % period
+    order = np.argsort(xp)
+    xp, fp = xp[order], np.asarray(fp, float)[order]
+    return np.concatenate((xp[-1:] - period, xp, xp[0:1] + period)), np.concatenate((fp[-1:], fp, fp[0:1]))
 
 
 def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refinements=4) -> float:
@@ -490,35 +465,17 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
     the momentum at which the family first touches the basin's edge, so the minimum sits on that
     threshold: a scan of n momenta in [-p_max, p_max] brackets it, and each refinement narrows it 40-fold.
     """
-    inside, phi_g = _in_basin(p, omega)
+    theta_edge, r_edge, phi_g = _edge_polar(p, omega)
     if phi_g >= p.phi_s:
         return 0.0
-    tan_phi_d, dOm = p.tan_phi_d, p.dOm
-    f0 = float(p.drift(0.0, p.phi_s))
+    from .shooting import capture_shots   # numba: only where an action is computed
 
-    def rhs(v, phi, pv, pphi):
-        s, c = np.sin(phi), np.cos(phi)
-        f = s - c * (tan_phi_d + dOm * v * v)
-        f_v, f_phi = -2.0 * dOm * v * c, c + s * (tan_phi_d + dOm * v * v)
-        return f + pv, omega - v, -(f_v * pv - pphi), -f_phi * pv, 0.5 * pv * pv
+    f0 = float(p.drift(0.0, p.phi_s))
+    xp, fp = _periodic(theta_edge, r_edge, 2 * math.pi)
 
     def shoot(pv0):
-        pv0 = np.asarray(pv0, float)
-        state = [np.zeros_like(pv0), np.full_like(pv0, p.phi_s), pv0, -pv0 * (f0 + 0.5 * pv0) / omega,
-                 np.zeros_like(pv0)]
-        S = np.full(pv0.shape, np.inf)
-        alive = f0 + pv0 > 0.0          # else the pile does not start
-        for _ in range(int(t_max / h)):
-            new = _rk4(rhs, state, h, inputs=4)
-            alive &= new[0] > 0.0
-            hit = alive & inside(new[0], new[1])
-            if hit.any():   # S where the path crosses the edge, linear in the last step
-                S[hit] = new[4][hit]
-                alive &= ~hit
-            state = new
-            if not alive.any():
-                break
-        return S
+        return capture_shots(np.asarray(pv0, float), float(omega), p.phi_s, f0, p.tan_phi_d, p.dOm,
+                             float(p.phi_CF(omega)), xp, fp, h, int(t_max / h))
 
     pv0 = np.concatenate([-np.geomspace(p_max, 1e-7, n // 2), np.geomspace(1e-7, p_max, n // 2)])
     S = shoot(pv0)

@@ -346,3 +346,77 @@ def test_the_capture_action_is_the_minimum_a_direct_optimisation_finds():
         direct.append(res.fun)
     shooting = theory.capture_action(p, omega)
     assert shooting * (1 - 1e-3) < min(direct) < shooting * 1.03
+
+
+def _rk4_numpy(F, x, h, inputs):
+    k1 = F(*x[:inputs])
+    k2 = F(*[a + 0.5 * h * b for a, b in zip(x[:inputs], k1)])
+    k3 = F(*[a + 0.5 * h * b for a, b in zip(x[:inputs], k2)])
+    k4 = F(*[a + h * b for a, b in zip(x[:inputs], k3)])
+    return [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+
+
+def test_the_numba_shootings_are_the_numpy_expressions_bit_for_bit():
+    """shooting.py writes theory's numpy shootings out as loops, in the same order of operations: the same
+    actions, bit for bit, on families that hit, miss and are cut off by the family's best (a coarse step)."""
+    from pipeline import shooting, theory
+    from pipeline.model import Params
+
+    p, omega, h, steps = Params(0.87, 0.77, 0.1), 0.45, 0.1, 4500   # t_max = 40 / gamma
+    gamma, k = p.linearised(omega)
+    phi_CF, eps = float(p.phi_CF(omega)), 1e-3
+
+    def escape_rhs(v, phi, pv, pphi):
+        s, c = np.sin(phi), np.cos(phi)
+        f = s - c * (p.tan_phi_d + p.dOm * v * v)
+        f_v, f_phi = -2.0 * p.dOm * v * c, c + s * (p.tan_phi_d + p.dOm * v * v)
+        dv, dphi = f + pv, omega - v
+        return dv, dphi, -(f_v * pv - pphi), -f_phi * pv, pv * dv + pphi * dphi
+
+    theta = np.linspace(0.0, 2 * math.pi, 60, endpoint=False)
+    u0, y0 = eps * np.cos(theta) / math.sqrt(gamma), eps * np.sin(theta) / math.sqrt(gamma * k)
+    state = [omega + u0, phi_CF + y0, 2 * gamma * u0, 2 * gamma * k * y0, np.full(theta.shape, eps * eps)]
+    best, alive = np.full(theta.shape, np.inf), np.ones(theta.shape, bool)
+    with np.errstate(all="ignore"):
+        for _ in range(steps):
+            new = _rk4_numpy(escape_rhs, state, h, 4)
+            hit = alive & (new[0] <= 0.0)
+            w = state[0][hit] / (state[0][hit] - new[0][hit])
+            best[hit] = state[4][hit] + w * (new[4][hit] - state[4][hit])
+            alive &= ~hit
+            state = new
+            alive &= np.isfinite(state[0]) & (state[4] < 4.0 * np.nanmin(np.append(best, gamma * omega * omega)))
+            if not alive.any():
+                break
+    got = shooting.escape_shots(theta, omega, gamma, k, phi_CF, p.tan_phi_d, p.dOm, False, eps, h, steps)
+    assert np.isfinite(best).all() and np.ptp(best) > 0.1 * best.min()   # every angle escapes, at its own cost
+    np.testing.assert_array_equal(got, best)
+
+    omega, h = 0.14, 0.05   # below omega_T: an avalanche stops unless noise carries it into the basin
+    phi_CF = float(p.phi_CF(omega))
+    theta_edge, r_edge, _ = theory._edge_polar(p, omega)
+    f0 = float(p.drift(0.0, p.phi_s))
+
+    def capture_rhs(v, phi, pv, pphi):
+        s, c = np.sin(phi), np.cos(phi)
+        f = s - c * (p.tan_phi_d + p.dOm * v * v)
+        f_v, f_phi = -2.0 * p.dOm * v * c, c + s * (p.tan_phi_d + p.dOm * v * v)
+        return f + pv, omega - v, -(f_v * pv - pphi), -f_phi * pv, 0.5 * pv * pv
+
+    pv0 = np.concatenate([-np.geomspace(0.3, 1e-7, 30), np.geomspace(1e-7, 0.3, 30)])
+    state = [np.zeros_like(pv0), np.full_like(pv0, p.phi_s), pv0, -pv0 * (f0 + 0.5 * pv0) / omega, np.zeros_like(pv0)]
+    S, alive = np.full(pv0.shape, np.inf), f0 + pv0 > 0.0
+    with np.errstate(all="ignore"):   # members that reached the wall overflow, harmlessly
+        for _ in range(1200):
+            new = _rk4_numpy(capture_rhs, state, h, 4)
+            alive &= new[0] > 0.0
+            angle = np.arctan2(new[0] - omega, new[1] - phi_CF)
+            hit = alive & (np.hypot(new[0] - omega, new[1] - phi_CF)
+                           < np.interp(angle, theta_edge, r_edge, period=2 * math.pi))
+            S[hit] = new[4][hit]
+            alive &= ~hit
+            state = new
+    xp, fp = theory._periodic(theta_edge, r_edge, 2 * math.pi)
+    got = shooting.capture_shots(pv0, omega, p.phi_s, f0, p.tan_phi_d, p.dOm, phi_CF, xp, fp, h, 1200)
+    assert np.isfinite(S).sum() >= 3 and np.isinf(S).sum() >= 3
+    np.testing.assert_array_equal(got, S)

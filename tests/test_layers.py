@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).parents[1] / "pipeline"
 # Lowest first; a module may import its own layer and those below it.
 LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache", "gcpause", "simd"},
-    {"model", "rng", "trig", "theory", "seeding"},
+    {"model", "rng", "trig", "theory", "shooting", "seeding"},
     {"spec", "kernels", "reference", "ensemble", "splitting", "observables", "phases", "runner", "store", "labels",
      "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",

@@ -23,9 +23,8 @@ from ..status import Status
 from . import Plan, Study
 
 NUMERICS_VERSION = "actions-1"
-STORES_CELLS = False   # seconds of numpy per omega, no store needed
-SECONDS_PER_OMEGA = 8.0   # the two shootings, 6.3 s on one AMD EPYC Zen 3 core, doubled: numpy on arrays of a few
-#                           hundred holds the GIL, so two worker threads run them nearly one at a time
+STORES_CELLS = False   # a fraction of a second per omega, no store needed
+SECONDS_PER_OMEGA = 0.5   # the two shootings (shooting.py), 0.4 s on one AMD EPYC Zen 3 core once compiled
 
 OUTPUTS = {
     "escape_action": Variable(("omega",), "1", "S_esc: the quasi-potential from the continuous-flow focus to the "

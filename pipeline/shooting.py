@@ -1,0 +1,173 @@
+"""The Freidlin-Wentzell shootings of theory.escape_action and theory.capture_action, as numba loops.
+
+Each integrates a family of zero-energy trajectories of H = p_v (f + p_v / 2) + p_phi (omega - v) by RK4 in
+lockstep (the steps outside, the family inside, as the numpy version did, since a shot's stopping rule reads
+the whole family's best action so far) and returns each member's action where it meets its target. The
+arithmetic is theory's numpy expressions written out in the same order, without contraction into FMAs, so
+the actions are the same bits; numpy's per-step overhead on arrays of a few hundred made each omega cost
+6-9 s of one core, holding the GIL.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+from numba import njit
+
+from .jitcache import track_sources
+
+JIT = dict(cache=True, nogil=True)
+
+
+@njit(inline="always", **JIT)
+def _drift(v, phi, tan_phi_d, dOm):
+    """f, df/dv, df/dphi of Eq. (4) with chi = 1 (theory's rhs, term by term)."""
+    s, c = math.sin(phi), math.cos(phi)
+    f = s - c * (tan_phi_d + dOm * v * v)
+    return f, -2.0 * dOm * v * c, c + s * (tan_phi_d + dOm * v * v)
+
+
+@njit(inline="always", **JIT)
+def _escape_rhs(v, phi, pv, pphi, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear):
+    if linear:
+        f, f_v, f_phi = -gamma * (v - omega) + k * (phi - phi_CF), -gamma, k
+    else:
+        f, f_v, f_phi = _drift(v, phi, tan_phi_d, dOm)
+    dv, dphi = f + pv, omega - v
+    return dv, dphi, -(f_v * pv - pphi), -f_phi * pv, pv * dv + pphi * dphi
+
+
+@njit(inline="always", **JIT)
+def _capture_rhs(v, phi, pv, pphi, omega, tan_phi_d, dOm):
+    f, f_v, f_phi = _drift(v, phi, tan_phi_d, dOm)
+    return f + pv, omega - v, -(f_v * pv - pphi), -f_phi * pv, 0.5 * pv * pv
+
+
+@njit(**JIT)
+def escape_shots(theta, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear, eps, h, n_steps):
+    """The action of each trajectory started at angle theta on the ellipse U = eps^2 about the focus, where it
+    crosses v = 0 (linear in the last step), inf where it does not within n_steps (theory.escape_action)."""
+    n = theta.shape[0]
+    x = np.empty((5, n))
+    best = np.full(n, np.inf)
+    alive = np.ones(n, np.bool_)
+    for j in range(n):
+        u0, y0 = eps * math.cos(theta[j]) / math.sqrt(gamma), eps * math.sin(theta[j]) / math.sqrt(gamma * k)
+        x[0, j], x[1, j], x[2, j], x[3, j], x[4, j] = omega + u0, phi_CF + y0, 2 * gamma * u0, 2 * gamma * k * y0, eps * eps
+    half, sixth = 0.5 * h, h / 6
+    for _ in range(n_steps):
+        for j in range(n):
+            v, phi, pv, pphi, S = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
+            a = _escape_rhs(v, phi, pv, pphi, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
+            b = _escape_rhs(v + half * a[0], phi + half * a[1], pv + half * a[2], pphi + half * a[3],
+                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
+            c = _escape_rhs(v + half * b[0], phi + half * b[1], pv + half * b[2], pphi + half * b[3],
+                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
+            d = _escape_rhs(v + h * c[0], phi + h * c[1], pv + h * c[2], pphi + h * c[3],
+                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
+            v1 = v + sixth * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+            S1 = S + sixth * (a[4] + 2 * b[4] + 2 * c[4] + d[4])
+            if alive[j] and v1 <= 0.0:   # S where v crosses 0, linear in the last step
+                w = v / (v - v1)
+                best[j] = S + w * (S1 - S)
+                alive[j] = False
+            x[0, j], x[4, j] = v1, S1
+            x[1, j] = phi + sixth * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+            x[2, j] = pv + sixth * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
+            x[3, j] = pphi + sixth * (a[3] + 2 * b[3] + 2 * c[3] + d[3])
+        # A member stops once its action is 4 times the family's best so far (or the linearised barrier).
+        bound = gamma * omega * omega
+        for j in range(n):
+            if best[j] < bound:
+                bound = best[j]
+        bound = 4.0 * bound
+        any_alive = False
+        for j in range(n):
+            alive[j] = alive[j] and np.isfinite(x[0, j]) and x[4, j] < bound
+            any_alive = any_alive or alive[j]
+        if not any_alive:
+            break
+    return best
+
+
+@njit(inline="always", **JIT)
+def _remainder(a, b):
+    """numpy's a % b for doubles (npy_divmod): fmod, moved to the sign of b; a zero takes b's sign."""
+    mod = np.fmod(a, b)   # exact, whichever implementation
+    if mod != 0.0:
+        if (b < 0.0) != (mod < 0.0):
+            mod += b
+    else:
+        mod = math.copysign(0.0, b)
+    return mod
+
+
+@njit(inline="always", **JIT)
+def _interp(x, xp, fp):
+    """numpy's np.interp(x, xp, fp) of one point inside [xp[0], xp[-1]] (arr_interp's formula and branches)."""
+    lo, hi = 0, xp.shape[0] - 1
+    if x >= xp[hi]:
+        return fp[hi]
+    while hi - lo > 1:   # xp[lo] <= x < xp[hi]
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    if xp[lo] == x:
+        return fp[lo]
+    slope = (fp[lo + 1] - fp[lo]) / (xp[lo + 1] - xp[lo])
+    y = slope * (x - xp[lo]) + fp[lo]
+    if np.isnan(y):
+        y = slope * (x - xp[lo + 1]) + fp[lo + 1]
+        if np.isnan(y) and fp[lo] == fp[lo + 1]:
+            y = fp[lo]
+    return y
+
+
+@njit(**JIT)
+def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_steps):
+    """The action of each trajectory released at (0, phi_s) with momentum pv0 where it first enters the basin
+    (its radius about the focus below the edge's, the edge given as theory._edge_polar's (angle, radius)
+    made periodic as np.interp's period does: xp, fp), inf where it reaches the wall or does not arrive within
+    n_steps (theory.capture_action)."""
+    n = pv0.shape[0]
+    x = np.empty((5, n))
+    S_in = np.full(n, np.inf)
+    alive = np.empty(n, np.bool_)
+    for j in range(n):
+        x[0, j], x[1, j], x[2, j], x[4, j] = 0.0, phi_s, pv0[j], 0.0
+        x[3, j] = -pv0[j] * (f0 + 0.5 * pv0[j]) / omega
+        alive[j] = f0 + pv0[j] > 0.0   # else the pile does not start
+    half, sixth, period = 0.5 * h, h / 6, 2 * math.pi
+    for _ in range(n_steps):
+        any_alive = False
+        for j in range(n):
+            v, phi, pv, pphi, S = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
+            a = _capture_rhs(v, phi, pv, pphi, omega, tan_phi_d, dOm)
+            b = _capture_rhs(v + half * a[0], phi + half * a[1], pv + half * a[2], pphi + half * a[3], omega,
+                             tan_phi_d, dOm)
+            c = _capture_rhs(v + half * b[0], phi + half * b[1], pv + half * b[2], pphi + half * b[3], omega,
+                             tan_phi_d, dOm)
+            d = _capture_rhs(v + h * c[0], phi + h * c[1], pv + h * c[2], pphi + h * c[3], omega, tan_phi_d, dOm)
+            v1 = v + sixth * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+            phi1 = phi + sixth * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+            S1 = S + sixth * (a[4] + 2 * b[4] + 2 * c[4] + d[4])
+            x[0, j], x[1, j], x[4, j] = v1, phi1, S1
+            x[2, j] = pv + sixth * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
+            x[3, j] = pphi + sixth * (a[3] + 2 * b[3] + 2 * c[3] + d[3])
+            if alive[j]:
+                alive[j] = v1 > 0.0
+            if alive[j]:
+                angle = _remainder(math.atan2(v1 - omega, phi1 - phi_CF), period)
+                if math.hypot(v1 - omega, phi1 - phi_CF) < _interp(angle, xp, fp):
+                    S_in[j] = S1
+                    alive[j] = False
+            any_alive = any_alive or alive[j]
+        if not any_alive:
+            break
+    return S_in
+
+
+track_sources(globals(), sys.modules[__name__])
