@@ -104,7 +104,7 @@ STEPPED, ENDED, FAILED = StepOutcome.STEPPED, StepOutcome.ENDED, StepOutcome.FAI
 
 # Rows of the per-lane table the common-case pass reads (one 2-D array: few runtime alias checks).
 (P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_OMEGA_RATE, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
- P_MODE, P_GO, P_DRAW, N_ROWS) = range(17)
+ P_MODE, P_GO, P_DRAW, P_V_SAFE, N_ROWS) = range(18)
 # P_GO: running and flowing; P_DRAW: that, with noise. Derived from P_RUN and P_FLOWING by _set_go
 # whenever those change, so that the hot loops read one row instead of three.
 
@@ -128,13 +128,15 @@ def _set_go(P, i):
 
 
 @njit(**JIT)
-def _schmitt_window(P, i, mode, level, band):
+def _schmitt_window(P, i, mode, level, band, phi_bound):
     """phi' may stay in [low, high] without the trigger recording or changing mode (kernels.schmitt):
     tracking a maximum (mode +1) it records when phi falls below level - band, tracking a minimum when
-    phi rises above level + band; in mode 0 it starts on leaving the band."""
+    phi rises above level + band; in mode 0 it starts on leaving the band. The window also ends inside the
+    domain, |phi'| < phi_bound (the next double towards 0 is the last one inside), so that the common pass
+    tests both at once."""
     P[P_MODE, i] = mode
-    P[P_LOW, i] = level - band if mode >= 0 else -np.inf
-    P[P_HIGH, i] = level + band if mode <= 0 else np.inf
+    P[P_LOW, i] = max(level - band if mode >= 0 else -np.inf, np.nextafter(-phi_bound, 0.0))
+    P[P_HIGH, i] = min(level + band if mode <= 0 else np.inf, np.nextafter(phi_bound, 0.0))
 
 
 @njit(**JIT)
@@ -185,7 +187,7 @@ def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     # a no-op), which AMD's Zen cores microcode at about 12 cycles each (docs/benchmarks.md, run G).
     nv_, nphi_, nt_, next_, npeak_, nxi_ = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
     W = np.zeros((STREAM_WORDS, m), np.uint64)   # the streams, padded; back in `words` at the end
-    NW = np.zeros((rng.WORDS, m), np.uint64)     # the normals' stream words a draw leaves (see nv_)
+    opaque_zero = np.uint64(m_sub) >> np.uint64(63)   # 0, as a value LLVM cannot fold (m_sub is a runtime int)
     mag_ = np.zeros(m, np.uint64)
     magf_ = mag_.view(np.float64)                # the same memory: rng.magnitude_bits as doubles
     W[:, :n] = words
@@ -202,7 +204,11 @@ def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         # Without the bridge a stop needs v' <= 0: an infinite rate makes every v' > 0 step ordinary.
         P[P_RATE, i] = ln.rate if (cfg.bridge and ln.noise > 0.0) else np.inf
         P[P_NEXT, i] = st.next_sample if ln.traj_row >= 0 else np.inf
-        _schmitt_window(P, i, st.mode, ln.level, band)
+        _schmitt_window(P, i, st.mode, ln.level, band, phi_bound)
+        # |v| up to this keeps dt * relaxation_rate(v, c, dOm) <= SIEM.stability whatever cos phi, with a factor
+        # 4 to spare for rounding: the common pass tests |v| against it, and a lane beyond it takes the exact
+        # step's own test (no flow of the model comes near: v ~ omega, the bound ~ 1e4 at dt = 1e-3).
+        P[P_V_SAFE, i] = 0.25 * SIEM.stability / (2.0 * ln.dOm * dt) if ln.dOm > 0.0 else np.inf
         v_[i], phi_[i], t_[i], ext_[i] = st.v, st.phi, st.t, st.ext
         # This call's integrals start from 0 and join the totals at its end, as in reference.evolve: small
         # partial sums, and the same rounding as the reference when a path runs in segments.
@@ -217,38 +223,43 @@ def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
         # ziggurat (rng.py) in four loops per normal: advance the streams of the drawing lanes (selects:
         # a lane that does not draw keeps its stream) and keep each raw word; look up the ziggurat's
         # tables for each word (a scalar loop: vector gathers cost more than the whole rest here); the
-        # fast path as selects (98.5 % of draws); then the rejected draws, finished one by one. The
-        # first and third loops vectorise.
+        # fast path as selects (98.5 % of draws); then, in a round that has them, the rejected draws,
+        # finished one by one. The first and third loops vectorise.
         for j in range(draws):
             for i in range(m):
                 a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
                 drawing = (P[P_DRAW, i] > 0.0) & (t_[i] < P[P_T_LAST, i])
                 r, a1, b1, c1, w1 = rng.next_uint64(a, b, c, w)
-                NW[0, i] = a1 if drawing else a
-                NW[1, i] = b1 if drawing else b
-                NW[2, i] = c1 if drawing else c
-                NW[3, i] = w1 if drawing else w
+                # A kept word xor a zero LLVM cannot see: stored where it was loaded, the word itself would
+                # be a masked store (see nv_); this one is a blend and a plain store.
+                W[GAUSS, i] = a1 if drawing else a ^ opaque_zero
+                W[GAUSS + 1, i] = b1 if drawing else b ^ opaque_zero
+                W[GAUSS + 2, i] = c1 if drawing else c ^ opaque_zero
+                W[GAUSS + 3, i] = w1 if drawing else w ^ opaque_zero
                 raw_[i] = r
                 draw_[i] = 1.0 if drawing else 0.0
-            for i in range(m):
-                W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i] = NW[0, i], NW[1, i], NW[2, i], NW[3, i]
             for i in range(m):
                 idx = raw_[i] & np.uint64(0xff)
                 wi_[i] = rng.WI[idx]
                 ki_[i] = rng.KI_F[idx]
                 mag_[i] = rng.magnitude_bits(raw_[i])
+            rejected = 0
             for i in range(m):
                 x, accepted = rng.ziggurat_fast_from(magf_[i] - rng.TWO52, raw_[i], wi_[i], ki_[i])
                 drawing = draw_[i] > 0.0
                 kept = xi_[i]
                 total = x if j == 0 else kept + x
                 nxi_[i] = total if (drawing & accepted) else kept
-                draw_[i] = 1.0 if (drawing & ~accepted) else 0.0
+                reject = drawing & ~accepted
+                draw_[i] = 1.0 if reject else 0.0
+                rejected += 1 if reject else 0
             for i in range(m):
                 xi_[i] = nxi_[i]
-                if draw_[i] > 0.0:
-                    x = rng.normal_finish(W, GAUSS, i, raw_[i])
-                    xi_[i] = x if j == 0 else xi_[i] + x
+            if rejected:
+                for i in range(m):
+                    if draw_[i] > 0.0:
+                        x = rng.normal_finish(W, GAUSS, i, raw_[i])
+                        xi_[i] = x if j == 0 else xi_[i] + x
         # 2. The step of every lane whose step is ordinary, as selects in one loop that LLVM vectorises.
         # Ordinary: running and flowing, stable, inside the domain, no stop possible (phi' > phi_s, or
         # v' > 0 with a bridge crossing chance below exp(-BRIDGE_CUTOFF)), phi' inside the Schmitt window
@@ -261,9 +272,9 @@ def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
             omega = drum_rate(P[P_OMEGA, i], P[P_OMEGA_RATE, i], t + 0.5 * dt)   # its mean over the step
             v1, phi1, c = flow_step(v, phi, P[P_TAN, i], dOm, omega, P[P_NOISE, i], xi_[i], dt, explicit)
             mode = P[P_MODE, i]
-            ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i])
-                        & (dt * relaxation_rate(v, c, dOm) <= SIEM.stability)
-                        & (phi1 > -phi_bound) & (phi1 < phi_bound)
+            # Conservative where cheaper (the domain inside the window, stability as |v| <= P_V_SAFE): a lane
+            # it flags takes the exact step, which gives the same numbers.
+            ordinary = ((P[P_GO, i] > 0.0) & (t < P[P_T_LAST, i]) & (abs(v) <= P[P_V_SAFE, i])
                         & ((phi1 > P[P_PHI_S, i]) | ((v1 > 0.0) & (P[P_RATE, i] * v * v1 >= BRIDGE_CUTOFF)))
                         & (phi1 >= P[P_LOW, i]) & (phi1 <= P[P_HIGH, i]) & (t + dt < P[P_NEXT, i]))
             follows = ((mode > 0.0) & (phi1 > ext)) | ((mode < 0.0) & (phi1 < ext))
@@ -363,7 +374,7 @@ def _full_step(i, P, st, acc, ln, W, cfg, traj, sample_dt, phases, v_, phi_, t_,
     acc.n_max, acc.sum_max, acc.n_min, acc.sum_min = tally_extreme(kind, value, acc.n_max, acc.sum_max, acc.n_min,
                                                                    acc.sum_min)
     st.mode, ext_[i] = mode, ext
-    _schmitt_window(P, i, mode, ln.level, band)
+    _schmitt_window(P, i, mode, ln.level, band, cfg.phi_bound)
     if stop:   # the end of a flowing phase: an avalanche if it lasted at most tau_cf
         end_flowing_phase(st, acc, t_new - st.flow_start, tau_cf)
         if ln.phase_row >= 0:
