@@ -82,6 +82,7 @@ def measure(fig3, n_omegas=200, n_seeds=1000, synthetic=None) -> dict:
     from .bench import _synthetic_noisy_result
 
     spec = large_sweep(fig3, n_omegas, n_seeds)
+    noisy.plan(large_sweep(fig3, 1, 1))   # what a process imports once (xarray's first DataArray: dask.array, 0.6 s)
     est, _ = _timed(lambda: noisy.estimate(spec))
     plan_s, plan = _timed(lambda: noisy.plan(spec))
     with paused():
