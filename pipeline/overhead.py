@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cells as cellstore
+from . import records
 from .gcpause import paused
 from .labels import cell_values
 from .orchestration import COMMIT_CELLS
@@ -64,8 +65,8 @@ def layout3_store(folder) -> sqlite3.Connection:
 
 def put_layout3(db, entries):
     """CellStore.put of layout 3: each cell's .npy bytes and what in a row of its own, with its checksum."""
-    blobs = cellstore.encode_many([r for *_, r in entries])
-    rows = [(k, s, n, t, b, cellstore.checksum(k, t, b), 0.0) for (k, s, n, t, _), b in zip(entries, blobs)]
+    blobs = records.encode_many([r for *_, r in entries])
+    rows = [(k, s, n, t, b, records.checksum(k, t, b), 0.0) for (k, s, n, t, _), b in zip(entries, blobs)]
     with db:
         db.executemany("INSERT OR REPLACE INTO cells VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
 

@@ -11,7 +11,7 @@ LAYERS = [
     {"__init__", "errors", "status", "schemes", "budget", "jitcache", "gcpause", "simd"},
     {"model", "rng", "trig", "theory", "shooting", "seeding"},
     {"spec", "kernels", "reference", "ensemble", "splitting", "observables", "phases", "runner", "store", "labels",
-     "cells"},
+     "records", "cells"},
     {"studies", "studies._paths", "studies._lanes", "studies.deterministic", "studies.noisy", "studies.ramp", "studies.accuracy",
      "studies.schemes", "studies.continuous_ramp", "studies.phase", "studies.readings",
      "studies.linear_width", "studies.escape", "studies.capture", "studies.actions", "studies.hysteresis"},

@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline import cells as cellstore
+from pipeline import records
 from pipeline import tracking
 from pipeline.errors import SpecError
 from pipeline.studies import parse
@@ -152,9 +153,9 @@ def same(back, r):
 def test_encoding_a_chunk_of_results_gives_each_cells_own_npy_record(results):
     """The store encodes a chunk's results together (one record array per record type); each cell's header and
     record must be what np.save writes for that cell alone, and decode back to the same values."""
-    for r, blob in zip(results, cellstore.encode_many(results)):
+    for r, blob in zip(results, records.encode_many(results)):
         assert blob == npy_of(r)
-        same(cellstore.decode(blob), r)
+        same(records.decode(blob), r)
 
 
 @settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -180,4 +181,4 @@ def test_the_chunk_checksum_is_blake2b_of_the_length_framed_parts():
     for part in parts:
         b = part.encode() if isinstance(part, str) else part
         h.update(len(b).to_bytes(8, "little") + b)
-    assert cellstore.checksum(*parts) == h.hexdigest()
+    assert records.checksum(*parts) == h.hexdigest()
