@@ -67,7 +67,8 @@ STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
 LANE_BLOCK = 32
 MIN_PADDED = 8
 # Lanes a round takes at once: 256 lanes' round arrays are about 90 KB, over a 32 KB L1; in blocks of
-# 64, a stick-slip lane-step took 15 % less time on Zen 3 (docs/benchmarks.md).
+# 32, a stick-slip lane-step took 18 % less time on Zen 3, continuous flow 7 % (blocks of 64 fell between;
+# docs/benchmarks.md, run K).
 ROUND_LANES = 32
 GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
 
@@ -220,11 +221,12 @@ def _evolve_block(states, accs, lanes, words, cfg, traj, sample_dt, phases):
     draws = m_sub if np.any(P[P_NOISE, :n] > 0.0) else 0
     while running > 0:
         # 1. xi: the sum of m_sub normals for each lane that flows and runs (others draw nothing), numpy's
-        # ziggurat (rng.py) in four loops per normal: advance the streams of the drawing lanes (selects:
+        # ziggurat (rng.py) in four steps per normal: advance the streams of the drawing lanes (selects:
         # a lane that does not draw keeps its stream) and keep each raw word; look up the ziggurat's
         # tables for each word (a scalar loop: vector gathers cost more than the whole rest here); the
         # fast path as selects (98.5 % of draws); then, in a round that has them, the rejected draws,
-        # finished one by one. The first and third loops vectorise.
+        # finished one by one. The first and third vectorise (the lookups merged into the fast path's loop made
+        # the pass 3.0 ns a lane against 2.7: docs/benchmarks.md).
         for j in range(draws):
             for i in range(m):
                 a, b, c, w = W[GAUSS, i], W[GAUSS + 1, i], W[GAUSS + 2, i], W[GAUSS + 3, i]
