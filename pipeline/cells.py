@@ -16,6 +16,7 @@ fails its checksum is never served.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -24,14 +25,13 @@ import sqlite3
 import sys
 import threading
 import time
-import zlib
 from contextlib import contextmanager
 from pathlib import Path
 
 
 from .errors import Fault, fault_reason, write_fault
 from .gcpause import paused
-from .records import checksum, pack_texts, read_chunk, record_groups, served, unpack_texts
+from .records import CHUNK_COLUMNS, read_chunk, record_groups, served, unpack_texts, write_chunk
 
 FILE = Path(".cache") / "cells.sqlite"   # under the results folder
 # Of the tables and the encoding; a store of another version is emptied (with a line saying so), not misread.
@@ -303,11 +303,12 @@ class CellStore:
             yield (held[slot] if held is not None and 0 <= slot < len(held) else None), cid, slot
 
     def _chunks(self):
-        """chunk id -> its Chunk (None when it fails its check), each read once."""
-        def read(cid):
+        """chunks(id) -> that chunk's Chunk (None when it fails its check), each read once."""
+        @functools.cache
+        def chunks(cid):
             row = self.db.execute(f"SELECT {CHUNK_COLUMNS} FROM chunks WHERE id = ?", (cid,)).fetchone()
             return None if row is None else read_chunk(*row)
-        return _Memo(read)
+        return chunks
 
     def get(self, keys) -> dict[str, dict]:
         """key -> result for the keys that are stored and pass their check; cells that fail it are deleted
@@ -318,7 +319,7 @@ class CellStore:
         with self._faults(), paused():
             chunks = self._chunks()
             for key, cid, slot in self._where(keys):
-                result = served(chunks[cid], key, slot)
+                result = served(chunks(cid), key, slot)
                 if result is None:
                     bad.append(key)
                 else:
@@ -340,11 +341,9 @@ class CellStore:
             by_study.setdefault(e[1:3], []).append(e)
         for (study, numerics), group in by_study.items():
             for members, header, records in record_groups([e[4] for e in group]):
-                keys = pack_texts(group[i][0] for i in members)
-                what = zlib.compress(pack_texts(group[i][3] for i in members), 1)
-                rows.append(((study, numerics, len(members), header, records, keys, what,
-                              checksum(study, numerics, header, records, keys, what), now),
-                             [group[i][0] for i in members]))
+                keys = [group[i][0] for i in members]
+                rows.append((write_chunk(study, numerics, keys, [group[i][3] for i in members], header, records)
+                             + (now,), keys))
         with self._faults(exit_code=1), self.db:
             for chunk, keys in rows:
                 cid = self.db.execute(f"INSERT INTO chunks ({CHUNK_COLUMNS}, created) VALUES "
@@ -360,7 +359,7 @@ class CellStore:
         with self._faults():
             chunks = self._chunks()
             for key, cid, slot in list(self._stored()):
-                c = chunks[cid]
+                c = chunks(cid)
                 result = served(c, key, slot)
                 if result is not None:
                     yield key, c.study, c.numerics, c.what()[slot], result
@@ -395,7 +394,7 @@ class CellStore:
             chunks = self._chunks()
             for key, cid, slot in list(self._stored()):
                 n += 1
-                bad += key is None or served(chunks[cid], key, slot) is None
+                bad += key is None or served(chunks(cid), key, slot) is None
             return n, bad
 
     def size(self) -> int:
@@ -413,21 +412,6 @@ class CellStore:
     def close(self):
         with self._lock:
             self.db.close()
-
-
-CHUNK_COLUMNS = "study, numerics, n, header, records, keys, what, checksum"
-
-
-class _Memo(dict):
-    """A dict that fills itself: memo[k] is fn(k), computed once."""
-
-    def __init__(self, fn):
-        super().__init__()
-        self.fn = fn
-
-    def __missing__(self, key):
-        value = self[key] = self.fn(key)
-        return value
 
 
 def set_aside(results, store=None) -> Path | None:

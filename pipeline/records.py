@@ -47,13 +47,9 @@ def unpack_texts(blob: bytes, n: int) -> list[str]:
     return [blob[a:b].decode() for a, b in zip(starts, ends)]
 
 
-def encode(result: dict) -> bytes:
-    """One .npy record with a field per result (arrays as subarray fields): one header to read per cell."""
-    return encode_many([result])[0]
-
-
 def encode_many(results) -> list[bytes]:
-    """encode() of each result, byte for byte (np.save of the cell's record alone)."""
+    """Each result's .npy file: np.save of its record alone (a field per name, arrays as subarray fields),
+    byte for byte, header and record as a chunk holds them."""
     out = [None] * len(results)
     for members, header, records in record_groups(results):
         size = len(records) // len(members)
@@ -139,6 +135,16 @@ def decode(blob: bytes) -> dict:
 @functools.lru_cache(maxsize=256)
 def _all_scalar(dtype) -> bool:
     return all(dtype[name].shape == () and dtype[name].names is None for name in dtype.names)
+
+
+CHUNK_COLUMNS = "study, numerics, n, header, records, keys, what, checksum"   # a chunk's row, in order
+
+
+def write_chunk(study, numerics, keys, whats, header, records) -> tuple:
+    """The CHUNK_COLUMNS of the cells `keys` (with their what texts) of one record type: read_chunk's inverse."""
+    packed, what = pack_texts(keys), zlib.compress(pack_texts(whats), 1)
+    return study, numerics, len(keys), header, records, packed, what, checksum(study, numerics, header, records,
+                                                                               packed, what)
 
 
 class Chunk(NamedTuple):
