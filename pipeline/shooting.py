@@ -29,7 +29,8 @@ def _drift(v, phi, tan_phi_d, dOm):
 
 
 @njit(inline="always", **JIT)
-def _escape_rhs(v, phi, pv, pphi, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear):
+def _escape_rhs(v, phi, pv, pphi, args):
+    omega, gamma, k, phi_CF, tan_phi_d, dOm, linear = args
     if linear:
         f, f_v, f_phi = -gamma * (v - omega) + k * (phi - phi_CF), -gamma, k
     else:
@@ -39,9 +40,29 @@ def _escape_rhs(v, phi, pv, pphi, omega, gamma, k, phi_CF, tan_phi_d, dOm, linea
 
 
 @njit(inline="always", **JIT)
-def _capture_rhs(v, phi, pv, pphi, omega, tan_phi_d, dOm):
+def _capture_rhs(v, phi, pv, pphi, args):
+    omega, tan_phi_d, dOm = args
     f, f_v, f_phi = _drift(v, phi, tan_phi_d, dOm)
     return f + pv, omega - v, -(f_v * pv - pphi), -f_phi * pv, 0.5 * pv * pv
+
+
+@njit(inline="always", **JIT)
+def _rk4_step(rhs, x, j, h, args):
+    """One RK4 step, in place, of member j of the family x (5, n) of (v, phi, p_v, p_phi, S): rhs(v, phi,
+    p_v, p_phi, args) gives all five derivatives, so that the action rides along (theory._rk4's arithmetic).
+    Returns the member's v and S before the step."""
+    half, sixth = 0.5 * h, h / 6
+    v, phi, pv, pphi, S = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
+    a = rhs(v, phi, pv, pphi, args)
+    b = rhs(v + half * a[0], phi + half * a[1], pv + half * a[2], pphi + half * a[3], args)
+    c = rhs(v + half * b[0], phi + half * b[1], pv + half * b[2], pphi + half * b[3], args)
+    d = rhs(v + h * c[0], phi + h * c[1], pv + h * c[2], pphi + h * c[3], args)
+    x[0, j] = v + sixth * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+    x[1, j] = phi + sixth * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+    x[2, j] = pv + sixth * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
+    x[3, j] = pphi + sixth * (a[3] + 2 * b[3] + 2 * c[3] + d[3])
+    x[4, j] = S + sixth * (a[4] + 2 * b[4] + 2 * c[4] + d[4])
+    return v, S
 
 
 @njit(**JIT)
@@ -55,27 +76,15 @@ def escape_shots(theta, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear, eps, h,
     for j in range(n):
         u0, y0 = eps * math.cos(theta[j]) / math.sqrt(gamma), eps * math.sin(theta[j]) / math.sqrt(gamma * k)
         x[0, j], x[1, j], x[2, j], x[3, j], x[4, j] = omega + u0, phi_CF + y0, 2 * gamma * u0, 2 * gamma * k * y0, eps * eps
-    half, sixth = 0.5 * h, h / 6
+    args = (omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
     for _ in range(n_steps):
         for j in range(n):
-            v, phi, pv, pphi, S = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
-            a = _escape_rhs(v, phi, pv, pphi, omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
-            b = _escape_rhs(v + half * a[0], phi + half * a[1], pv + half * a[2], pphi + half * a[3],
-                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
-            c = _escape_rhs(v + half * b[0], phi + half * b[1], pv + half * b[2], pphi + half * b[3],
-                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
-            d = _escape_rhs(v + h * c[0], phi + h * c[1], pv + h * c[2], pphi + h * c[3],
-                            omega, gamma, k, phi_CF, tan_phi_d, dOm, linear)
-            v1 = v + sixth * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
-            S1 = S + sixth * (a[4] + 2 * b[4] + 2 * c[4] + d[4])
+            v, S = _rk4_step(_escape_rhs, x, j, h, args)
+            v1, S1 = x[0, j], x[4, j]
             if alive[j] and v1 <= 0.0:   # S where v crosses 0, linear in the last step
                 w = v / (v - v1)
                 best[j] = S + w * (S1 - S)
                 alive[j] = False
-            x[0, j], x[4, j] = v1, S1
-            x[1, j] = phi + sixth * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
-            x[2, j] = pv + sixth * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
-            x[3, j] = pphi + sixth * (a[3] + 2 * b[3] + 2 * c[3] + d[3])
         # A member stops once its action is 4 times the family's best so far (or the linearised barrier).
         bound = gamma * omega * omega
         for j in range(n):
@@ -140,23 +149,12 @@ def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_st
         x[0, j], x[1, j], x[2, j], x[4, j] = 0.0, phi_s, pv0[j], 0.0
         x[3, j] = -pv0[j] * (f0 + 0.5 * pv0[j]) / omega
         alive[j] = f0 + pv0[j] > 0.0   # else the pile does not start
-    half, sixth, period = 0.5 * h, h / 6, 2 * math.pi
+    period, args = 2 * math.pi, (omega, tan_phi_d, dOm)
     for _ in range(n_steps):
         any_alive = False
         for j in range(n):
-            v, phi, pv, pphi, S = x[0, j], x[1, j], x[2, j], x[3, j], x[4, j]
-            a = _capture_rhs(v, phi, pv, pphi, omega, tan_phi_d, dOm)
-            b = _capture_rhs(v + half * a[0], phi + half * a[1], pv + half * a[2], pphi + half * a[3], omega,
-                             tan_phi_d, dOm)
-            c = _capture_rhs(v + half * b[0], phi + half * b[1], pv + half * b[2], pphi + half * b[3], omega,
-                             tan_phi_d, dOm)
-            d = _capture_rhs(v + h * c[0], phi + h * c[1], pv + h * c[2], pphi + h * c[3], omega, tan_phi_d, dOm)
-            v1 = v + sixth * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
-            phi1 = phi + sixth * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
-            S1 = S + sixth * (a[4] + 2 * b[4] + 2 * c[4] + d[4])
-            x[0, j], x[1, j], x[4, j] = v1, phi1, S1
-            x[2, j] = pv + sixth * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
-            x[3, j] = pphi + sixth * (a[3] + 2 * b[3] + 2 * c[3] + d[3])
+            _rk4_step(_capture_rhs, x, j, h, args)
+            v1, phi1, S1 = x[0, j], x[1, j], x[4, j]
             if alive[j]:
                 alive[j] = v1 > 0.0
             if alive[j]:
