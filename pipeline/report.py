@@ -794,7 +794,7 @@ def capture_action_table(data):
     limit omega* of the phase boundary where S_cap = S_esc."""
     ds, actions = data["capture_delta"].isel(seed=0), data["actions"]
     lo, hi = CAPTURE_FIT
-    lines = [f"Capture of an avalanche from rest, AMS on the basin's depth ({ds.attrs['integrator']}), against "
+    lines = [f"Capture of an avalanche from rest, AMS ({ds.attrs['integrator']}), against "
              f"1/Delta^2. S_cap = `theory.capture_action` (shooting into the basin, whose edge is the orbit grazing "
              f"the wall at phi_d). The slope -d ln P / d(1/Delta^2) by weighted least squares over the cells with "
              f"{lo:g} <= S_cap / Delta^2 <= {hi:g}.", "",

@@ -168,4 +168,27 @@ def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_st
     return S_in
 
 
+@njit(**JIT)
+def capture_path(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_steps):
+    """capture_shots' trajectory for one momentum pv0, step by step: (steps + 1, 5) rows of (v, phi, p_v,
+    p_phi, S) from release to the first step inside the basin, or to the wall or n_steps (the caller checks
+    which: a path that entered ends inside)."""
+    x = np.empty((5, 1))
+    x[0, 0], x[1, 0], x[2, 0], x[4, 0] = 0.0, phi_s, pv0, 0.0
+    x[3, 0] = -pv0 * (f0 + 0.5 * pv0) / omega
+    out = np.empty((n_steps + 1, 5))
+    out[0] = x[:, 0]
+    period, args = 2 * math.pi, (omega, tan_phi_d, dOm)
+    for k in range(n_steps):
+        _rk4_step(_capture_rhs, x, 0, h, args)
+        out[k + 1] = x[:, 0]
+        v1, phi1 = x[0, 0], x[1, 0]
+        if v1 <= 0.0:
+            return out[:k + 2]
+        angle = _remainder(math.atan2(v1 - omega, phi1 - phi_CF), period)
+        if math.hypot(v1 - omega, phi1 - phi_CF) < _interp(angle, xp, fp):
+            return out[:k + 2]
+    return out
+
+
 track_sources(globals(), sys.modules[__name__])

@@ -59,6 +59,7 @@ class Score(IntEnum):
     TIME = 2       # the time survived since release, from 0 to cf_duration (capture)
     NONLINEAR_ENERGY = 3   # u^2/2 + V(phi), V the potential of the drift at v = omega (energy_nonlinear)
     BASIN = 4      # 1 - r / r_edge(angle) about the focus: 0 on the basin's edge, 1 at the focus (basin_depth)
+    INSTANTON = 5  # the action from release along the optimal path of capture, tabulated (instanton_table)
 
 
 SCORES = {"energy": Score.ENERGY, "velocity": Score.VELOCITY, "nonlinear_energy": Score.NONLINEAR_ENERGY}
@@ -92,6 +93,9 @@ class Problem(NamedTuple):
     phi_bound: float
     edge: np.ndarray = np.ones(1)   # Score.BASIN: the basin edge's radii about the focus at evenly spaced angles
                                     # from -pi (theory.basin_radii); unread by the other scores
+    table: np.ndarray = np.zeros((1, 1))   # Score.INSTANTON: the score on a grid of (v, phi) (instanton_table)
+    grid: np.ndarray = np.zeros(6)         # ... its (v_lo, 1 / v step, phi_lo, 1 / phi step, the score above
+                                           # which basin_depth is tested, B's depth)
 
 
 @njit(inline="always", **JIT)
@@ -119,6 +123,66 @@ def basin_depth(v, phi, omega, phi_CF, edge):
     f = x - j
     j = j % n
     return 1.0 - math.sqrt(du * du + dy * dy) / (edge[j] * (1.0 - f) + edge[(j + 1) % n] * f)
+
+
+@njit(inline="always", **JIT)
+def tabulated(v, phi, table, grid):
+    """table's bilinear interpolation at (v, phi), grid = (v_lo, 1 / v step, phi_lo, 1 / phi step, ...); clipped
+    to the table's edge outside it."""
+    nv, nphi = table.shape
+    x = min(max((v - grid[0]) * grid[1], 0.0), nv - 1.000001)
+    y = min(max((phi - grid[2]) * grid[3], 0.0), nphi - 1.000001)
+    i, j = int(x), int(y)
+    fx, fy = x - i, y - j
+    return ((table[i, j] * (1.0 - fy) + table[i, j + 1] * fy) * (1.0 - fx)
+            + (table[i + 1, j] * (1.0 - fy) + table[i + 1, j + 1] * fy) * fx)
+
+
+@njit(**JIT)
+def _instanton_nodes(path, v_nodes, phi_nodes, scale_v, scale_phi, omega, phi_CF, edge, depth_B, margin):
+    """instanton_table's nodes: inside the basin S_cap (1 + margin depth / depth_B); outside, S_j + p_j . (x - x_j)
+    at the path's point j nearest in the metric scaled by (scale_v, scale_phi)."""
+    S_cap = path[path.shape[0] - 1, 4]
+    out = np.empty((v_nodes.shape[0], phi_nodes.shape[0]))
+    for a in range(v_nodes.shape[0]):
+        for b in range(phi_nodes.shape[0]):
+            v, phi = v_nodes[a], phi_nodes[b]
+            depth = basin_depth(v, phi, omega, phi_CF, edge)
+            if depth > 0.0:
+                out[a, b] = S_cap * (1.0 + margin * depth / depth_B)
+                continue
+            best, jb = np.inf, 0
+            for j in range(path.shape[0]):
+                dv, dphi = (v - path[j, 0]) / scale_v, (phi - path[j, 1]) / scale_phi
+                d = dv * dv + dphi * dphi
+                if d < best:
+                    best, jb = d, j
+            out[a, b] = path[jb, 4] + path[jb, 2] * (v - path[jb, 0]) + path[jb, 3] * (phi - path[jb, 1])
+    return out
+
+
+def instanton_table(path, omega, phi_CF, edge, depth_B, margin=0.05, nodes=(400, 400)):
+    """The capture score on a grid (Score.INSTANTON): (table, grid, hi).
+
+    Near the optimal path of capture (theory.capture_instanton: rows (v, phi, p_v, p_phi, S)) the action from
+    release is S_j + p_j . (x - x_j), p its gradient, j the path's nearest point (in v and phi scaled by the
+    path's extent in each). Ln of the committor is about (that - S_cap) / Delta^2 near the path, to first order
+    across it; this score's level sets are the committor's there, where the depth's are not. Inside the basin
+    the score is S_cap (1 + margin depth / depth_B), so B (depth_B) is S_cap (1 + margin) = hi. The grid spans
+    the path and the focus with a fifth more on each side; beyond it the score is the edge's."""
+    S_cap = float(path[-1, 4])
+    v_hi = max(float(path[:, 0].max()), omega)
+    phi_lo, phi_hi = min(float(path[:, 1].min()), phi_CF), max(float(path[:, 1].max()), phi_CF)
+    pad_v, pad_phi = 0.2 * v_hi, 0.2 * (phi_hi - phi_lo)
+    v_nodes = np.linspace(0.0, v_hi + pad_v, nodes[0])
+    phi_nodes = np.linspace(phi_lo - pad_phi, phi_hi + pad_phi, nodes[1])
+    table = _instanton_nodes(np.ascontiguousarray(path), v_nodes, phi_nodes, float(np.ptp(path[:, 0])),
+                             float(np.ptp(path[:, 1])), float(omega), float(phi_CF), edge, float(depth_B), margin)
+    # B is tested as a depth where the table reaches half-way from the edge to B: there the depth can reach
+    # depth_B between nodes
+    grid = np.array([v_nodes[0], 1.0 / (v_nodes[1] - v_nodes[0]), phi_nodes[0], 1.0 / (phi_nodes[1] - phi_nodes[0]),
+                     S_cap * (1.0 + 0.5 * margin), depth_B])
+    return table, grid, S_cap * (1.0 + margin)
 
 
 @njit(inline="always", **JIT)
@@ -176,6 +240,7 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
     tan_phi_d, dOm, omega, phi_CF, k = pb.tan_phi_d, pb.dOm, pb.omega, pb.phi_CF, pb.k
     energy_score, time_score, nonlinear = pb.score == Score.ENERGY, pb.score == Score.TIME, pb.score == Score.NONLINEAR_ENERGY
     basin = pb.score == Score.BASIN
+    instanton = pb.score == Score.INSTANTON
     tan_phi_CF = math.tan(phi_CF)
     steps = 0
     for i in rows:
@@ -208,6 +273,17 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
                 else:
                     score = basin_depth(v1, phi1, omega, phi_CF, pb.edge)
                     if score >= pb.hi:
+                        new, done = L, Outcome.IN_B
+                    else:
+                        new = level_of(score, pb.lo, pb.hi, L)
+            elif instanton:
+                if stop:
+                    new, done = top, Outcome.IN_A
+                else:
+                    score = tabulated(v1, phi1, pb.table, pb.grid)
+                    # B is a depth, tested only where the table says the basin is near: the depth's atan2 and
+                    # square root would double the step's cost
+                    if score >= pb.grid[4] and basin_depth(v1, phi1, omega, phi_CF, pb.edge) >= pb.grid[5]:
                         new, done = L, Outcome.IN_B
                     else:
                         new = level_of(score, pb.lo, pb.hi, L)

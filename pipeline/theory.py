@@ -465,17 +465,40 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
     the momentum at which the family first touches the basin's edge, so the minimum sits on that
     threshold: a scan of n momenta in [-p_max, p_max] brackets it, and each refinement narrows it 40-fold.
     """
+    found = _capture_optimum(p, omega, h, n, p_max, t_max, refinements)
+    return 0.0 if found is None else found[1]
+
+
+def capture_instanton(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refinements=4) -> np.ndarray:
+    """The optimal path of capture_action (same arguments): (steps, 5) rows of (v, phi, p_v, p_phi, S) every h
+    from release to the first step inside the basin. p = (p_v, p_phi) is the gradient of the action from
+    release, so S + p . (x - x_j) is the action near the path's point j (splitting.instanton_table).
+    Raises ValueError at and above omega_T, where no fluctuation is needed."""
+    from .shooting import capture_path
+
+    found = _capture_optimum(p, omega, h, n, p_max, t_max, refinements)
+    if found is None:
+        raise ValueError(f"omega = {omega}: the noiseless avalanche is captured (omega_T or above)")
+    args = found[2]
+    path = capture_path(found[0], *args)
+    if not path[-1, 0] > 0.0:
+        raise ValueError(f"omega = {omega}: the optimal path reaches the wall before the basin")
+    return path
+
+
+def _capture_optimum(p, omega, h, n, p_max, t_max, refinements):
+    """(p_v(0), S_cap, shooting arguments) of capture_action's optimum; None where phi_g >= phi_s."""
     theta_edge, r_edge, phi_g = _edge_polar(p, omega)
     if phi_g >= p.phi_s:
-        return 0.0
+        return None
     from .shooting import capture_shots   # numba: only where an action is computed
 
     f0 = float(p.drift(0.0, p.phi_s))
     xp, fp = _periodic(theta_edge, r_edge, 2 * math.pi)
+    args = (float(omega), p.phi_s, f0, p.tan_phi_d, p.dOm, float(p.phi_CF(omega)), xp, fp, h, int(t_max / h))
 
     def shoot(pv0):
-        return capture_shots(np.asarray(pv0, float), float(omega), p.phi_s, f0, p.tan_phi_d, p.dOm,
-                             float(p.phi_CF(omega)), xp, fp, h, int(t_max / h))
+        return capture_shots(np.asarray(pv0, float), *args)
 
     pv0 = np.concatenate([-np.geomspace(p_max, 1e-7, n // 2), np.geomspace(1e-7, p_max, n // 2)])
     S = shoot(pv0)
@@ -485,14 +508,14 @@ def capture_action(p: Params, omega, h=0.005, n=200, p_max=0.3, t_max=60.0, refi
     # the threshold: the neighbour of the best on the side where paths are lost
     lost = best - 1 if best > 0 and not np.isfinite(S[best - 1]) else best + 1
     if not 0 <= lost < len(S) or np.isfinite(S[lost]):
-        return float(S[best])     # the minimum is interior: no threshold to refine
+        return float(pv0[best]), float(S[best]), args   # the minimum is interior: no threshold to refine
     a, b = pv0[lost], pv0[best]   # a lost, b captured
     for _ in range(refinements):  # each shot narrows the bracket 40-fold
         trial = np.linspace(a, b, 41)
         entered = np.isfinite(shoot(trial))
         first = int(np.argmax(entered))
         a, b = trial[first - 1], trial[first]
-    return float(shoot(np.array([b]))[0])
+    return float(b), float(shoot(np.array([b]))[0]), args
 
 
 def boundary_omega(p: Params, lo=0.08, hi=0.20, xtol=1e-4, gaps=None) -> tuple[float, float]:

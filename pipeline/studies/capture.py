@@ -1,15 +1,23 @@
 """Capture study (issue 21, item 4): the chance that an avalanche from rest is captured into continuous flow,
-at noise so small that brute force never sees it, by adaptive multilevel splitting on the basin's depth.
+at noise so small that brute force never sees it, by adaptive multilevel splitting.
 
 Below omega_T the noiseless avalanche released at (0, phi_s) stops; noise can carry it into the basin of
 continuous flow, whose edge is the orbit that grazes the wall at phi_d (theory.basin_edge). Per cell
-(omega, Delta, seed), `runs` independent AMS estimates (splitting.py, Score.BASIN) of
+(omega, Delta, seed), `runs` independent AMS estimates (splitting.py) of
 
     P(the avalanche reaches depth `depth` inside the basin before it stops),
 
 the depth being 1 - r / r_edge(angle) about the focus: 0 on the edge, 1 at the focus. Inside the basin the
 noiseless flow spirals into the focus, so as Delta -> 0 this is the capture probability 1 - p_short, and
 ln P ~ -S_cap / Delta^2 with S_cap the Freidlin-Wentzell action of theory.capture_action (kept beside it).
+
+The score (`score`) is what tells the replicas apart:
+  instanton  the action from release, to first order about the optimal path (Score.INSTANTON): ln of the
+             committor is about (score - S_cap) / Delta^2 near that path, so the levels follow the committor's
+             level sets where the paths that matter run, at any Delta;
+  depth      the depth itself (Score.BASIN): good to S_cap / Delta^2 ~ 20; beyond, the replicas at one depth
+             differ in their chance by decades (near the wall above all), the runs spread over decades and
+             their mean falls below the true P.
 The escape study's time-survived score serves where capture is common (Delta 0.05); at Delta ~ 1e-3 every
 replica stops at about the same time, the time tells them apart no more and AMS goes extinct.
 """
@@ -31,9 +39,13 @@ from ..status import Status
 from . import Plan, Study
 from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting, per_cell_headline
 
-NUMERICS_VERSION = "capture-1"
+# 2: the score is the action along the optimal path by default (1: the basin's depth, whose runs spread over
+# decades beyond S_cap / Delta^2 ~ 20 and whose mean fell there below the new score's by up to e^21)
+NUMERICS_VERSION = "capture-2"
 STORES_CELLS = True
 CAPTURE, CHOOSE = 3, 2 ** 32   # the purpose in a stream's key (the escape study's are 0-2)
+CAPTURE_SCORES = ("instanton", "depth")
+SCORE_NAMES = {"instanton": "the action along the optimal path", "depth": "the basin's depth"}
 
 
 @dataclass(frozen=True)
@@ -45,6 +57,9 @@ class Capture:
     killed: int = S.key(20, kind=S.COUNT, doc="k, replicas killed per iteration at least (< replicas)")
     runs: int = S.key(16, kind=S.COUNT, doc="K, independent estimates per cell (>= 2): the standard error's")
     levels: int = S.key(100, kind=S.COUNT, doc="the depth's quantisation: levels from the release to B")
+    score: str = S.key("instanton", kind=S.Kind("instanton or depth", S.one_of(CAPTURE_SCORES)),
+                       doc="instanton: the action from release along the optimal path, to first order across it "
+                           "(splitting.instanton_table); depth: the depth in the basin")
     depth: float = S.key(0.5, kind=S.FRACTION, units="1",
                          doc="B: this deep inside the basin (0 on its edge, 1 at the focus)")
     edge_points: int = S.key(720, kind=S.COUNT, doc="angles of the basin edge's table (splitting.basin_depth)")
@@ -74,17 +89,21 @@ OUTPUTS = {
 def problem(cell, c):
     """The cell's splitting.Problem: from release to depth c.depth in the basin, A a stop."""
     from .. import model
-    from ..splitting import Problem, Score, basin_depth
+    from ..splitting import Problem, Score, basin_depth, instanton_table
 
     p = Params(*cell.params)
     gamma, k = p.linearised(cell.omega)
     phi_CF = float(p.phi_CF(cell.omega))
     edge = theory.basin_radii(p, cell.omega, c.edge_points)
-    release = float(basin_depth(0.0, p.phi_s, cell.omega, phi_CF, edge))
-    # t_max guards a replica that neither stops nor settles: a thousand relaxation times
-    return Problem(c.dt, cell.Delta * math.sqrt(c.dt), model.bridge_rate(cell.Delta, c.dt), p.phi_s, p.tan_phi_d,
-                   p.dOm, cell.omega, phi_CF, k, int(Score.BASIN), 0.0, release, c.depth, c.levels, 2000.0 / gamma,
-                   PHI_BOUND, edge)
+    common = (c.dt, cell.Delta * math.sqrt(c.dt), model.bridge_rate(cell.Delta, c.dt), p.phi_s, p.tan_phi_d, p.dOm,
+              cell.omega, phi_CF, k)
+    t_max = 2000.0 / gamma   # a guard on a replica that neither stops nor settles: a thousand relaxation times
+    if c.score == "depth":
+        release = float(basin_depth(0.0, p.phi_s, cell.omega, phi_CF, edge))
+        return Problem(*common, int(Score.BASIN), 0.0, release, c.depth, c.levels, t_max, PHI_BOUND, edge)
+    path = theory.capture_instanton(p, cell.omega)
+    table, grid, hi = instanton_table(path, cell.omega, phi_CF, edge, c.depth)
+    return Problem(*common, int(Score.INSTANTON), 0.0, 0.0, hi, c.levels, t_max, PHI_BOUND, edge, table, grid)
 
 
 def capture_cell(cell, c) -> dict:
@@ -131,8 +150,8 @@ def assemble(spec, plan: Plan, results, executor=None) -> xr.Dataset:
     ds["capture_action"] = over_cells(spec, {"omega": ds.omega}, lambda p, w: theory.capture_action(p, w["omega"]))
     ds["escape_action"] = over_cells(spec, {"omega": ds.omega}, lambda p, w: theory.escape_action(p, w["omega"]))
     ds.attrs.update({"integrator": f"semi-implicit Euler-Maruyama, dt={c.dt:g}, adaptive multilevel splitting "
-                                   f"(N={c.replicas}, k={c.killed}, {c.runs} runs, score: the basin's depth, "
-                                   f"B at {c.depth:g})",
+                                   f"(N={c.replicas}, k={c.killed}, {c.runs} runs, score: {SCORE_NAMES[c.score]}, "
+                                   f"B at depth {c.depth:g})",
                      "base_seed": spec.sweep.base_seed})
     return declare(ds, OUTPUTS, spec)
 
@@ -167,6 +186,12 @@ def check(spec) -> None:
             if phi_g >= p.phi_s:
                 raise SpecError(spec.path, "sweep.omega", f"at omega = {float(w):g} (omega_T or above) the noiseless "
                                                           "avalanche is captured: no rare event to split")
+            if c.score == "instanton":
+                try:
+                    theory.capture_instanton(p, float(w))
+                except ValueError as e:
+                    raise SpecError(spec.path, "capture.score", f"instanton: {e}; score = \"depth\" needs no "
+                                                                "optimal path")
 
 
 headline = per_cell_headline("capture_probability")
