@@ -709,7 +709,7 @@ def escape_action_table(data):
     return lines
 
 
-CAPTURE_FIT = (2.0, 12.0)   # S_cap / Delta^2 fitted: rare enough for Arrhenius, resolved by 16 runs
+CAPTURE_FIT = (2.0, 70.0)   # S_cap / Delta^2 fitted: rare enough for Arrhenius; the instanton score resolves all of it
 
 
 @report("boundary_ams", "boundary_escape", "boundary_capture", "deterministic", "phase", "actions")

@@ -40,7 +40,7 @@ from . import Plan, Study
 from ._lanes import PathCell, Reads, cell_per_task_plan, check_splitting, per_cell_headline
 
 # 2: the score is the action along the optimal path by default (1: the basin's depth, whose runs spread over
-# decades beyond S_cap / Delta^2 ~ 20 and whose mean fell there below the new score's by up to e^21)
+# decades beyond S_cap / Delta^2 ~ 20, their mean below the new score's by e^11 at 43 and e^46 at 67)
 NUMERICS_VERSION = "capture-2"
 STORES_CELLS = True
 CAPTURE, CHOOSE = 3, 2 ** 32   # the purpose in a stream's key (the escape study's are 0-2)
@@ -198,7 +198,7 @@ headline = per_cell_headline("capture_probability")
 
 
 STUDY = Study(
-    name="capture", doc="capture of an avalanche into continuous flow by splitting on the basin's depth",
+    name="capture", doc="capture of an avalanche into continuous flow by splitting on the optimal path's action",
     sections={"model": (S.Model, False), "sweep": (S.NoisySweep, False), "capture": (Capture, True)},
     numerics_version=NUMERICS_VERSION, layout="1", stores_cells=STORES_CELLS, plan=plan, assemble=assemble,
     estimate=estimate, headline=headline, check=check, datasets=("capture_delta",), cell=PathCell, outputs=OUTPUTS)
