@@ -317,9 +317,14 @@ def ams_boundary(escape: xr.Dataset, capture: xr.Dataset, deterministic: xr.Data
     avalanche T_av and rest T_rpr of the noiseless cycle (deterministic study; the Delta -> 0 limit of the
     measured ones), tau the cf_duration (which hardly matters here: 1/h >> tau). The crossing is found by
     linear interpolation of ln(f / (1 - f)) in omega between the grid points either side, its error by
-    `draws` draws of ln h and ln q (normal, with the runs' relative errors). Cells whose runs spread over
-    decades (reliable) are left out; a Delta whose crossing lies next to such a cell gets NaN.
-    Returns omega_boundary and omega_boundary_se over Delta, and f_CF_renewal over (omega, Delta)."""
+    `draws` draws of ln h and ln q (normal, with the runs' relative errors).
+
+    Cells whose runs spread over decades (reliable) are left out: a Delta whose crossing lies next to such a
+    cell gets NaN in omega_boundary. For those Deltas omega_boundary_spread is the crossing with the spread
+    cells' means all the same, and omega_boundary_median with their runs' median in place of the mean (a
+    typical run, below the mean): how much the spread can move the boundary.
+    Returns those over Delta (with omega_boundary_se, omega_boundary_spread_se), and f_CF_renewal over
+    (omega, Delta), NaN at the spread cells."""
     from . import theory
 
     e, c = escape.isel(seed=0), capture.isel(seed=0)
@@ -327,32 +332,39 @@ def ams_boundary(escape: xr.Dataset, capture: xr.Dataset, deterministic: xr.Data
     s = deterministic.T_av.interp(omega=omega).values
     r = deterministic.T_rpr.interp(omega=omega).values
     ok = (reliable(c.capture_probability_run) & reliable(e.escape_rate_run)).transpose("omega", "Delta").values
-    ln_h, ln_q = np.log(e.escape_rate.values), np.log(c.capture_probability.transpose("omega", "Delta").values)
+    h, q = e.escape_rate.values, c.capture_probability.transpose("omega", "Delta").values
     rel_h = (e.escape_rate_se / e.escape_rate).values
     rel_q = (c.capture_probability_se / c.capture_probability).transpose("omega", "Delta").values
     rs = np.random.default_rng(seed)
-    z_h, z_q = rs.standard_normal((draws, *ln_h.shape)), rs.standard_normal((draws, *ln_h.shape))
+    z_h, z_q = rs.standard_normal((draws, *h.shape)), rs.standard_normal((draws, *h.shape))
     z_h[0] = z_q[0] = 0.0   # draw 0: the central values
 
-    def logit(lh, lq):
-        q = np.exp(lq)
-        f = theory.renewal_f_CF(1.0 - q, np.exp(lh), tau, s[:, None], r[:, None])
-        with np.errstate(divide="ignore"):   # f = 1 where no escape is possible: +inf, above any crossing
-            return np.log(f / (1.0 - f))
+    def logits(h, q):   # (draws, omega, Delta), from q itself (theory.renewal_logit): q reaches 1e-42 here
+        return theory.renewal_logit(q[None] * np.exp(z_q * rel_q), h[None] * np.exp(z_h * rel_h), tau, s[:, None],
+                                    r[:, None])
 
-    g = logit(ln_h[None] + z_h * rel_h, ln_q[None] + z_q * rel_q)   # (draws, omega, Delta)
-    out, err = [], []
-    for j in range(len(e.Delta)):
-        at = []
-        for k in range(draws):
-            x = crossing(omega, g[k, :, j], 0.0)
-            at.append(np.nan if x is None else x)
-        at = np.array(at)
-        i = np.searchsorted(omega, at[0]) if np.isfinite(at[0]) else 0
-        usable = np.isfinite(at[0]) and ok[max(i - 1, 0), j] and ok[min(i, len(omega) - 1), j]
-        out.append(at[0] if usable else np.nan)
-        err.append(np.nanstd(at[1:], ddof=1) if usable else np.nan)
+    def crossings(g):   # per Delta: (the central crossing, its s.e. over the draws, whether it is next to a spread cell)
+        out = []
+        for j in range(len(e.Delta)):
+            at = np.array([np.nan if (x := crossing(omega, g[k, :, j], 0.0)) is None else x for k in range(draws)])
+            i = np.searchsorted(omega, at[0]) if np.isfinite(at[0]) else 0
+            spread = not (ok[max(i - 1, 0), j] and ok[min(i, len(omega) - 1), j])
+            out.append((at[0], np.nanstd(at[1:], ddof=1) if np.isfinite(at[0]) else np.nan, spread))
+        return out
+
+    g = logits(h, q)
+    mean = crossings(g)
+    median_h = np.where(ok, h, e.escape_rate_run.median("run").values)
+    median_q = np.where(ok, q, c.capture_probability_run.median("run").transpose("omega", "Delta").values)
+    median = crossings(logits(median_h, median_q))
+    strict = [(x, se) if not spread else (np.nan, np.nan) for x, se, spread in mean]
+    loose = [(x, se) if spread else (np.nan, np.nan) for x, se, spread in mean]
     f = 1.0 / (1.0 + np.exp(-g[0]))
-    return xr.Dataset({"omega_boundary": ("Delta", np.array(out)), "omega_boundary_se": ("Delta", np.array(err)),
+    by_delta = lambda values: ("Delta", np.array(values, float))
+    return xr.Dataset({"omega_boundary": by_delta([x for x, _ in strict]),
+                       "omega_boundary_se": by_delta([se for _, se in strict]),
+                       "omega_boundary_spread": by_delta([x for x, _ in loose]),
+                       "omega_boundary_spread_se": by_delta([se for _, se in loose]),
+                       "omega_boundary_median": by_delta([x if spread else np.nan for x, _, spread in median]),
                        "f_CF_renewal": (("omega", "Delta"), np.where(ok, f, np.nan))},
                       coords={"omega": omega, "Delta": e.Delta.values})

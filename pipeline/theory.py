@@ -248,6 +248,16 @@ def renewal_f_CF(p_short, h, tau, short_flow, rest):
         return np.where(np.isinf(cycle), 1.0, flow / cycle)
 
 
+def renewal_logit(q, h, tau, short_flow, rest):
+    """ln(f / (1 - f)) of renewal_f_CF from the capture chance q = 1 - p_short itself, elementwise: ln(q (tau +
+    1/h)) - ln(p (short_flow + rest) + q rest). For the rare captures of splitting (q down to 1e-42), where 1 - q
+    is 1 to the last bit and renewal_f_CF(1 - q, ...) would see no capture at all, and f within 1e-16 of 1
+    has no logit left. +inf where h = 0, -inf where q = 0."""
+    q, h = np.asarray(q, float), np.asarray(h, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.log(q) + np.log(tau + 1.0 / h) - np.log((1.0 - q) * (short_flow + rest) + q * rest)
+
+
 def two_state_rates(p_short, h, tau, short_flow, rest):
     """(k_in, k_out): the rates of a memoryless two-state picture (stick-slip <-> continuous flow) whose sojourns
     have the renewal picture's means, elementwise. A continuous-flow sojourn lasts tau + 1/h, so k_out =

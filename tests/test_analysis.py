@@ -123,3 +123,23 @@ def test_the_splitting_boundary_is_where_the_renewal_f_CF_of_the_rates_is_one_ha
     near = np.abs(omega - root) < 0.006
     spread = analysis.ams_boundary(*_boundary_inputs(omega, h_of(omega), q_of(omega), rel=0.05, spread=near), tau=50.0)
     assert np.isnan(float(spread.omega_boundary.sel(Delta=0.005)))
+    # ... and given beside it, from the spread cells' means and from their medians, for the reader to weigh
+    assert np.isfinite(float(spread.omega_boundary_spread.sel(Delta=0.005)))
+    assert np.isfinite(float(spread.omega_boundary_median.sel(Delta=0.005)))
+    assert np.isnan(float(out.omega_boundary_spread.sel(Delta=0.005)))   # nothing spread: nothing given twice
+
+
+def test_the_splitting_boundary_holds_where_the_capture_chance_is_below_doubles_resolution_next_to_1():
+    """q ~ 1e-40 (Delta 0.002): 1 - q is 1 to the last bit, so renewal_f_CF(1 - q, ...) would see no capture and
+    put f_CF at 0 everywhere. From q itself the boundary is where q / h = T_av + T_rpr, to 1e-4."""
+    from pipeline import analysis, theory
+
+    omega = np.linspace(0.10, 0.16, 13)
+    h_of = lambda w: 1e-40 * np.exp(-80.0 * (w - 0.10))
+    q_of = lambda w: 1e-40 * np.exp(60.0 * (w - 0.10))
+    assert float(theory.renewal_f_CF(1 - q_of(0.15), h_of(0.15), 50.0, 4.0, 1.5)) == 0.0   # what went wrong
+    out = analysis.ams_boundary(*_boundary_inputs(omega, h_of(omega), q_of(omega), rel=1e-9), tau=50.0)
+    assert abs(float(out.omega_boundary.sel(Delta=0.005)) - (0.10 + math.log(4.0 + 1.5) / 140.0)) < 1e-4
+    q, h = np.array([1e-3, 0.3]), np.array([1e-4, 2e-2])
+    f = theory.renewal_f_CF(1 - q, h, 50.0, 4.0, 1.5)
+    np.testing.assert_allclose(theory.renewal_logit(q, h, 50.0, 4.0, 1.5), np.log(f / (1 - f)), rtol=1e-9)
