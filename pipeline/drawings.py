@@ -344,14 +344,21 @@ def fig_phase_boundary(data):
         by_ams = ams_boundary(*rates, canonical_cf_duration(phase))
         b.errorbar(by_ams.Delta ** 2, by_ams.omega_boundary, by_ams.omega_boundary_se, fmt="D", ms=5, color="C4",
                    capsize=2, label="splitting rates + renewal model, $f_{CF}$ = 1/2")
+        spread = np.isfinite(by_ams.omega_boundary_spread.values)
+        if spread.any():   # next to a cell whose runs spread: open, taken with its mean all the same
+            b.errorbar(by_ams.Delta[spread] ** 2, by_ams.omega_boundary_spread[spread],
+                       by_ams.omega_boundary_spread_se[spread], fmt="D", ms=5, color="C4", mfc="none", capsize=2,
+                       label="the same, next to a cell whose runs spread")
         # The approach to omega*, magnified: the shift over Delta^2 against ln(1/Delta), constant if the width
         # were Delta^2 alone (docs/results.md: the prefactors' powers of Delta add the logarithm).
         known = np.isfinite(by_ams.omega_boundary.values)
         if known.sum() >= 2:
-            D = by_ams.Delta.values[known]
             ins = b.inset_axes([0.2, 0.67, 0.3, 0.3])
-            ins.errorbar(np.log(1 / D), (by_ams.omega_boundary.values[known] - star) / D ** 2,
-                         by_ams.omega_boundary_se.values[known] / D ** 2, fmt="D", ms=3, color="C4", capsize=1.5)
+            for which, value, se, mfc in ((known, by_ams.omega_boundary, by_ams.omega_boundary_se, "C4"),
+                                          (spread, by_ams.omega_boundary_spread, by_ams.omega_boundary_spread_se, "none")):
+                D = by_ams.Delta.values[which]
+                ins.errorbar(np.log(1 / D), (value.values[which] - star) / D ** 2, se.values[which] / D ** 2, fmt="D",
+                             ms=3, color="C4", mfc=mfc, capsize=1.5)
             ins.set_xlabel("ln(1/$\\Delta$)", fontsize=6, labelpad=1)
             ins.set_ylabel("($\\omega_b - \\omega^*$)/$\\Delta^2$", fontsize=6, labelpad=1)
             ins.tick_params(labelsize=6)

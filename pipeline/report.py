@@ -725,7 +725,7 @@ def boundary_ams_table(data):
     c, e = cap.isel(seed=0), esc.isel(seed=0)
     lines = [f"The escape rate h (`{_folder(esc)}/boundary_escape.nc`, {esc.attrs['integrator']}) and the capture chance q "
              f"(`{_folder(cap)}/boundary_capture.nc`, {cap.attrs['integrator']}) through the renewal model "
-             f"(`theory.renewal_f_CF`, cf_duration {tau:g}, the noiseless avalanche and rest of `deterministic.nc`). "
+             f"(`theory.renewal_logit`, cf_duration {tau:g}, the noiseless avalanche and rest of `deterministic.nc`). "
              f"Cells whose runs' median is under {RELIABLE_MEDIAN_OVER_MEAN:g} of their mean are left out (—).", "",
              "| omega | " + " | ".join(f"Delta {float(D):g}: h, q, f_CF" for D in b.Delta.values) + " |",
              "|---|" + "---|" * b.sizes["Delta"]]
@@ -743,23 +743,36 @@ def boundary_ams_table(data):
     S = float(actions.action_at_omega_star)
     for D in b.Delta.values:
         at, at_se = float(b.omega_boundary.sel(Delta=D)), float(b.omega_boundary_se.sel(Delta=D))
+        mark = ""
+        if not math.isfinite(at) and math.isfinite(float(b.omega_boundary_spread.sel(Delta=D))):
+            at, at_se, mark = float(b.omega_boundary_spread.sel(Delta=D)), float(b.omega_boundary_spread_se.sel(Delta=D)), \
+                f" † (median: {float(b.omega_boundary_median.sel(Delta=D)):.4f})"
         brute = "—"
         if np.isclose(phase.Delta.values, D).any():
             x, x_se = boundary_with_error(phase, float(phase.Delta.sel(Delta=D, method="nearest")), tau, 0.5)
             brute = _pm(x, x_se, 3)
         shift = f"{(at - star) / D ** 2:.0f} ± {at_se / D ** 2:.0f}" if math.isfinite(at) else "—"
-        lines.append(f"| {D:g} | {S / D ** 2:.1f} | {_pm(at, at_se, 4)} | {brute} | {shift} |")
+        lines.append(f"| {D:g} | {S / D ** 2:.1f} | {_pm(at, at_se, 4)}{mark} | {brute} | {shift} |")
+    if np.isfinite(b.omega_boundary_spread.values).any():
+        lines += ["", f"†: next to a cell whose runs spread (median under {RELIABLE_MEDIAN_OVER_MEAN:g} of the mean), "
+                      "taken with its mean all the same; in brackets, with its runs' median in its place instead."]
     # The approach to omega*: Arrhenius rates with prefactors Delta^b put the boundary where S_esc - S_cap =
     # Delta^2 (ln K + (b_c - b_e) ln(1/Delta)), so (boundary - omega*) / Delta^2 = a + c ln(1/Delta), with
     # c = (b_c - b_e) / (d(S_esc - S_cap)/d omega at omega*).
-    known = np.isfinite(b.omega_boundary.values)
-    if known.sum() >= 3:
+    gap = (actions.escape_action - actions.capture_action).values
+    slope = float(np.interp(star, actions.omega.values, np.gradient(gap, actions.omega.values)))
+    for which, (x, x_se) in (("", (b.omega_boundary.values, b.omega_boundary_se.values)),
+                             (", † included", (np.where(np.isfinite(b.omega_boundary.values), b.omega_boundary.values,
+                                                        b.omega_boundary_spread.values),
+                                               np.where(np.isfinite(b.omega_boundary.values), b.omega_boundary_se.values,
+                                                        b.omega_boundary_spread_se.values)))):
+        known = np.isfinite(x)
+        if known.sum() < 3 or (which and known.sum() == np.isfinite(b.omega_boundary.values).sum()):
+            continue
         D = b.Delta.values[known]
-        y, y_se = (b.omega_boundary.values[known] - star) / D ** 2, b.omega_boundary_se.values[known] / D ** 2
+        y, y_se = (x[known] - star) / D ** 2, x_se[known] / D ** 2
         (a0, c1), (_, c1_se), chi2 = _weighted_fit(np.log(1.0 / D), y, y_se, intercept=True)
-        gap = (actions.escape_action - actions.capture_action).values
-        slope = float(np.interp(star, actions.omega.values, np.gradient(gap, actions.omega.values)))
-        lines += ["", f"(boundary - omega*) / Delta^2 = a + c ln(1/Delta) over the {int(known.sum())} Deltas: c = "
+        lines += ["", f"(boundary - omega*) / Delta^2 = a + c ln(1/Delta) over the {int(known.sum())} Deltas{which}: c = "
                       f"{c1:.0f} ± {c1_se:.0f}, a = {a0:.0f} (chi^2 {chi2:.1f} / {int(known.sum()) - 2}); with "
                       f"d(S_esc - S_cap)/d omega = {slope:.4f} at omega* (`actions.nc`), the prefactors' powers of Delta "
                       f"differ by b_c - b_e = {c1 * slope:.2f} ± {c1_se * slope:.2f}."]
