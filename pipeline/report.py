@@ -780,8 +780,9 @@ def boundary_ams_table(data):
     lines += ["", "Arrhenius slopes below omega_T, over the reliable cells of each omega: -d ln h / d(1/Delta^2) against "
                   "S_esc (`theory.escape_action`) and -d ln q / d(1/Delta^2) against S_cap (`theory.capture_action`), "
                   "with a constant prefactor and with a prefactor Delta^b:", "",
-              "| omega | rate | cells | slope / S, constant prefactor (chi^2 / dof) | slope / S, Delta^b (b) (chi^2 / dof) |",
-              "|---|---|---|---|---|"]
+              "| omega | rate | cells | slope / S, constant prefactor (chi^2 / dof) | slope / S, Delta^b (b) (chi^2 / dof) | "
+              "slope / S, Delta^b (1 + c Delta^2) (chi^2 / dof) |",
+              "|---|---|---|---|---|---|"]
     for w in b.omega.values:
         for name, rate, se, runs, S_w in (
                 ("h", e.escape_rate, e.escape_rate_se, e.escape_rate_run, float(e.escape_action.sel(omega=w))),
@@ -790,14 +791,18 @@ def boundary_ams_table(data):
             r, r_se, keep = rate.sel(omega=w).values, se.sel(omega=w).values, reliable(runs.sel(omega=w)).values
             use = keep & np.isfinite(r) & (r > 0)
             n = int(use.sum())
-            if n < 4:
-                lines.append(f"| {w:g} | {name} | {n} | — | — |")
+            if n < 5:
+                lines.append(f"| {w:g} | {name} | {n} | — | — | — |")
                 continue
-            ((_, slope), (_, slope_se), chi2), (coef, coef_se, power_chi2) = _arrhenius(b.Delta.values[use], r[use],
-                                                                                       r_se[use])
+            D = b.Delta.values[use]
+            ((_, slope), (_, slope_se), chi2), (coef, coef_se, power_chi2) = _arrhenius(D, r[use], r_se[use])
+            # the prefactor's next order, a Delta^2 correction (what a slope a few per cent off S leaves over)
+            more, more_se, more_chi2 = _weighted_lstsq(np.column_stack([np.ones(n), np.log(D), D ** 2, 1 / D ** 2]),
+                                                       np.log(r[use]), r_se[use] / r[use])
             lines.append(f"| {w:g} | {name} | {n} | {-slope / S_w:.3f} ± {slope_se / S_w:.3f} ({chi2:.1f} / {n - 2}) | "
                          f"{-coef[2] / S_w:.3f} ± {coef_se[2] / S_w:.3f} ({coef[1]:.1f} ± {coef_se[1]:.1f}) "
-                         f"({power_chi2:.1f} / {n - 3}) |")
+                         f"({power_chi2:.1f} / {n - 3}) | {-more[3] / S_w:.3f} ± {more_se[3] / S_w:.3f} "
+                         f"({more_chi2:.1f} / {n - 4}) |")
     return lines
 
 
