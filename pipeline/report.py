@@ -772,10 +772,16 @@ def boundary_ams_table(data):
         D = b.Delta.values[known]
         y, y_se = (x[known] - star) / D ** 2, x_se[known] / D ** 2
         (a0, c1), (_, c1_se), chi2 = _weighted_fit(np.log(1.0 / D), y, y_se, intercept=True)
+        # omega* left free: does the measured boundary extrapolate to the actions' omega*, and is Delta^2 enough?
+        free, free_se, free_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(D), D ** 2, D ** 2 * np.log(1.0 / D)]),
+                                                   x[known], x_se[known])
+        plain_chi2 = _weighted_lstsq(np.column_stack([np.ones_like(D), D ** 2]), x[known], x_se[known])[2]
         lines += ["", f"(boundary - omega*) / Delta^2 = a + c ln(1/Delta) over the {int(known.sum())} Deltas{which}: c = "
                       f"{c1:.0f} ± {c1_se:.0f}, a = {a0:.0f} (chi^2 {chi2:.1f} / {int(known.sum()) - 2}); with "
                       f"d(S_esc - S_cap)/d omega = {slope:.4f} at omega* (`actions.nc`), the prefactors' powers of Delta "
-                      f"differ by b_c - b_e = {c1 * slope:.2f} ± {c1_se * slope:.2f}."]
+                      f"differ by b_c - b_e = {c1 * slope:.2f} ± {c1_se * slope:.2f}. With omega* left free, the "
+                      f"boundary extrapolates to {free[0]:.5f} ± {free_se[0]:.5f} (chi^2 {free_chi2:.1f} / "
+                      f"{int(known.sum()) - 3}); as omega* + a Delta^2 alone, chi^2 {plain_chi2:.0f} / {int(known.sum()) - 2}."]
     # Below omega_T both ways out are activated: the Arrhenius slope of each rate against its action, per omega.
     lines += ["", "Arrhenius slopes below omega_T, over the reliable cells of each omega: -d ln h / d(1/Delta^2) against "
                   "S_esc (`theory.escape_action`) and -d ln q / d(1/Delta^2) against S_cap (`theory.capture_action`), "

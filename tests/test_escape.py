@@ -303,6 +303,26 @@ def test_the_capture_action_vanishes_at_omega_T_and_converges():
     assert theory.capture_action(PAPER, 0.2, h=0.0025, n=400) == pytest.approx(s[2], rel=1e-3)
 
 
+def test_omega_star_is_converged_in_the_shootings_steps_to_1e_4():
+    """omega*'s error from the shootings' own steps (docs/results.md quotes it). S_cap converges at first order
+    in the step h (the basin's entry is taken at the step after it: each halving moves it half as far), S_esc
+    at second order in the start ellipse's size eps. Extrapolated (Richardson) at omega 0.121, the gap S_cap -
+    S_esc moves by about 1e-6, so omega* by under 1e-4 (gap / its slope, 0.017)."""
+    from pipeline import theory
+
+    from .helpers import PAPER
+
+    w = 0.121
+    cap = [theory.capture_action(PAPER, w, h=h) for h in (0.005, 0.0025, 0.00125)]
+    assert 1.7 < (cap[0] - cap[1]) / (cap[1] - cap[2]) < 2.3            # first order
+    esc = [theory.escape_action(PAPER, w, eps=e, h=0.01) for e in (1e-3, 5e-4, 2.5e-4)]
+    assert 3.0 < (esc[1] - esc[0]) / (esc[2] - esc[1]) < 5.0            # second order
+    cap_limit, esc_limit = 2 * cap[2] - cap[1], esc[2] + (esc[2] - esc[1]) / 3
+    bias = (cap[0] - theory.escape_action(PAPER, w)) - (cap_limit - esc_limit)   # the default steps' gap, too high
+    shift = -bias / 0.017
+    assert 1e-5 < abs(shift) < 1e-4, shift   # measurable, and within the 1e-4 quoted
+
+
 def test_the_capture_action_is_the_minimum_a_direct_optimisation_finds():
     """An independent route to S_cap: minimise (1/2) int u^2 dt over a piecewise-constant noise u(t) on
     30 intervals of [0, T] (scipy's SLSQP), with v >= 0 at every RK4 substep (a path that reaches the wall
