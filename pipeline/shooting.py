@@ -135,6 +135,21 @@ def _interp(x, xp, fp):
     return y
 
 
+@njit(inline="always", **JIT)
+def _release(x, j, pv0, phi_s, f0, omega):
+    """Member j of the family x starts at release, (0, phi_s), with momentum (pv0, p_phi) of zero energy and
+    no action yet."""
+    x[0, j], x[1, j], x[2, j], x[4, j] = 0.0, phi_s, pv0, 0.0
+    x[3, j] = -pv0 * (f0 + 0.5 * pv0) / omega
+
+
+@njit(inline="always", **JIT)
+def _entered(v, phi, omega, phi_CF, xp, fp):
+    """(v, phi) inside the basin: its radius about the focus below the edge's at its angle (xp, fp)."""
+    angle = _remainder(math.atan2(v - omega, phi - phi_CF), 2 * math.pi)
+    return math.hypot(v - omega, phi - phi_CF) < _interp(angle, xp, fp)
+
+
 @njit(**JIT)
 def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_steps):
     """The action of each trajectory released at (0, phi_s) with momentum pv0 where it first enters the basin
@@ -146,10 +161,9 @@ def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_st
     S_in = np.full(n, np.inf)
     alive = np.empty(n, np.bool_)
     for j in range(n):
-        x[0, j], x[1, j], x[2, j], x[4, j] = 0.0, phi_s, pv0[j], 0.0
-        x[3, j] = -pv0[j] * (f0 + 0.5 * pv0[j]) / omega
+        _release(x, j, pv0[j], phi_s, f0, omega)
         alive[j] = f0 + pv0[j] > 0.0   # else the pile does not start
-    period, args = 2 * math.pi, (omega, tan_phi_d, dOm)
+    args = (omega, tan_phi_d, dOm)
     for _ in range(n_steps):
         any_alive = False
         for j in range(n):
@@ -157,11 +171,9 @@ def capture_shots(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_st
             v1, phi1, S1 = x[0, j], x[1, j], x[4, j]
             if alive[j]:
                 alive[j] = v1 > 0.0
-            if alive[j]:
-                angle = _remainder(math.atan2(v1 - omega, phi1 - phi_CF), period)
-                if math.hypot(v1 - omega, phi1 - phi_CF) < _interp(angle, xp, fp):
-                    S_in[j] = S1
-                    alive[j] = False
+            if alive[j] and _entered(v1, phi1, omega, phi_CF, xp, fp):
+                S_in[j] = S1
+                alive[j] = False
             any_alive = any_alive or alive[j]
         if not any_alive:
             break
@@ -174,21 +186,15 @@ def capture_path(pv0, omega, phi_s, f0, tan_phi_d, dOm, phi_CF, xp, fp, h, n_ste
     p_phi, S) from release to the first step inside the basin, or to the wall or n_steps (the caller checks
     which: a path that entered ends inside)."""
     x = np.empty((5, 1))
-    x[0, 0], x[1, 0], x[2, 0], x[4, 0] = 0.0, phi_s, pv0, 0.0
-    x[3, 0] = -pv0 * (f0 + 0.5 * pv0) / omega
+    _release(x, 0, pv0, phi_s, f0, omega)
     out = np.empty((n_steps + 1, 5))
     out[0] = x[:, 0]
-    period, args = 2 * math.pi, (omega, tan_phi_d, dOm)
+    args = (omega, tan_phi_d, dOm)
     for k in range(n_steps):
         _rk4_step(_capture_rhs, x, 0, h, args)
         out[k + 1] = x[:, 0]
-        v1, phi1 = x[0, 0], x[1, 0]
-        if v1 <= 0.0:
-            return out[:k + 2]
-        angle = _remainder(math.atan2(v1 - omega, phi1 - phi_CF), period)
-        if math.hypot(v1 - omega, phi1 - phi_CF) < _interp(angle, xp, fp):
+        if x[0, 0] <= 0.0 or _entered(x[0, 0], x[1, 0], omega, phi_CF, xp, fp):
             return out[:k + 2]
     return out
-
 
 track_sources(globals(), sys.modules[__name__])
