@@ -267,23 +267,19 @@ def advance(rows, v, phi, t, level, outcome, rec, rec_level, words, pb):
                     new, done = L, Outcome.IN_B
                 else:
                     new = level_of(t1, pb.lo, pb.hi, L)
-            elif basin:
+            elif basin or instanton:   # A a stop, B a depth in the basin
                 if stop:
                     new, done = top, Outcome.IN_A
                 else:
-                    score = basin_depth(v1, phi1, omega, phi_CF, pb.edge)
-                    if score >= pb.hi:
-                        new, done = L, Outcome.IN_B
+                    if basin:
+                        score = basin_depth(v1, phi1, omega, phi_CF, pb.edge)
+                        in_B = score >= pb.hi
                     else:
-                        new = level_of(score, pb.lo, pb.hi, L)
-            elif instanton:
-                if stop:
-                    new, done = top, Outcome.IN_A
-                else:
-                    score = tabulated(v1, phi1, pb.table, pb.grid)
-                    # B is a depth, tested only where the table says the basin is near: the depth's atan2 and
-                    # square root would double the step's cost
-                    if score >= pb.grid[4] and basin_depth(v1, phi1, omega, phi_CF, pb.edge) >= pb.grid[5]:
+                        score = tabulated(v1, phi1, pb.table, pb.grid)
+                        # the depth tested only where the table says the basin is near: its atan2 and square
+                        # root would double the step's cost
+                        in_B = score >= pb.grid[4] and basin_depth(v1, phi1, omega, phi_CF, pb.edge) >= pb.grid[5]
+                    if in_B:
                         new, done = L, Outcome.IN_B
                     else:
                         new = level_of(score, pb.lo, pb.hi, L)
