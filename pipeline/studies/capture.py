@@ -23,6 +23,7 @@ replica stops at about the same time, the time tells them apart no more and AMS 
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -89,21 +90,40 @@ OUTPUTS = {
 def problem(cell, c):
     """The cell's splitting.Problem: from release to depth c.depth in the basin, A a stop."""
     from .. import model
-    from ..splitting import Problem, Score, basin_depth, instanton_table
+    from ..splitting import Problem, Score
 
     p = Params(*cell.params)
     gamma, k = p.linearised(cell.omega)
     phi_CF = float(p.phi_CF(cell.omega))
-    edge = theory.basin_radii(p, cell.omega, c.edge_points)
     common = (c.dt, cell.Delta * math.sqrt(c.dt), model.bridge_rate(cell.Delta, c.dt), p.phi_s, p.tan_phi_d, p.dOm,
               cell.omega, phi_CF, k)
     t_max = 2000.0 / gamma   # a guard on a replica that neither stops nor settles: a thousand relaxation times
+    edge, *score = _basin_score(tuple(cell.params), cell.omega, c.score, c.edge_points, c.depth)
     if c.score == "depth":
-        release = float(basin_depth(0.0, p.phi_s, cell.omega, phi_CF, edge))
-        return Problem(*common, int(Score.BASIN), 0.0, release, c.depth, c.levels, t_max, PHI_BOUND, edge)
-    path = theory.capture_instanton(p, cell.omega)
-    table, grid, hi = instanton_table(path, cell.omega, phi_CF, edge, c.depth)
+        return Problem(*common, int(Score.BASIN), 0.0, score[0], c.depth, c.levels, t_max, PHI_BOUND, edge)
+    table, grid, hi = score
     return Problem(*common, int(Score.INSTANTON), 0.0, 0.0, hi, c.levels, t_max, PHI_BOUND, edge, table, grid)
+
+
+@functools.lru_cache(maxsize=64)
+def _basin_score(params: tuple, omega: float, score: str, edge_points: int, depth: float) -> tuple:
+    """What a cell's score needs of its omega, the same for every Delta and seed (half a second of shooting and
+    tabulating, once per omega and worker process): the basin edge's radii, then the release's depth (depth),
+    or the table, its grid and B's level (instanton)."""
+    from ..splitting import basin_depth, instanton_table
+
+    p = Params(*params)
+    phi_CF = float(p.phi_CF(omega))
+    edge = theory.basin_radii(p, omega, edge_points)
+    if score == "depth":
+        return edge, float(basin_depth(0.0, p.phi_s, omega, phi_CF, edge))
+    return (edge, *instanton_table(_optimal_path(params, omega), omega, phi_CF, edge, depth))
+
+
+@functools.lru_cache(maxsize=64)
+def _optimal_path(params: tuple, omega: float):
+    """theory.capture_instanton at these model fields, once per omega (check() and the cells share it)."""
+    return theory.capture_instanton(Params(*params), omega)
 
 
 def capture_cell(cell, c) -> dict:
@@ -188,7 +208,7 @@ def check(spec) -> None:
                                                           "avalanche is captured: no rare event to split")
             if c.score == "instanton":
                 try:
-                    theory.capture_instanton(p, float(w))
+                    _optimal_path((p.phi_s, p.phi_d, p.delta, p.Omega0sq), float(w))
                 except ValueError as e:
                     raise SpecError(spec.path, "capture.score", f"instanton: {e}; score = \"depth\" needs no "
                                                                 "optimal path")
