@@ -61,11 +61,10 @@ LANE = np.dtype([
 ])
 STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
 # The passes run over a multiple of LANE_BLOCK lanes, the extra ones idle (never running, never
-# flagged). LLVM's vector loops take lanes in blocks, run only from about 28 lanes on, and leave the
-# rest to a scalar loop that costs 2-4 times as much per lane; padding keeps every lane in the vector
-# body. Fewer than MIN_PADDED lanes are cheaper unpadded (measured: docs/benchmarks.md).
-LANE_BLOCK = 32
-MIN_PADDED = 8
+# flagged): LLVM's vector loops take 4 lanes at a time (256 bits) and leave the rest to a scalar loop that
+# costs 2-4 times as much per lane. One lane alone is cheaper unpadded (measured: docs/benchmarks.md, run N).
+LANE_BLOCK = 4
+MIN_PADDED = 2
 # Lanes a round takes at once: 256 lanes' round arrays are about 90 KB, over a 32 KB L1; in blocks of
 # 32, a stick-slip lane-step took 18 % less time on Zen 3, continuous flow 7 % (blocks of 64 fell between;
 # docs/benchmarks.md, run K).
