@@ -5,6 +5,7 @@ the top, and the lanes (_paths) only inside its compute.
 """
 from __future__ import annotations
 
+from itertools import repeat
 from operator import attrgetter
 from types import SimpleNamespace
 from typing import NamedTuple
@@ -131,13 +132,14 @@ AXIS_ATTRS = {
 }
 
 
-def lane_plan(spec, *, study: str, numerics: str, axes: dict, cell, reads: Reads, extra: dict, compute,
+def lane_plan(spec, *, study: str, numerics: str, axes: dict, cells, reads: Reads, extra: dict, compute,
               const: tuple, label: str = "paths") -> Plan:
     """The Plan of a lane study: its cell grid (every swept model parameter, then `axes`: name -> values, or
-    a labelled DataArray), one `cell` per grid point, its warning label, and its store key's values.
+    a labelled DataArray), one cell per grid point, its warning label, and its store key's values.
 
-    cell(fields, point): the study's typed cell (a NamedTuple with an `identity()` of the values that key it
-    and its streams) from the model fields (phi_s, phi_d, delta, Omega0sq) and the grid point {dim: value}.
+    cells(fields, grid): the study's typed cells (NamedTuples with an `identity()` of the values that key them
+    and their streams), one per grid point, from the model fields (phi_s, phi_d, delta, Omega0sq) of each point
+    and the grid's columns {dim: [value of each point]}; `cell_column` builds them column by column.
     The store key hashes the study, its numerics version, the fields, the cell's identity, its base_seed, the
     declared `reads` and `extra` (values the study derives from its spec, e.g. a default resolved).
     """
@@ -146,21 +148,32 @@ def lane_plan(spec, *, study: str, numerics: str, axes: dict, cell, reads: Reads
     grid = cell_grid(spec, coords)
     index = grid.indexes["cell"]
     dims, n_params = list(index.names), len(spec.param_dims)
-    # The grid's points as Python values, column by column (iterating the MultiIndex, or making a dict
-    # and a Params per cell, was most of the time of planning 1e6 cells).
+    # The grid's points as Python values, column by column, and the cells made column by column too
+    # (iterating the MultiIndex, or a dict and a call a point, was most of the time of planning 1e6 cells).
     columns = [np.array(level.tolist(), dtype=object)[codes].tolist() for level, codes in zip(index.levels, index.codes)]
-    fields_of, cells = {}, []
     with paused():
-        for values in zip(*columns):
-            fields = fields_of.get(values[:n_params])
-            if fields is None:
-                p = spec.params_at(dict(zip(dims[:n_params], values[:n_params])))
-                fields = fields_of[values[:n_params]] = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
-            cells.append(cell(fields, dict(zip(dims, values))))
+        points = list(zip(*columns[:n_params])) if n_params else [()] * len(index)
+        fields_of = {}
+        for values in dict.fromkeys(points):
+            p = spec.params_at(dict(zip(dims[:n_params], values)))
+            fields_of[values] = (p.phi_s, p.phi_d, p.delta, p.Omega0sq)
+        made = cells(list(map(fields_of.__getitem__, points)), dict(zip(dims, columns)))
         what = canonical_columns({"study": study, "numerics": numerics, **reads.values(spec), **extra},
-                                 {"params": [c.params for c in cells], **_identity_columns(cells),
-                                  "base_seed": [c.base_seed for c in cells]})
-    return Plan(cells, what, CellLabels(cells, spec.param_dims), compute, const, label, grid, batched=True)
+                                 {"params": [c.params for c in made], **_identity_columns(made),
+                                  "base_seed": [c.base_seed for c in made]})
+    return Plan(made, what, CellLabels(made, spec.param_dims), compute, const, label, grid, batched=True)
+
+
+def path_cells(cls, fields, grid, base_seed) -> list:
+    """Cells of a type whose fields are (params, omega, Delta, seed, base_seed) over an (omega, Delta, seed) grid."""
+    return cell_column(cls, fields, map(float, grid["omega"]), map(float, grid["Delta"]), map(int, grid["seed"]),
+                       repeat(base_seed))
+
+
+def cell_column(cls, *columns) -> list:
+    """[cls(*values) for values in zip(*columns)]: a cell type's instances from its fields' columns (iterables
+    of one length; a value all cells share as itertools.repeat(value))."""
+    return list(map(cls._make, zip(*columns)))
 
 
 def _identity_columns(cells) -> dict:
@@ -206,10 +219,10 @@ def cell_per_task_plan(spec, *, study: str, numerics: str, reads: Reads, section
     PathCell a task, so that every worker stays busy; compute(cell, the section's view) -> the cell's dict."""
     sweep = spec.sweep
 
-    def cell(fields, c):
-        return PathCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+    def cells(fields, grid):
+        return path_cells(PathCell, fields, grid, sweep.base_seed)
 
-    lanes = lane_plan(spec, study=study, numerics=numerics, cell=cell, reads=reads, extra={},
+    lanes = lane_plan(spec, study=study, numerics=numerics, cells=cells, reads=reads, extra={},
                       axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
                       compute=compute, const=(reads.view(spec)[section],), label="cells")
     return lanes._replace(batched=False)

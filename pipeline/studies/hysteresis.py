@@ -22,6 +22,7 @@ two-state master equation (theory.two_state_ramp) beside them, from the phase st
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -34,7 +35,7 @@ from ..labels import Variable, declare, label_model, status_output, status_varia
 from ..model import Params
 from ..status import Status
 from . import Plan, Study
-from ._lanes import Reads, cell_identity, integrator_note, lane_plan, statistics_variables, step_advice
+from ._lanes import Reads, cell_column, cell_identity, integrator_note, lane_plan, statistics_variables, step_advice
 
 NUMERICS_VERSION = "hysteresis-1"
 STORES_CELLS = True
@@ -180,11 +181,12 @@ def plan(spec) -> Plan:
     axes = {"epsilon": xr.DataArray(np.asarray(h.epsilon, float), dims=("epsilon",)),   # labelled by OUTPUTS
             "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)}
 
-    def cell(fields, c):
-        return HysteresisCell(fields, float(c["epsilon"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+    def cells(fields, grid):
+        return cell_column(HysteresisCell, fields, map(float, grid["epsilon"]), map(float, grid["Delta"]),
+                           map(int, grid["seed"]), repeat(sweep.base_seed))
 
     view = READS.view(spec)
-    lanes = lane_plan(spec, study="hysteresis", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+    lanes = lane_plan(spec, study="hysteresis", numerics=NUMERICS_VERSION, cells=cells, reads=READS, extra={},
                       axes=axes, compute=hysteresis_cells,
                       const=(view["integrator"].dt, view["observables"], view["hysteresis"]), label="ramp paths")
     return lanes._replace(cost=[1.0 / c.epsilon for c in lanes.cells])   # a path's steps go as 1 / epsilon

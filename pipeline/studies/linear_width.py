@@ -20,7 +20,7 @@ from ..labels import COUNT_ENCODING, Variable, declare, label_model, over_cells,
 from ..model import Params
 from ..status import Status
 from . import Plan, Study, noisy
-from ._lanes import PathCell, Reads, lane_plan, statistics_variables
+from ._lanes import PathCell, Reads, lane_plan, path_cells, statistics_variables
 
 NUMERICS_VERSION = "linear-width-1"
 STORES_CELLS = True
@@ -64,11 +64,11 @@ def linear_cells(cells, integrator, observables):
 def plan(spec) -> Plan:
     sweep = spec.sweep
 
-    def cell(fields, c):
-        return PathCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+    def cells(fields, grid):
+        return path_cells(PathCell, fields, grid, sweep.base_seed)
 
     view = READS.view(spec)
-    return lane_plan(spec, study="linear_width", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+    return lane_plan(spec, study="linear_width", numerics=NUMERICS_VERSION, cells=cells, reads=READS, extra={},
                      axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
                      compute=linear_cells, const=(view["integrator"], view["observables"]))
 

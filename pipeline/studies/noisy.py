@@ -7,6 +7,7 @@ same call: asking for a trajectory does not change a cell's numbers.
 """
 from __future__ import annotations
 
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -19,7 +20,7 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study
-from ._lanes import (STAT_ATTRS, Reads, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables,
+from ._lanes import (STAT_ATTRS, Reads, cell_column, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables,
                      step_advice)
 
 NUMERICS_VERSION = "noisy-lanes-7"   # 7: bridge_stops_expected (other numbers identical); 6: measured in CV_WINDOWS windows (phi_mean_cv); 5: lockstep lanes, SFC64
@@ -160,13 +161,14 @@ def plan(spec) -> Plan:
     sweep, out = spec.sweep, spec.output
     wanted = set(out.trajectories)
 
-    def cell(fields, c):
-        w, D, s = float(c["omega"]), float(c["Delta"]), int(c["seed"])
-        record = (out.trajectory_dt, out.trajectory_t) if wanted and _wanted(wanted, w, D, s) else None
-        return NoisyCell(fields, w, D, s, sweep.base_seed, record)
+    def cells(fields, grid):
+        omega, Delta, seed = list(map(float, grid["omega"])), list(map(float, grid["Delta"])), list(map(int, grid["seed"]))
+        traj = (out.trajectory_dt, out.trajectory_t)
+        records = [traj if _wanted(wanted, *c) else None for c in zip(omega, Delta, seed)] if wanted else repeat(None)
+        return cell_column(NoisyCell, fields, omega, Delta, seed, repeat(sweep.base_seed), records)
 
     view = READS.view(spec)
-    return lane_plan(spec, study="noisy", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+    return lane_plan(spec, study="noisy", numerics=NUMERICS_VERSION, cells=cells, reads=READS, extra={},
                      axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
                      compute=noisy_cells, const=(view["integrator"], view["observables"]))
 

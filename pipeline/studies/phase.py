@@ -20,7 +20,7 @@ from .. import budget
 from .. import spec as S
 from ..errors import SpecError
 from . import Plan, Study, noisy
-from ._lanes import PathCell, Reads, integrator_note, lane_plan, statistics_variables, step_advice
+from ._lanes import PathCell, Reads, integrator_note, lane_plan, path_cells, statistics_variables, step_advice
 
 NUMERICS_VERSION = "phase-1"
 STORES_CELLS = True
@@ -144,10 +144,10 @@ def plan(spec) -> Plan:
     extra = {"phases": {"cf_duration": taus.tolist(), "criterion": list(phases.criterion),
                         "run_length": lengths.tolist()}}   # run_length with its default resolved
 
-    def cell(fields, c):
-        return PhaseCell(fields, float(c["omega"]), float(c["Delta"]), int(c["seed"]), sweep.base_seed)
+    def cells(fields, grid):
+        return path_cells(PhaseCell, fields, grid, sweep.base_seed)
 
-    return lane_plan(spec, study="phase", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra=extra,
+    return lane_plan(spec, study="phase", numerics=NUMERICS_VERSION, cells=cells, reads=READS, extra=extra,
                      axes={"omega": sweep.omega, "Delta": sweep.Delta, "seed": np.arange(sweep.seeds)},
                      compute=phase_cells, const=(READS.view(spec)["integrator"], taus, phases.criterion, lengths))
 

@@ -6,6 +6,7 @@ down. Statistics are per step (no transient: the path is continued, which is the
 """
 from __future__ import annotations
 
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -17,7 +18,7 @@ from ..labels import Variable, declare, label_model, status_output, status_varia
 from .. import budget
 from .. import spec as S
 from . import Plan, Study
-from ._lanes import Reads, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
+from ._lanes import Reads, cell_column, cell_identity, integrator_note, lane_plan, stat_outputs, statistics_variables, step_advice
 
 NUMERICS_VERSION = "ramp-lanes-4"   # 4: range axes at their decimal values (spec FORMAT_VERSION 4): a range's
 # omegas, and with them the streams, changed; the kernel did not. 3: lockstep lanes, SFC64 streams, polynomial sin/cos
@@ -87,12 +88,12 @@ def plan(spec) -> Plan:
     axes = {"time_per_step": xr.DataArray(tps, dims=("time_per_step",))} if swept_tps else {}
     axes.update({"Delta": sweep.Delta, "seed": np.arange(sweep.seeds)})
 
-    def cell(fields, c):
-        return RampCell(fields, float(c["Delta"]), int(c["seed"]), float(c.get("time_per_step", tps[0])),
-                        sweep.base_seed)
+    def cells(fields, grid):
+        return cell_column(RampCell, fields, map(float, grid["Delta"]), map(int, grid["seed"]),
+                           map(float, grid.get("time_per_step", repeat(tps[0], len(fields)))), repeat(sweep.base_seed))
 
     view = READS.view(spec)
-    return lane_plan(spec, study="ramp", numerics=NUMERICS_VERSION, cell=cell, reads=READS,
+    return lane_plan(spec, study="ramp", numerics=NUMERICS_VERSION, cells=cells, reads=READS,
                      extra={"omega": omegas.tolist()}, axes=axes, compute=ramp_cells,
                      const=(view["integrator"].dt, view["observables"], omegas), label="ramp paths")
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from types import SimpleNamespace
+from itertools import repeat
 from typing import NamedTuple
 
 import numpy as np
@@ -36,7 +37,7 @@ from ..labels import Variable, cf, declare, label_model, over_cells, status_outp
 from ..schemes import BY_NAME, EULER_MARUYAMA, NOISY, SIEM
 from ..status import Status
 from . import Plan, Study, phase
-from ._lanes import Reads, cell_identity, lane_plan, statistics_variables
+from ._lanes import Reads, cell_column, cell_identity, lane_plan, statistics_variables
 
 NUMERICS_VERSION = "readings-1"
 STORES_CELLS = True
@@ -161,11 +162,11 @@ def plan(spec) -> Plan:
     schemes = cf(list(readings.scheme), ("scheme",), "1", "noisy integrator")
     noise = cf(list(readings.noise), ("noise",), "1", "noise convention: what Delta means")
 
-    def cell(fields, c):
-        return ReadingCell(fields, c["scheme"], c["noise"], float(c["omega"]), float(c["Delta"]), int(c["seed"]),
-                           sweep.base_seed)
+    def cells(fields, grid):
+        return cell_column(ReadingCell, fields, grid["scheme"], grid["noise"], map(float, grid["omega"]),
+                           map(float, grid["Delta"]), map(int, grid["seed"]), repeat(sweep.base_seed))
 
-    return lane_plan(spec, study="readings", numerics=NUMERICS_VERSION, cell=cell, reads=READS, extra={},
+    return lane_plan(spec, study="readings", numerics=NUMERICS_VERSION, cells=cells, reads=READS, extra={},
                      axes={"scheme": schemes, "noise": noise, "omega": sweep.omega, "Delta": sweep.Delta,
                            "seed": np.arange(sweep.seeds)},
                      compute=reading_cells, const=(READS.view(spec)["readings"], dict(zip(readings.scheme, readings.dt))))
