@@ -159,7 +159,9 @@ class Executor:
         if batched:   # about LANES_PER_TASK cells a task, and every worker busy
             # However large the sweep: a task is what an interrupt or a lost worker costs, and what one
             # progress line and one store commit cover (a cap of 16 tasks a worker made 1e6 cells 32 tasks).
-            n_tasks = len(cells) if serial else min(len(cells), max(self.workers, -(-len(cells) // LANES_PER_TASK)))
+            # Rounded up to a multiple of the workers: 13 tasks on 2 workers leave one worker idle for the last.
+            per_worker = -(-len(cells) // (LANES_PER_TASK * self.workers))
+            n_tasks = len(cells) if serial else min(len(cells), self.workers * per_worker)
             # Contiguous chunks: neighbouring cells (the seeds of one omega) need about as many lockstep
             # rounds, so few lanes of a chunk idle while the others finish.
             bounds = [len(cells) * k // n_tasks for k in range(n_tasks + 1)]
