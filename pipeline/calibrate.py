@@ -6,7 +6,7 @@ Measured once per process, after the kernels are loaded (a run loads them anyway
   lanes      the lockstep ensemble (ensemble.evolve_lanes): 256 lanes at dt = 1e-3, half in continuous
              flow (omega = 0.8), half in stick-slip (omega = 0.1), 2000 steps each after a warm-up;
   few_lanes  the same with 8 lanes, as a study of a few cells runs them (a round's fixed cost is shared
-             by fewer lanes: 3-4x the cost per lane-step of 256, docs/benchmarks.md);
+             by fewer lanes: 1.1-1.6x the cost per lane-step of 256, docs/benchmarks.md, run N);
   rk4    the deterministic kernel: one stick-slip avalanche at omega = 0.1, dt = 1e-3, per estimated
          step of the deterministic studies (their estimates count min(t_max, 100) / dt a cell);
   ramp   a continuous deterministic up-ramp (epsilon = 1e-3 from omega 0.15, dt = 5e-3) per step its study

@@ -29,7 +29,6 @@ import sys
 from enum import IntEnum
 
 import numpy as np
-import llvmlite.binding as llvm
 from numba import njit
 
 from . import kernels, model, rng, schemes, status, trig
@@ -41,10 +40,6 @@ from .schemes import SIEM
 from .status import Status
 
 JIT = dict(cache=True, nogil=True)
-# The common pass reads and writes a dozen arrays, and LLVM's loop vectoriser gives up on a loop that
-# needs more runtime alias checks than this ("too many memory checks needed"; default 128 comparisons).
-# Raising the limit changes no arithmetic (no fast-math: lanes are vectorised, never reassociated).
-llvm.set_option("", "-vectorize-memory-check-threshold=1024")
 
 LANE = np.dtype([
     ("phi_s", "f8"), ("tan_phi_d", "f8"), ("dOm", "f8"),   # model.Coefficients of the lane's cell
