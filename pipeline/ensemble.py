@@ -60,9 +60,10 @@ STREAM_WORDS = 2 * rng.WORDS   # normals, then uniforms
 # costs 2-4 times as much per lane. One lane alone is cheaper unpadded (measured: docs/benchmarks.md, run N).
 LANE_BLOCK = 4
 MIN_PADDED = 2
-# Lanes a round takes at once: 256 lanes' round arrays are about 90 KB, over a 32 KB L1; in blocks of
-# 32, a stick-slip lane-step took 18 % less time on Zen 3, continuous flow 7 % (blocks of 64 fell between;
-# docs/benchmarks.md, run K).
+# Lanes a round takes at once, and so the length of a row of its tables (P_SIZE): 256 lanes' round data are
+# about 90 KB, over a 32 KB L1; in blocks of 32, a stick-slip lane-step took 18 % less time on Zen 3,
+# continuous flow 7 % (docs/benchmarks.md, run K). With the tables, blocks of 16, 64 or 128 were no faster
+# (run N).
 ROUND_LANES = 32
 GAUSS, UNIF = 0, rng.WORDS     # offsets of the two streams in a lane's words
 
@@ -103,26 +104,21 @@ STEPPED, ENDED, FAILED = StepOutcome.STEPPED, StepOutcome.ENDED, StepOutcome.FAI
 # apart and vectorises with no runtime alias check. With a dozen separate arrays it needed hundreds of
 # checks, and their cost made its vector loops start only from 32 to 56 lanes, so a block of 32 lanes
 # ran some passes as scalar loops (docs/benchmarks.md, run N).
-_ROW_NAMES = (
-    # The lane's constants for the call, and its flags
-    "TAN", "DOM", "PHI_S", "OMEGA", "OMEGA_RATE", "NOISE", "T_LAST", "RUN", "FLOWING", "LOW", "HIGH", "RATE", "NEXT",
-    "MODE", "GO", "DRAW", "V_SAFE",
-    # Its state, its integrals over this call, and the common pass's flag
-    "V", "PHI", "T", "EXT", "TIME", "APHI", "APHI2", "AV", "PEAK", "ANOISE", "FLAG",
-    # The common pass's scratch: the flowing step, then what the lane keeps or advances to
-    "V1", "PHI1", "NEW_V", "NEW_PHI", "NEW_T", "NEW_EXT", "NEW_PEAK",
-    # The draw pass's scratch: the normals' sum, its layer constants, and which lanes still draw
-    "XI", "NEW_XI", "WI", "KI", "DRAWING")
-(P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_OMEGA_RATE, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
+N_ROWS = 40
+(  # the lane's constants for the call, and its flags
+ P_TAN, P_DOM, P_PHI_S, P_OMEGA, P_OMEGA_RATE, P_NOISE, P_T_LAST, P_RUN, P_FLOWING, P_LOW, P_HIGH, P_RATE, P_NEXT,
  P_MODE, P_GO, P_DRAW, P_V_SAFE,
+ # its state, its integrals over this call, and the common pass's flag
  P_V, P_PHI, P_T, P_EXT, P_TIME, P_APHI, P_APHI2, P_AV, P_PEAK, P_ANOISE, P_FLAG,
+ # the common pass's scratch: the flowing step, then what the lane keeps or advances to
  P_V1, P_PHI1, P_NEW_V, P_NEW_PHI, P_NEW_T, P_NEW_EXT, P_NEW_PEAK,
- P_XI, P_NEW_XI, P_WI, P_KI, P_DRAWING) = range(0, len(_ROW_NAMES) * ROUND_LANES, ROUND_LANES)
-P_SIZE = len(_ROW_NAMES) * ROUND_LANES
+ # the draw pass's scratch: the normals' sum, its layer's constants, and which lanes (still) draw
+ P_XI, P_NEW_XI, P_WI, P_KI, P_DRAWING) = range(0, N_ROWS * ROUND_LANES, ROUND_LANES)
+P_SIZE = N_ROWS * ROUND_LANES
 # P_GO: running and flowing; P_DRAW: that, with noise. Derived from P_RUN and P_FLOWING by _set_go
 # whenever those change, so that the hot loops read one row instead of three.
-# The words: the two streams (rows STREAM_WORDS of rng.WORDS each, read as W = U[:U_STREAMS] shaped
-# (STREAM_WORDS, ROUND_LANES) by rng's calls), then each draw's raw word and its magnitude's bits.
+# The words: the two streams, rng.WORDS rows each (rng's calls read them as W, U[:U_STREAMS] shaped
+# (STREAM_WORDS, ROUND_LANES)), then each draw's raw word and its magnitude's bits.
 U_STREAMS = STREAM_WORDS * ROUND_LANES
 U_RAW, U_MAG = U_STREAMS, U_STREAMS + ROUND_LANES
 U_SIZE = U_STREAMS + 2 * ROUND_LANES

@@ -316,14 +316,16 @@ def _chunk_sizes(cells):
 
 def test_a_large_sweep_is_cut_into_tasks_of_about_lanes_per_task():
     """A task is what an interrupt or a lost worker costs and what one progress line covers: a million-cell
-    sweep was cut into 32 tasks of 31,250 lanes (16 tasks a worker), now into tasks of LANES_PER_TASK."""
+    sweep was cut into 32 tasks of 31,250 lanes (16 tasks a worker), now into tasks of at most LANES_PER_TASK,
+    as few as that allows, and as many for each worker (13 tasks on 2 workers left one idle for the last)."""
     from pipeline.runner import Executor
 
-    for n in (3, 1000, 20_000):
+    for n, expected in ((3, 2), (1000, 8), (20_000, 158)):
         with Executor(workers=2, progress=False) as ex:
             sizes = ex.map(_chunk_sizes, range(n), batched=True)
-        tasks = max(2, -(-n // LANES_PER_TASK)) if n >= 2 else 1
-        assert max(sizes) <= -(-n // tasks) and len(set(sizes)) <= 2 and sum(1 / s for s in sizes) == pytest.approx(min(n, tasks))
+        tasks = round(sum(1 / s for s in sizes))
+        assert tasks == expected and tasks % 2 == 0 and (tasks - 2) * LANES_PER_TASK < n
+        assert max(sizes) <= min(LANES_PER_TASK, -(-n // tasks)) and len(set(sizes)) <= 2
 
 
 def test_store_dir_keeps_the_cell_store_out_of_the_results_folder(project, capsys, tmp_path_factory):
