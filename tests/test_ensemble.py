@@ -217,6 +217,15 @@ def test_a_cell_is_the_same_alone_as_among_other_cells_in_any_order():
     shuffled = run([4, 0, 5, 2, 3, 1])
     for i in range(6):
         assert together[i] == shuffled[i] == run([i])[i], i
+    # 37 lanes: a full block of ROUND_LANES and a second of 5, padded to 8 (each cell in both blocks)
+    from pipeline import ensemble
+    from pipeline.studies._paths import Paths
+    order = [j % 6 for j in range(37)]
+    assert len(order) > ensemble.ROUND_LANES and (len(order) % ensemble.ROUND_LANES) % ensemble.LANE_BLOCK
+    paths = Paths([params[i] for i in order], [Delta[i] for i in order], 1e-3, BAND, TAU_CF, [keys[i] for i in order])
+    paths.run(0.1, 80.0, float(PAPER.phi_CF(0.1)))
+    for j, i in enumerate(order):
+        assert paths.accs[j].tobytes() + paths.states[j].tobytes() == together[i], (j, i)
 
 
 def test_lanes_that_fail_are_masked_and_the_others_carry_on():
