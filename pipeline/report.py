@@ -741,19 +741,21 @@ def boundary_ams_table(data):
               "| Delta | S_esc(omega*) / Delta^2 | boundary, splitting + renewal | brute force | (boundary - omega*) / Delta^2 |",
               "|---|---|---|---|---|"]
     S = float(actions.action_at_omega_star)
-    for D in b.Delta.values:
-        at, at_se = float(b.omega_boundary.sel(Delta=D)), float(b.omega_boundary_se.sel(Delta=D))
-        mark = ""
-        if not math.isfinite(at) and math.isfinite(float(b.omega_boundary_spread.sel(Delta=D))):
-            at, at_se, mark = float(b.omega_boundary_spread.sel(Delta=D)), float(b.omega_boundary_spread_se.sel(Delta=D)), \
-                f" † (median: {float(b.omega_boundary_median.sel(Delta=D)):.4f})"
+    # The boundary per Delta, the † ones (next to a cell whose runs spread, taken with its mean) in the gaps.
+    strict = np.isfinite(b.omega_boundary.values)
+    every, every_se = (np.where(strict, b.omega_boundary.values, b.omega_boundary_spread.values),
+                       np.where(strict, b.omega_boundary_se.values, b.omega_boundary_spread_se.values))
+    dagger = ~strict & np.isfinite(every)
+    for j, D in enumerate(b.Delta.values):
+        at, at_se = float(every[j]), float(every_se[j])
+        mark = f" † (median: {float(b.omega_boundary_median.values[j]):.4f})" if dagger[j] else ""
         brute = "—"
         if np.isclose(phase.Delta.values, D).any():
             x, x_se = boundary_with_error(phase, float(phase.Delta.sel(Delta=D, method="nearest")), tau, 0.5)
             brute = _pm(x, x_se, 3)
         shift = f"{(at - star) / D ** 2:.0f} ± {at_se / D ** 2:.0f}" if math.isfinite(at) else "—"
         lines.append(f"| {D:g} | {S / D ** 2:.1f} | {_pm(at, at_se, 4)}{mark} | {brute} | {shift} |")
-    if np.isfinite(b.omega_boundary_spread.values).any():
+    if dagger.any():
         lines += ["", f"†: next to a cell whose runs spread (median under {RELIABLE_MEDIAN_OVER_MEAN:g} of the mean), "
                       "taken with its mean all the same; in brackets, with its runs' median in its place instead."]
     # The approach to omega*: Arrhenius rates with prefactors Delta^b put the boundary where S_esc - S_cap =
@@ -762,12 +764,9 @@ def boundary_ams_table(data):
     gap = (actions.escape_action - actions.capture_action).values
     slope = float(np.interp(star, actions.omega.values, np.gradient(gap, actions.omega.values)))
     for which, (x, x_se) in (("", (b.omega_boundary.values, b.omega_boundary_se.values)),
-                             (", † included", (np.where(np.isfinite(b.omega_boundary.values), b.omega_boundary.values,
-                                                        b.omega_boundary_spread.values),
-                                               np.where(np.isfinite(b.omega_boundary.values), b.omega_boundary_se.values,
-                                                        b.omega_boundary_spread_se.values)))):
+                             (", † included", (every, every_se))):
         known = np.isfinite(x)
-        if known.sum() < 3 or (which and known.sum() == np.isfinite(b.omega_boundary.values).sum()):
+        if known.sum() < 3 or (which and not dagger.any()):
             continue
         D = b.Delta.values[known]
         y, y_se = (x[known] - star) / D ** 2, x_se[known] / D ** 2
