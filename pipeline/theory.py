@@ -519,13 +519,13 @@ def _capture_optimum(p, omega, h, n, p_max, t_max, refinements):
     lost = best - 1 if best > 0 and not np.isfinite(S[best - 1]) else best + 1
     if not 0 <= lost < len(S) or np.isfinite(S[lost]):
         return float(pv0[best]), float(S[best]), args   # the minimum is interior: no threshold to refine
-    a, b = pv0[lost], pv0[best]   # a lost, b captured
+    a, b, S_b = pv0[lost], pv0[best], S[best]   # a lost, b captured
     for _ in range(refinements):  # each shot narrows the bracket 40-fold
         trial = np.linspace(a, b, 41)
-        entered = np.isfinite(shoot(trial))
-        first = int(np.argmax(entered))
-        a, b = trial[first - 1], trial[first]
-    return float(b), float(shoot(np.array([b]))[0]), args
+        S_trial = shoot(trial)   # each member shot on its own: S_b is what shooting b alone gives
+        first = int(np.argmax(np.isfinite(S_trial)))
+        a, b, S_b = trial[first - 1], trial[first], S_trial[first]
+    return float(b), float(S_b), args
 
 
 def boundary_omega(p: Params, lo=0.08, hi=0.20, xtol=1e-4, gaps=None) -> tuple[float, float]:
