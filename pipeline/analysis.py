@@ -343,20 +343,20 @@ def ams_boundary(escape: xr.Dataset, capture: xr.Dataset, deterministic: xr.Data
         return theory.renewal_logit(q[None] * np.exp(z_q * rel_q), h[None] * np.exp(z_h * rel_h), tau, s[:, None],
                                     r[:, None])
 
-    def crossings(g):   # per Delta: (the central crossing, its s.e. over the draws, whether it is next to a spread cell)
-        out = []
+    def crossings(g):   # per Delta: (the central crossing, its s.e. over the other draws of g if it has any,
+        out = []        # whether it is next to a spread cell)
         for j in range(len(e.Delta)):
-            at = np.array([np.nan if (x := crossing(omega, g[k, :, j], 0.0)) is None else x for k in range(draws)])
+            at = np.array([np.nan if (x := crossing(omega, g[k, :, j], 0.0)) is None else x for k in range(len(g))])
             i = np.searchsorted(omega, at[0]) if np.isfinite(at[0]) else 0
             spread = not (ok[max(i - 1, 0), j] and ok[min(i, len(omega) - 1), j])
-            out.append((at[0], np.nanstd(at[1:], ddof=1) if np.isfinite(at[0]) else np.nan, spread))
+            out.append((at[0], np.nanstd(at[1:], ddof=1) if np.isfinite(at[0]) and len(at) > 1 else np.nan, spread))
         return out
 
     g = logits(h, q)
     mean = crossings(g)
     median_h = np.where(ok, h, e.escape_rate_run.median("run").values)
     median_q = np.where(ok, q, c.capture_probability_run.median("run").transpose("omega", "Delta").values)
-    median = crossings(logits(median_h, median_q))
+    median = crossings(logits(median_h, median_q)[:1])   # the central values only: no error is quoted for it
     strict = [(x, se) if not spread else (np.nan, np.nan) for x, se, spread in mean]
     loose = [(x, se) if spread else (np.nan, np.nan) for x, se, spread in mean]
     f = 1.0 / (1.0 + np.exp(-g[0]))
